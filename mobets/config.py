@@ -1,0 +1,433 @@
+"""The configuration schema: what a robot, its controllers and an experiment are.
+
+Every model is frozen and forbids unknown keys. Units are in the key names, and the
+ranges below are wide enough for any lab robot of this kind but narrow enough to catch a
+value given in the wrong unit (millimetres for metres, degrees for radians).
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+N_JOINTS = 5  # theta = [theta_R, theta_L, theta_1, theta_2, theta_3]
+N_ARM = 3
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be used; the message names key, value and rule."""
+
+
+class Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=False)
+
+
+def _vector(n: int):
+    def check(v: tuple[float, ...]) -> tuple[float, ...]:
+        if len(v) != n:
+            raise ValueError(f"needs exactly {n} numbers, got {len(v)}")
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError("must be finite numbers")
+        return v
+
+    return AfterValidator(check)
+
+
+Vec3 = Annotated[tuple[float, ...], _vector(3)]
+Vec4 = Annotated[tuple[float, ...], _vector(4)]
+Vec5 = Annotated[tuple[float, ...], _vector(5)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Length = Annotated[float, Field(gt=0, le=5.0, allow_inf_nan=False)]  # metres; 5 m catches mm
+Offset = Annotated[float, Field(ge=-5.0, le=5.0, allow_inf_nan=False)]
+Mass = Annotated[float, Field(gt=0, le=500.0, allow_inf_nan=False)]
+Angle = Annotated[float, Field(ge=-2 * math.pi, le=2 * math.pi, allow_inf_nan=False)]
+
+
+def per_joint(value: float | tuple[float, ...], n: int = N_JOINTS) -> tuple[float, ...]:
+    """A gain given once applies to every joint (the paper's diag(k, ..., k))."""
+    if isinstance(value, (int, float)):
+        return (float(value),) * n
+    return tuple(float(x) for x in value)
+
+
+def _angles(v: tuple[float, ...]) -> tuple[float, ...]:
+    if any(abs(x) > 2 * math.pi for x in v):
+        raise ValueError("angles are in radians: |value| must be at most 2 pi (is this in degrees?)")
+    return v
+
+
+# --- the robot ---------------------------------------------------------------------------
+
+
+class PlatformConfig(Frozen):
+    mass_kg: Mass
+    yaw_inertia_kgm2: Positive
+    wheel_radius_m: Annotated[float, Field(gt=0, le=1.0)]
+    half_track_m: Annotated[float, Field(gt=0, le=2.0)]
+    arm_mount_x_m: Offset
+    arm_mount_z_m: Length
+    com_x_m: Offset
+    com_z_m: Annotated[float, Field(ge=0, le=5.0)]
+
+
+class WheelConfig(Frozen):
+    mass_kg: Mass
+    spin_inertia_kgm2: Positive
+
+
+class ArmConfig(Frozen):
+    masses_kg: Vec3
+    lengths_m: Vec3
+    inertias_kgm2: Vec3
+    nominal_posture_rad: Annotated[Vec3, AfterValidator(_angles)]
+    lower_limits_rad: Annotated[Vec3, AfterValidator(_angles)]
+    upper_limits_rad: Annotated[Vec3, AfterValidator(_angles)]
+
+    @field_validator("masses_kg", "inertias_kgm2")
+    @classmethod
+    def _positive(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if any(x <= 0 for x in v):
+            raise ValueError("every entry must be > 0")
+        return v
+
+    @field_validator("lengths_m")
+    @classmethod
+    def _lengths(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if any(not 0 < x <= 5.0 for x in v):
+            raise ValueError("link lengths are in metres: every entry must be in (0, 5]")
+        return v
+
+    @model_validator(mode="after")
+    def _limits(self) -> ArmConfig:
+        for i, (lo, nom, hi) in enumerate(
+            zip(self.lower_limits_rad, self.nominal_posture_rad, self.upper_limits_rad)
+        ):
+            if not lo < hi:
+                raise ValueError(f"lower_limits_rad[{i}] = {lo} must be below upper_limits_rad[{i}] = {hi}")
+            if not lo <= nom <= hi:
+                raise ValueError(f"nominal_posture_rad[{i}] = {nom} must lie within the joint limits [{lo}, {hi}]")
+        return self
+
+
+class RobotConfig(Frozen):
+    platform: PlatformConfig
+    wheel: WheelConfig
+    arm: ArmConfig
+
+
+class ArmActuatorConfig(Frozen):
+    torque_constant_nm_per_a: Positive
+    current_limit_a: Annotated[float, Field(gt=0, le=20.0)]
+    armature_kgm2: NonNegative
+    velocity_limit_rad_s: Positive
+    counts_per_rev: Annotated[int, Field(gt=0)]
+    velocity_unit_rpm: Positive
+
+    @property
+    def torque_limit_nm(self) -> float:
+        return self.torque_constant_nm_per_a * self.current_limit_a
+
+
+class WheelActuatorConfig(Frozen):
+    gear_ratio: Annotated[float, Field(gt=0, le=10000.0)]
+    encoder_counts_per_motor_rev: Annotated[int, Field(gt=0)]
+    motor_torque_constant_nm_per_a: Positive
+    current_limit_a: Annotated[float, Field(gt=0, le=50.0)]
+    armature_kgm2: NonNegative
+    velocity_limit_rad_s: Positive
+    velocity_window_s: Annotated[float, Field(gt=0, le=1.0)]
+
+    @property
+    def torque_limit_nm(self) -> float:
+        return self.motor_torque_constant_nm_per_a * self.current_limit_a * self.gear_ratio
+
+    @property
+    def counts_per_wheel_rev(self) -> float:
+        return self.encoder_counts_per_motor_rev * self.gear_ratio
+
+
+class ActuatorsConfig(Frozen):
+    arm: ArmActuatorConfig
+    wheel: WheelActuatorConfig
+
+
+# --- control -----------------------------------------------------------------------------
+
+Gain = float | Vec5
+
+
+class ControllerConfig(Frozen):
+    sigma1: float
+    sigma2: float
+    k1: Gain
+    k2: Gain
+    k3: Gain
+    k4: Gain
+    boundary_layer: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
+    saturate: bool = True
+    discretization: Literal["implicit", "explicit"] = "implicit"
+
+    @field_validator("k1", "k2", "k3", "k4")
+    @classmethod
+    def _positive_gain(cls, v: Gain) -> tuple[float, ...]:
+        gains = per_joint(v)
+        if any(not (math.isfinite(k) and k > 0) for k in gains):
+            raise ValueError("must be > 0 on every joint (paper, eqs. 16 and 20)")
+        return gains
+
+    @field_validator("sigma2")
+    @classmethod
+    def _sigma2(cls, v: float) -> float:
+        if not 1.0 < v < 2.0:
+            raise ValueError("must satisfy 1 < sigma2 < 2 (paper, eq. 16)")
+        return v
+
+    @model_validator(mode="after")
+    def _sigma_order(self) -> ControllerConfig:
+        if not self.sigma1 > self.sigma2:
+            raise ValueError(
+                f"sigma1 = {self.sigma1} must be greater than sigma2 = {self.sigma2} (paper, eq. 16)"
+            )
+        return self
+
+
+class EsoConfig(Frozen):
+    w0: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    delta: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    alpha1: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)]
+    alpha2: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)]
+
+
+class TrajectoryConfig(Frozen):
+    start: Vec4
+    end: Vec4
+    duration_s: Annotated[float, Field(gt=0, le=3600.0)]
+    timing: Literal["quintic"] = "quintic"
+
+    @field_validator("start", "end")
+    @classmethod
+    def _phi_in_radians(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if abs(v[3]) > 2 * math.pi:
+            raise ValueError("phi (the 4th entry) is in radians: |phi| must be at most 2 pi")
+        return v
+
+
+class InitialOffsetConfig(Frozen):
+    theta_rad: Annotated[Vec5, AfterValidator(_angles)]
+
+
+class LoopConfig(Frozen):
+    rate_hz: Annotated[float, Field(gt=0, le=20000.0, allow_inf_nan=False)]
+
+
+class SimulationConfig(Frozen):
+    plant_max_step_s: Annotated[float, Field(gt=0, le=0.01)]
+    scenario: str
+
+
+class MetricsConfig(Frozen):
+    convergence_threshold_mm: Positive = 1.0
+
+
+class MobetsConfig(Frozen):
+    robot: RobotConfig
+    actuators: ActuatorsConfig
+    controller: ControllerConfig
+    eso: EsoConfig
+    trajectory: TrajectoryConfig
+    initial_offset: InitialOffsetConfig
+    loop: LoopConfig
+    simulation: SimulationConfig
+    metrics: MetricsConfig = MetricsConfig()
+
+    @model_validator(mode="after")
+    def _path_height_reachable(self) -> MobetsConfig:
+        # A necessary condition the IK can state plainly; the IK checks the rest.
+        arm = self.robot.arm
+        shoulder = self.robot.platform.arm_mount_z_m + arm.lengths_m[0]
+        reach = arm.lengths_m[1] + arm.lengths_m[2]
+        for key, p in (("start", self.trajectory.start), ("end", self.trajectory.end)):
+            if not shoulder - reach < p[2] < shoulder + reach:
+                raise ValueError(
+                    f"trajectory.{key} Z = {p[2]} m is out of the arm's reach: Z must lie in "
+                    f"({shoulder - reach:.3f}, {shoulder + reach:.3f}) m for this geometry"
+                )
+        return self
+
+    @property
+    def joint_torque_limits(self) -> tuple[float, ...]:
+        w, a = self.actuators.wheel.torque_limit_nm, self.actuators.arm.torque_limit_nm
+        return (w, w, a, a, a)
+
+
+# --- the uncertainty scenario of the "true robot" -------------------------------------------
+
+
+class ParameterErrors(Frozen):
+    """Multiplicative errors of the true robot against the nominal model (1.0 = exact)."""
+
+    platform_mass_scale: Positive = 1.0
+    platform_inertia_scale: Positive = 1.0
+    link_mass_scale: Vec3 = (1.0, 1.0, 1.0)
+    link_inertia_scale: Vec3 = (1.0, 1.0, 1.0)
+    armature_scale: Vec5 = (1.0,) * 5
+
+
+class PayloadConfig(Frozen):
+    """A point mass held at the end effector, unknown to the controller."""
+
+    mass_kg: NonNegative = 0.0
+
+
+class FrictionConfig(Frozen):
+    """tau_f = coulomb * tanh(theta_dot / velocity_scale) + viscous * theta_dot, per joint."""
+
+    coulomb_nm: Vec5 = (0.0,) * 5
+    viscous_nms_per_rad: Vec5 = (0.0,) * 5
+    velocity_scale_rad_s: Positive = 0.01
+
+
+class StepDisturbance(Frozen):
+    kind: Literal["step"]
+    amplitude_nm: Vec5
+    start_s: NonNegative = 0.0
+    stop_s: float = math.inf
+
+
+class SineDisturbance(Frozen):
+    kind: Literal["sine"]
+    amplitude_nm: Vec5
+    frequency_hz: Positive
+    phase_rad: float = 0.0
+    start_s: NonNegative = 0.0
+    stop_s: float = math.inf
+
+
+Disturbance = Annotated[StepDisturbance | SineDisturbance, Field(discriminator="kind")]
+
+
+class ScenarioConfig(Frozen):
+    name: str
+    description: str = ""
+    parameter_errors: ParameterErrors = ParameterErrors()
+    payload: PayloadConfig = PayloadConfig()
+    friction: FrictionConfig = FrictionConfig()
+    disturbance: tuple[Disturbance, ...] = ()
+
+
+# --- loading -----------------------------------------------------------------------------
+
+
+def _key(loc: tuple[Any, ...]) -> str:
+    parts: list[str] = []
+    for p in loc:
+        if isinstance(p, int):
+            parts.append(f"[{p}]")
+        elif p in ("step", "sine") or str(p).startswith(("function-", "tagged-union")):
+            continue
+        else:
+            parts.append(("." if parts else "") + str(p))
+    return "".join(parts)
+
+
+def _lookup(data: Any, loc: tuple[Any, ...]) -> tuple[bool, Any]:
+    for p in loc:
+        try:
+            data = data[p]
+        except (KeyError, IndexError, TypeError):
+            return False, None
+    return True, data
+
+
+def _known_keys(model: type[BaseModel], loc: tuple[Any, ...]) -> list[str]:
+    for p in loc[:-1]:
+        if isinstance(p, int):
+            continue
+        field = model.model_fields.get(str(p))
+        ann = getattr(field, "annotation", None)
+        if not (isinstance(ann, type) and issubclass(ann, BaseModel)):
+            return []
+        model = ann
+    return sorted(model.model_fields)
+
+
+def describe_errors(err: ValidationError, data: dict, source: str, model: type[BaseModel]) -> str:
+    """One line per bad value: where, what it is, and the rule it breaks."""
+    lines = []
+    for e in err.errors():
+        loc = tuple(e["loc"])
+        key = _key(loc) or "(top level)"
+        msg = e["msg"].removeprefix("Value error, ")
+        if e["type"] == "extra_forbidden":
+            known = _known_keys(model, loc)
+            close = difflib.get_close_matches(str(loc[-1]), known, n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else (f"; known keys: {', '.join(known)}" if known else "")
+            lines.append(f"{source}: unknown key '{key}'{hint}")
+        elif e["type"] == "missing":
+            lines.append(f"{source}: missing key '{key}'")
+        else:
+            found, value = _lookup(data, loc)
+            shown = f" = {value!r}" if found and not isinstance(value, dict) else ""
+            lines.append(f"{source}: {key}{shown}: {msg}")
+    return "\n".join(lines)
+
+
+def _read_toml(path: Path) -> dict:
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such configuration file (pass --config PATH)") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+
+
+def _validate(model: type[Frozen], data: dict, source: str):
+    try:
+        return model.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(describe_errors(e, data, source, model)) from None
+
+
+def parse_config(data: dict, source: str = "config") -> MobetsConfig:
+    return _validate(MobetsConfig, data, source)
+
+
+def parse_scenario(data: dict, source: str = "scenario") -> ScenarioConfig:
+    return _validate(ScenarioConfig, data, source)
+
+
+DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "mobets.toml"
+
+
+def load_config(path: str | Path | None = None, overrides: tuple[str, ...] = ()) -> MobetsConfig:
+    """The configuration at path (the shipped one by default), with `--set` overrides."""
+    from mobets.overrides import apply_overrides
+
+    path = Path(path) if path is not None else DEFAULT_CONFIG
+    data = apply_overrides(_read_toml(path), overrides)
+    return parse_config(data, str(path))
+
+
+def scenario_path(cfg: MobetsConfig, config_path: str | Path | None = None) -> Path:
+    base = Path(config_path).parent if config_path is not None else DEFAULT_CONFIG.parent
+    return (base / cfg.simulation.scenario).resolve()
+
+
+def load_scenario(path: str | Path) -> ScenarioConfig:
+    path = Path(path)
+    return parse_scenario(_read_toml(path), str(path))
