@@ -1,0 +1,141 @@
+"""One interface for the loop's controllers, and the two the paper compares.
+
+A controller turns the measured state and the reference into joint torques tau_bar. The
+public `step` does what every law shares (errors, the surface, the reaching law, the
+nominal inertia, saturation); each law supplies its estimate of the total disturbance f
+and may observe the torque it sent. No I/O, no clock: dt is passed in.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from mobets.config import MobetsConfig
+from mobets.control.eso import EsoParams, eso_step
+from mobets.control.nftsm import NftsmGains, equivalent_acceleration, reaching_acceleration, sliding_surface
+from mobets.model.dynamics import ReducedDynamics
+
+N = 5
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """Buffers a controller overwrites at every step (read them before the next one)."""
+
+    tau: np.ndarray
+    s: np.ndarray
+    e1: np.ndarray
+    e2: np.ndarray
+    f_used: np.ndarray  # the total disturbance the law compensated
+    x3_hat: np.ndarray  # the ESO's estimate; NaN for a law without one
+
+    @classmethod
+    def empty(cls) -> ControlOutput:
+        return cls(*(np.zeros(N) for _ in range(5)), np.full(N, np.nan))
+
+
+class Controller(ABC):
+    name: ClassVar[str]
+    _needs_bias: ClassVar[bool] = False  # whether f needs the nominal C theta_dot + G
+
+    def __init__(self, gains: NftsmGains, dynamics: ReducedDynamics, torque_limits: np.ndarray | None,
+                 implicit: bool = True):
+        self.gains = gains
+        self.implicit = implicit
+        self.dynamics = dynamics
+        self.torque_limits = torque_limits
+        self.out = ControlOutput.empty()
+
+    def reset(self, theta: np.ndarray, theta_dot: np.ndarray) -> None:
+        """Start from a measured state (before the first step, and after a hold)."""
+
+    def step(self, theta: np.ndarray, theta_dot: np.ndarray, theta_d: np.ndarray, theta_d_dot: np.ndarray,
+             theta_d_ddot: np.ndarray, dt: float) -> ControlOutput:
+        o, g = self.out, self.gains
+        np.subtract(theta, theta_d, out=o.e1)
+        np.subtract(theta_dot, theta_d_dot, out=o.e2)
+        o.s[:] = sliding_surface(o.e1, o.e2, g)
+        if self._needs_bias:
+            M, bias = self.dynamics.terms(theta, theta_dot)
+        else:
+            M, bias = self.dynamics.mass_matrix(theta), None
+        o.f_used[:] = self._total_disturbance(M, bias)
+        accel = equivalent_acceleration(o.e1, o.e2, o.f_used, theta_d_ddot, g, dt if self.implicit else 0.0)
+        accel += reaching_acceleration(o.s, g)
+        tau = M @ accel  # eq. (21): D^-1 = M_bar_k
+        if self.torque_limits is not None:
+            np.clip(tau, -self.torque_limits, self.torque_limits, out=tau)
+        o.tau[:] = tau
+        self._observe(theta, M, o.tau, dt)
+        return o
+
+    @abstractmethod
+    def _total_disturbance(self, M: np.ndarray, bias: np.ndarray | None) -> np.ndarray:
+        """f of eq. (11) as this law knows it."""
+
+    def _observe(self, theta: np.ndarray, M: np.ndarray, tau: np.ndarray, dt: float) -> None:
+        """See the torque that was sent (an observer's input)."""
+
+
+class NftsmController(Controller):
+    """Theorem 1, with f taken from the nominal model: f = -M_k^-1 (C_k theta_dot + G_k)."""
+
+    name = "nftsm"
+    _needs_bias = True
+
+    def _total_disturbance(self, M, bias):
+        return -np.linalg.solve(M, bias)
+
+
+class EsoNftsmController(Controller):
+    """Theorem 2 with eq. (35): the ESO's x3_hat in place of f (NOTES.md: not eq. 36)."""
+
+    name = "eso-nftsm"
+
+    def __init__(self, gains: NftsmGains, dynamics: ReducedDynamics, torque_limits: np.ndarray | None,
+                 implicit: bool = True, eso: EsoParams | None = None):
+        super().__init__(gains, dynamics, torque_limits, implicit)
+        if eso is None:
+            raise ValueError("eso-nftsm needs the observer's parameters")
+        self.eso = eso
+        self.z = np.zeros((3, N))
+
+    def reset(self, theta, theta_dot):
+        # The paper leaves the observer's initial state open. Starting x3_hat at the
+        # nominal model's f (rather than 0) spares the first second the whole of gravity.
+        M, bias = self.dynamics.terms(theta, theta_dot)
+        self.z[0], self.z[1], self.z[2] = theta, theta_dot, -np.linalg.solve(M, bias)
+
+    def _total_disturbance(self, M, bias):
+        self.out.x3_hat[:] = self.z[2]
+        return self.z[2]
+
+    def _observe(self, theta, M, tau, dt):
+        self.z = eso_step(self.z, theta, np.linalg.solve(M, tau), dt, self.eso)
+
+
+CONTROLLERS: dict[str, type[Controller]] = {c.name: c for c in (NftsmController, EsoNftsmController)}
+
+
+def gains_from_config(cfg: MobetsConfig) -> NftsmGains:
+    c = cfg.controller
+    return NftsmGains(c.sigma1, c.sigma2, np.array(c.k1), np.array(c.k2), np.array(c.k3), np.array(c.k4), c.boundary_layer)
+
+
+def make_controller(name: str, cfg: MobetsConfig, dynamics: ReducedDynamics) -> Controller:
+    """The controller called `name`, built from the configuration and the nominal model."""
+    try:
+        cls = CONTROLLERS[name]
+    except KeyError:
+        raise ValueError(f"unknown controller '{name}'; choose one of: {', '.join(CONTROLLERS)}") from None
+    limits = np.array(cfg.joint_torque_limits) if cfg.controller.saturate else None
+    gains = gains_from_config(cfg)
+    implicit = cfg.controller.discretization == "implicit"
+    if cls is EsoNftsmController:
+        e = cfg.eso
+        return cls(gains, dynamics, limits, implicit, EsoParams.from_bandwidth(e.w0, e.alpha1, e.alpha2, e.delta))
+    return cls(gains, dynamics, limits, implicit)
