@@ -1,0 +1,104 @@
+"""The `mobets` command line."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+from pathlib import Path
+
+import click
+
+from mobets.config import DEFAULT_CONFIG, ConfigError, load_config, load_scenario, scenario_path
+from mobets.control.law import CONTROLLERS
+
+EXIT_OK = 0
+EXIT_FAILURE = 1
+EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like Ctrl-C: stop, write what there is, exit 130."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
+config_option = click.option("--config", "config_path", type=click.Path(dir_okay=False, path_type=Path),
+                             default=None, help=f"Configuration file [default: {DEFAULT_CONFIG.relative_to(Path.cwd()) if DEFAULT_CONFIG.is_relative_to(Path.cwd()) else DEFAULT_CONFIG}].")
+set_option = click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+                          help="Override a configuration value, e.g. --set controller.boundary_layer=0 (repeatable).")
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="mobets")
+def cli() -> None:
+    """mobets: ESO-NFTSM control of the Mob-ETS mobile manipulator."""
+
+
+@cli.command()
+@config_option
+@click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Uncertainty scenario of the true robot [default: the one the configuration names].")
+@click.option("--controller", type=click.Choice(sorted(CONTROLLERS)), default="eso-nftsm", show_default=True)
+@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Seconds to simulate [default: the trajectory's duration].")
+@click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Control rate in Hz [default: loop.rate_hz].")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output directory [default: runs/<time>-simulate-<controller>].")
+@set_option
+def simulate(config_path, scenario_file, controller, duration, rate, out_dir, overrides) -> None:
+    """Run the closed loop in one process, against the simulated true robot."""
+    from mobets.simulate_command import run_simulate
+
+    cfg = load_config(config_path, overrides)
+    scenario = load_scenario(scenario_file or scenario_path(cfg, config_path))
+    signal.signal(signal.SIGTERM, _on_sigterm)
+    code = run_simulate(cfg, scenario, controller, duration, rate, out_dir, config_path or DEFAULT_CONFIG)
+    sys.exit(code)
+
+
+@cli.command()
+@config_option
+@set_option
+@click.option("--out", "out_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write here instead of standard output.")
+def urdf(config_path, overrides, out_file) -> None:
+    """Print the robot's URDF (the model the controllers use), for viewers."""
+    from mobets.model.description import describe_robot
+    from mobets.model.urdf import to_urdf
+
+    cfg = load_config(config_path, overrides)
+    text = to_urdf(describe_robot(cfg.robot, cfg.actuators))
+    if out_file is None:
+        click.echo(text, nl=False)
+    else:
+        out_file.write_text(text)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point: one line and a non-zero exit for anything a user can fix."""
+    try:
+        cli.main(args=argv, prog_name="mobets", standalone_mode=False)
+    except click.exceptions.Exit as e:
+        sys.exit(e.exit_code)
+    except click.ClickException as e:
+        e.show()
+        sys.exit(EXIT_BAD_INPUT)
+    except click.exceptions.Abort:
+        sys.exit(EXIT_INTERRUPTED)
+    except ConfigError as e:
+        for line in str(e).splitlines():
+            click.echo(f"mobets: error: {line}", err=True)
+        sys.exit(EXIT_BAD_INPUT)
+    except KeyboardInterrupt:
+        click.echo("mobets: interrupted", err=True)
+        sys.exit(EXIT_INTERRUPTED)
+    except Exception as e:  # a bug: say so in one line unless asked for the traceback
+        if os.environ.get("MOBETS_DEBUG"):
+            raise
+        click.echo(f"mobets: internal error: {type(e).__name__}: {e} (set MOBETS_DEBUG=1 for the traceback)", err=True)
+        sys.exit(EXIT_FAILURE)

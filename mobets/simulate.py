@@ -1,0 +1,88 @@
+"""`mobets simulate`: the closed loop in one process, with the true robot as the plant.
+
+Each tick: the sensors quantize the true state, the controller computes torques from that
+measurement and the reference, and the plant integrates one control period with the
+torques held. Time is simulated, not waited for, so a run is exact and repeatable.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from firmware_mock.plant import Plant
+from firmware_mock.sensors import SensorModel
+from mobets.config import MobetsConfig, ScenarioConfig
+from mobets.control.law import make_controller
+from mobets.model import nominal_robot, true_robot
+from mobets.model.dynamics import ReducedDynamics
+from mobets.model.kinematics import Kinematics
+from mobets.model.multibody import MobileManipulator, integrate_platform
+from mobets.reference import Reference, build_reference
+from mobets.timeseries import Timeseries
+
+
+@dataclass(frozen=True)
+class RunResult:
+    timeseries: Timeseries
+    exit: str  # "completed" | "interrupted"
+    exit_reason: str
+    wall_time_s: float
+
+
+def initial_true_state(reference: Reference, offset: np.ndarray, robot: MobileManipulator):
+    """The robot starts `offset` away from theta_d(0), with its platform where those wheel
+    offsets would have rolled it, so that a zero wheel error means a zero platform error."""
+    theta0 = reference.initial_theta + offset
+    pose0 = integrate_platform(reference.initial_pose, (offset[0], offset[1]), robot)
+    return theta0, np.zeros(5), pose0
+
+
+class Simulation:
+    """Everything a closed-loop run needs, built once from a configuration and a scenario."""
+
+    def __init__(self, cfg: MobetsConfig, scenario: ScenarioConfig, controller: str, duration_s: float, rate_hz: float,
+                 reference: Reference | None = None):
+        self.cfg, self.scenario = cfg, scenario
+        self.duration_s, self.rate_hz = duration_s, rate_hz
+        self.nominal = nominal_robot(cfg)
+        self.reference = reference or build_reference(cfg, self.nominal, horizon_s=duration_s)
+        self.controller = make_controller(controller, cfg, ReducedDynamics(self.nominal))
+        self.plant = Plant(ReducedDynamics(true_robot(cfg, scenario)), ReducedDynamics(self.nominal), scenario,
+                           np.array(cfg.joint_torque_limits), cfg.simulation.plant_max_step_s)
+        self.sensors = SensorModel.from_config(cfg)
+        self.kinematics = Kinematics(self.nominal)  # the true robot has the same geometry
+
+    def run(self) -> RunResult:
+        n = int(math.floor(self.duration_s * self.rate_hz + 1e-9)) + 1
+        dt = 1.0 / self.rate_hz
+        times = np.arange(n) * dt
+        ref = self.reference.sample(times)
+        plant, ctl, sensors, kin = self.plant, self.controller, self.sensors, self.kinematics
+        theta0, theta_dot0, pose0 = initial_true_state(self.reference, np.array(self.cfg.initial_offset.theta_rad), self.nominal)
+        plant.reset(theta0, theta_dot0, pose0)
+        ctl.reset(*sensors.measure(plant.theta, plant.theta_dot))
+        ts = Timeseries.allocate(n)
+        c = ts.columns
+        exit, reason = "completed", "end of the run"
+        start = time.perf_counter()
+        try:
+            for k in range(n):
+                theta_m, theta_dot_m = sensors.measure(plant.theta, plant.theta_dot)
+                out = ctl.step(theta_m, theta_dot_m, ref.theta[k], ref.theta_dot[k], ref.theta_ddot[k], dt)
+                ts.t[k] = times[k]
+                c["theta"][k], c["theta_meas"][k], c["theta_d"][k] = plant.theta, theta_m, ref.theta[k]
+                c["e1"][k], c["e2"][k], c["s"][k], c["tau"][k] = out.e1, out.e2, out.s, out.tau
+                c["x3_hat"][k] = out.x3_hat
+                c["P_e"][k] = kin.ee_pose(plant.pose, plant.theta)
+                c["P_d"][k], c["pose"][k], c["pose_d"][k] = ref.P[k], plant.pose, ref.pose[k]
+                plant.advance(dt, out.tau)
+                # f over the period that starts at this tick, with this tick's torque.
+                c["f"][k] = plant.total_disturbance
+                ts.rows = k + 1
+        except KeyboardInterrupt:
+            exit, reason = "interrupted", f"interrupted at t = {ts.rows * dt:.3f} s"
+        return RunResult(ts, exit, reason, time.perf_counter() - start)

@@ -1,0 +1,51 @@
+"""`mobets simulate` end to end: build, run, measure, write, summarise."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mobets.config import MobetsConfig, ScenarioConfig
+from mobets.metrics import run_metrics
+from mobets.outputs import default_out_dir, write_run
+from mobets.simulate import Simulation
+from mobets.summary import summary_table
+
+
+def simulation_metrics(cfg: MobetsConfig, scenario: ScenarioConfig, controller: str, rate_hz: float,
+                       duration_s: float, result) -> dict:
+    ts = result.timeseries
+    simulated = float(ts.rows / rate_hz)
+    return {
+        "controller": controller,
+        "mode": "simulate",
+        "rate_hz": float(rate_hz),
+        "duration_s": float(duration_s),
+        "exit": result.exit,
+        "exit_reason": result.exit_reason,
+        "scenario": scenario.name,
+        "boundary_layer": cfg.controller.boundary_layer,
+        "discretization": cfg.controller.discretization,
+        **run_metrics(ts, cfg.metrics.convergence_threshold_mm),
+        "simulation": {
+            "ticks": ts.rows,
+            "simulated_s": simulated,
+            "wall_time_s": result.wall_time_s,
+            "real_time_factor": simulated / result.wall_time_s if result.wall_time_s > 0 else None,
+        },
+    }
+
+
+def run_simulate(cfg: MobetsConfig, scenario: ScenarioConfig, controller: str, duration_s: float | None,
+                 rate_hz: float | None, out_dir: Path | None, config_path: Path) -> int:
+    duration_s = duration_s if duration_s is not None else cfg.trajectory.duration_s
+    rate_hz = rate_hz if rate_hz is not None else cfg.loop.rate_hz
+    out_dir = out_dir or default_out_dir("simulate", controller)
+    result = Simulation(cfg, scenario, controller, duration_s, rate_hz).run()
+    if result.timeseries.rows == 0:
+        print("mobets: interrupted before the first tick; nothing to write")
+        return 130
+    metrics = simulation_metrics(cfg, scenario, controller, rate_hz, duration_s, result)
+    metrics["config"] = str(config_path)
+    write_run(out_dir, metrics, result.timeseries)
+    print(summary_table(metrics, out_dir))
+    return 0 if result.exit == "completed" else 130

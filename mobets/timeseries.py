@@ -1,0 +1,68 @@
+"""The per-tick record of a run, its column layout, and its CSV file."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+JOINTS = ("R", "L", "1", "2", "3")
+POSE = ("X", "Y", "Z", "phi")
+PLATFORM = ("x", "y", "phi")
+
+# name -> per-element suffixes; every run writes these columns in this order.
+FIELDS: dict[str, tuple[str, ...]] = {
+    "theta": JOINTS,          # true joint angles (measured ones on a real robot)
+    "theta_meas": JOINTS,     # what the sensors reported
+    "theta_d": JOINTS,
+    "e1": JOINTS,             # measured position error the controller saw (eq. 13)
+    "e2": JOINTS,             # measured velocity error
+    "s": JOINTS,              # sliding variable (eq. 16)
+    "tau": JOINTS,            # torque sent, N m
+    "x3_hat": JOINTS,         # ESO's estimate of f (NaN without an ESO)
+    "f": JOINTS,              # true total disturbance of eq. (11) (NaN where unknown)
+    "P_e": POSE,              # end-effector pose [X, Y, Z, phi]
+    "P_d": POSE,
+    "pose": PLATFORM,         # platform x_v, y_v, phi_v
+    "pose_d": PLATFORM,
+}
+
+
+@dataclass
+class Timeseries:
+    """Preallocated columns, filled one row per tick."""
+
+    t: np.ndarray
+    columns: dict[str, np.ndarray]
+    rows: int = 0
+
+    @classmethod
+    def allocate(cls, n: int) -> Timeseries:
+        return cls(np.full(n, np.nan), {k: np.full((n, len(v)), np.nan) for k, v in FIELDS.items()})
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.columns[name][: self.rows]
+
+    @property
+    def time(self) -> np.ndarray:
+        return self.t[: self.rows]
+
+    def header(self) -> list[str]:
+        return ["t"] + [f"{k}_{s}" for k, v in FIELDS.items() for s in v]
+
+    def write_csv(self, path: Path) -> None:
+        data = np.column_stack([self.time] + [self[k] for k in FIELDS])
+        np.savetxt(path, data, delimiter=",", header=",".join(self.header()), comments="", fmt="%.9g")
+
+
+def read_csv(path: Path) -> Timeseries:
+    """A timeseries file back as columns (for reports and tests)."""
+    with Path(path).open() as f:
+        header = f.readline().strip().split(",")
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    index = {name: i for i, name in enumerate(header)}
+    ts = Timeseries(data[:, index["t"]].copy(), {}, rows=len(data))
+    for k, v in FIELDS.items():
+        ts.columns[k] = np.column_stack([data[:, index[f"{k}_{s}"]] for s in v])
+    return ts
