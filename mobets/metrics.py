@@ -5,8 +5,9 @@ Definitions (docs/metrics.md says the same):
 - ee_rms_mm: its RMS over the whole run, transient included, so it rewards converging fast;
 - convergence_time_s: the first time after which the error stays below the threshold until
   the end (null if it never does);
-- ee_max_mm_after_convergence, mp_max_mm (platform x_v, y_v error): maxima after convergence
-  (over the whole run if it never converged);
+- ee_max_mm_after_convergence, ee_rms_mm_after_convergence, mp_max_mm (platform x_v, y_v
+  error): maximum, RMS and maximum from the convergence time on (the whole run if it never
+  converged);
 - joint_rms_rad: RMS of theta - theta_d per joint, over the whole run;
 - torque_rms: RMS of the torque per joint; chattering: RMS of the torque's first difference,
   in N m per control period, per joint;
@@ -43,6 +44,7 @@ def tracking_metrics(ts: Timeseries, threshold_mm: float) -> dict:
     return {
         "ee_rms_mm": float(_rms(ee)),
         "ee_max_mm_after_convergence": float(ee[after].max()),
+        "ee_rms_mm_after_convergence": float(_rms(ee[after])),
         "convergence_time_s": tc,
         "converged": tc is not None,
         "joint_rms_rad": _rms(ts["theta"] - ts["theta_d"], axis=0).tolist(),

@@ -18,7 +18,7 @@ def summary_table(m: dict, out_dir: Path) -> str:
         ("exit", f"{m['exit']} ({m['exit_reason']})"),
         ("end-effector RMS error", f"{t['ee_rms_mm']:.3f} mm"),
         ("convergence time", "never" if tc is None else f"{tc:.3f} s"),
-        ("max error after convergence", f"{t['ee_max_mm_after_convergence']:.3f} mm"),
+        ("error after convergence", f"RMS {t['ee_rms_mm_after_convergence']:.3f} mm, max {t['ee_max_mm_after_convergence']:.3f} mm"),
         ("platform max error", f"{t['mp_max_mm']:.3f} mm"),
         ("joint RMS error [rad]", _per_joint(t["joint_rms_rad"], ".2e")),
         ("torque RMS [N m]", _per_joint(c["torque_rms"], ".3f")),
