@@ -8,7 +8,7 @@ platform can only move as its wheels let it (non-holonomy by construction):
   theta_dot = J# (P_d_dot + K (P_d - P_e)) + (I - J# J) z,
 with J# the pseudo-inverse of J weighted to make arm motion costly (the platform covers
 the distance, the arm keeps its posture) and z pulling the arm towards its nominal
-posture in the remaining redundant direction. The state (pose, theta) is integrated
+posture in the remaining redundant direction, only while the path moves. The state (pose, theta) is integrated
 with RK4 on a fine grid; theta_dd at each node is the derivative of that vector field
 along its own flow. Between nodes a quintic Hermite interpolant of (value, rate,
 acceleration) gives every control rate a C2 reference that agrees with itself.
@@ -29,6 +29,7 @@ IK_GAIN = 20.0  # 1/s: pulls numerical drift back onto the path
 POSTURE_GAIN = 2.0  # 1/s
 ARM_WEIGHT = 50.0  # cost of an arm rad/s against a wheel rad/s
 NODE_STEP_S = 0.002
+QUINTIC_PEAK_RATE = 1.875  # the timing law's largest ds/ds, at mid-path
 
 
 def quintic(s: np.ndarray | float) -> tuple:
@@ -117,7 +118,7 @@ class Reference:
         d, e = _hermite5_derivatives(h, u)
         vel = d[0] * x0 + d[1] * x1 + d[2] * v0 + d[3] * v1 + d[4] * a0 + d[5] * a1
         acc = e[0] * x0 + e[1] * x1 + e[2] * v0 + e[3] * v1 + e[4] * a0 + e[5] * a1
-        beyond = (times > self.t[-1])[:, None]  # hold still after the last node
+        beyond = ((times > self.t[-1]) | (times < self.t[0]))[:, None]  # at rest outside the nodes
         vel, acc = np.where(beyond, 0.0, vel), np.where(beyond, 0.0, acc)
         P, _, _ = self.path.at(times)
         return ReferenceSamples(times, pos[:, 3:], vel[:, 3:], acc[:, 3:], pos[:, :3], P)
@@ -148,16 +149,25 @@ class _Clik:
         err[3] = wrap_angle(err[3])
         JW = self.w_inv @ J.T
         J_pinv = JW @ np.linalg.inv(J @ JW)
+        # The posture pull fades in and out with the path's own speed profile, so the
+        # reference starts and ends at rest instead of reconfiguring around a still tool.
+        _, ds, _ = quintic(t / self.path.duration)
         z = np.zeros(5)
-        z[2:] = -POSTURE_GAIN * (theta[2:] - self.nominal_arm)
+        z[2:] = -(POSTURE_GAIN * ds / QUINTIC_PEAK_RATE) * (theta[2:] - self.nominal_arm)
         theta_dot = J_pinv @ (Pd_dot + IK_GAIN * err) + z - J_pinv @ (J @ z)
         xdot = np.empty(8)
         xdot[:3] = self.robot.platform_rates(pose[2], theta_dot)
         xdot[3:] = theta_dot
         return xdot
 
-    def rate_of_change(self, t: float, x: np.ndarray, eps: float = 1e-5) -> np.ndarray:
-        """d/dt of the field along its own flow: the reference's acceleration."""
+    def rate_of_change(self, t: float, x: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+        """d/dt of the field along its own flow: the reference's acceleration.
+
+        A central difference inside the path. At and beyond its ends the path is at rest
+        and the posture pull is off, so the acceleration is zero there; a difference
+        across an end would see t^2 on one side and 0 on the other, an O(eps) error."""
+        if t <= 0.0 or t >= self.path.duration:
+            return np.zeros_like(x)
         f = self(t, x)
         return (self(t + eps, x + eps * f) - self(t - eps, x - eps * f)) / (2 * eps)
 
