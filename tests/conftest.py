@@ -1,0 +1,46 @@
+"""Shared, expensive-to-build objects: the configuration, the models, the reference."""
+
+from __future__ import annotations
+
+import pytest
+
+from mobets.config import load_config, load_scenario, scenario_path
+from mobets.model import nominal_robot, true_robot
+from mobets.model.dynamics import ReducedDynamics
+from mobets.model.kinematics import Kinematics
+from mobets.reference import build_reference
+
+
+@pytest.fixture(scope="session")
+def cfg():
+    return load_config()
+
+
+@pytest.fixture(scope="session")
+def scenario(cfg):
+    return load_scenario(scenario_path(cfg))
+
+
+@pytest.fixture(scope="session")
+def robot(cfg):
+    return nominal_robot(cfg)
+
+
+@pytest.fixture(scope="session")
+def true_model(cfg, scenario):
+    return true_robot(cfg, scenario)
+
+
+@pytest.fixture()
+def dynamics(robot):
+    return ReducedDynamics(robot)
+
+
+@pytest.fixture()
+def kinematics(robot):
+    return Kinematics(robot)
+
+
+@pytest.fixture(scope="session")
+def reference(cfg, robot):
+    return build_reference(cfg, robot)
