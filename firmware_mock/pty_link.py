@@ -1,0 +1,100 @@
+"""A pseudo-terminal with a device-side endpoint behind it.
+
+The client (dynamixel-sdk, python-can's slcan) opens `link.path` as if it were a USB
+serial adapter. Bytes it writes go to `endpoint.receive(data, now)`, which answers with
+(time, bytes) pairs: what to send back, and when, so that an endpoint can model wire
+time and return delays. `endpoint.tick(now)` is polled for output nobody asked for
+(heartbeats). Times are time.monotonic() seconds.
+
+The pty is set raw at once, and the link keeps its own slave fd open: otherwise bytes
+written before the client opens are echoed in cooked mode, and the master reads EIO once
+the client closes (protocol-facts section 8).
+"""
+
+from __future__ import annotations
+
+import heapq
+import os
+import select
+import threading
+import time
+import tty
+from typing import Protocol
+
+Output = list[tuple[float, bytes]]
+
+
+class Endpoint(Protocol):
+    def receive(self, data: bytes, now: float) -> Output: ...
+
+    def tick(self, now: float) -> Output: ...
+
+
+class PtyLink:
+    def __init__(self, endpoint: Endpoint, tick_interval: float = 0.005):
+        self.endpoint = endpoint
+        self.tick_interval = tick_interval
+        self.master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        tty.setraw(self.master)
+        self.path = os.ttyname(self._slave)
+        self._pending: list[tuple[float, int, bytes]] = []
+        self._seq = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+
+    def _schedule(self, output: Output) -> None:
+        for when, data in output:
+            if data:
+                heapq.heappush(self._pending, (when, self._seq, data))
+                self._seq += 1
+
+    def _flush_due(self, now: float) -> None:
+        while self._pending and self._pending[0][0] <= now:
+            _, _, data = heapq.heappop(self._pending)
+            os.write(self.master, data)
+
+    def serve(self) -> None:
+        """Serve until stop(); run it on a thread of its own (see start)."""
+        next_tick = time.monotonic()
+        try:
+            while not self._stop.is_set():
+                now = time.monotonic()
+                if now >= next_tick:
+                    self._schedule(self.endpoint.tick(now))
+                    next_tick = now + self.tick_interval
+                self._flush_due(now)
+                deadline = min(next_tick, self._pending[0][0]) if self._pending else next_tick
+                ready, _, _ = select.select([self.master], [], [], max(0.0, deadline - time.monotonic()))
+                if ready:
+                    try:
+                        data = os.read(self.master, 4096)
+                    except OSError:  # the client side went away for good
+                        data = b""
+                    if data:
+                        self._schedule(self.endpoint.receive(data, time.monotonic()))
+        except BaseException as e:  # surfaced to whoever owns the link
+            self.error = e
+            raise
+
+    def start(self) -> PtyLink:
+        self._thread = threading.Thread(target=self.serve, name=f"pty-link {self.path}", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        for fd in (self.master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def __enter__(self) -> PtyLink:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
