@@ -73,7 +73,9 @@ def implicit_decay(e: np.ndarray, b: np.ndarray, alpha: float) -> np.ndarray:
         y = np.minimum(E**alpha, np.where(b > 0, E / b, np.inf))
     for _ in range(NEWTON_STEPS):
         yp1 = y ** (p - 1.0)
-        y = y - (yp1 * y + b * y - E) / (p * yp1 + b)
+        slope = p * yp1 + b
+        # slope is 0 only at y = 0 with b = 0, where the residual is 0 too: y = |e| = 0.
+        y = y - (yp1 * y + b * y - E) / np.where(slope > 0, slope, 1.0)
     return np.sign(e) * np.maximum(y, 0.0) ** p
 
 
