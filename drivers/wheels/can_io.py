@@ -1,0 +1,23 @@
+"""The seam between the pure frames and python-can's Message."""
+
+from __future__ import annotations
+
+import can
+
+from drivers.wheels.frames import RawFrame, UnknownFrame
+
+
+def to_can_message(frame: RawFrame) -> can.Message:
+    arbitration_id, data = frame
+    return can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
+
+
+def from_can_message(msg: can.Message) -> RawFrame:
+    """(arbitration_id, data) of a classic standard data frame.
+
+    :raises UnknownFrame: an extended, remote, error or FD frame, which this protocol
+        never sends, so it belongs to another device.
+    """
+    if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
+        raise UnknownFrame("not a classic standard data frame", msg.arbitration_id, bytes(msg.data or b""))
+    return msg.arbitration_id, bytes(msg.data)
