@@ -130,7 +130,7 @@ def decode(buf: bytes | bytearray) -> tuple[int, Frame | None]:
     at = _find_header(buf)
     if at < 0:
         # Keep a tail that may be the start of a header.
-        keep = next((k for k in (3, 2, 1) if HEADER.startswith(buf[-k:])), 0) if buf else 0
+        keep = next((k for k in (3, 2, 1) if k <= len(buf) and HEADER.startswith(buf[-k:])), 0)
         return len(buf) - keep, None
     if at > 0:
         return at, None
