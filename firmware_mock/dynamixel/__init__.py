@@ -1,0 +1,13 @@
+"""Emulated Dynamixel MX-64 servos: the device side of the Dynamixel wire.
+
+`Mx64` is one stateful servo (control table memory and the firmware's rules, no physics);
+`DynamixelBus` puts several on one wire and serves them to a host as a PtyLink Endpoint,
+so the unmodified dynamixel-sdk can talk to them over a pseudo-terminal.
+"""
+
+from firmware_mock.dynamixel.bus import DynamixelBus, reply_schedule
+from firmware_mock.dynamixel.control_table import MX64_P1, MX64_P2, ControlTable, Item, OperatingMode
+from firmware_mock.dynamixel.device import Fault, HardwareError, Mx64, Present
+
+__all__ = ["DynamixelBus", "reply_schedule", "MX64_P1", "MX64_P2", "ControlTable", "Item", "OperatingMode",
+           "Fault", "HardwareError", "Mx64", "Present"]

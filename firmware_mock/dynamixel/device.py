@@ -1,0 +1,431 @@
+"""One emulated MX-64: its control table memory and the firmware's rules; no physics.
+
+It keeps every byte of its control table and applies the firmware's checks on a write,
+so what a host writes is what a later read returns, and a bad write changes nothing.
+Physics reads the commands (`torque_enabled`, `operating_mode`, `goal_current_raw`, ...),
+writes the sensed state with `set_present` and raises faults with `inject_hardware_error`.
+Errors stay protocol-neutral (`Fault`) until `status_error` builds the status byte.
+
+Shutdown differs by firmware, as the e-manual says:
+- P2: a Hardware Error Status bit that is also in Shutdown(63) clears Torque Enable and
+  latches; Torque Enable cannot be set to 1 again until a reboot (a write of 1 is refused
+  with Result Fail) and every status carries Alert (0x80) while Hardware Error Status != 0.
+- P1: the motor loses torque because Torque Limit(34) becomes 0; it stays 0 while the
+  condition lasts, and the host may write it non-zero once the condition is gone. Every
+  status carries the condition's error bit (overload 0x20, overheating 0x04, voltage 0x01).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from enum import Enum, IntFlag
+
+from firmware_mock.dynamixel.control_table import (Access, Area, ControlTable, Encoding, Item, LimitKind,
+                                                   OperatingMode, baud_bps, baud_code, p1_operating_mode,
+                                                   table_for)
+
+RDT_UNIT_S = 2e-6
+TICK_MODULO = 32768  # Realtime Tick counts milliseconds, 0..32767
+
+
+class Fault(Enum):
+    RESULT_FAIL = "result fail"
+    INSTRUCTION = "instruction"
+    CRC = "crc"
+    RANGE = "data range"
+    LENGTH = "data length"
+    LIMIT = "data limit"
+    ANGLE_LIMIT = "angle limit"
+    ACCESS = "access"
+
+
+class HardwareError(IntFlag):
+    """Hardware Error Status(70) bits. P1's error bits for the same three conditions
+    (voltage, overheating, overload) sit at the same positions."""
+
+    INPUT_VOLTAGE = 0x01
+    OVERHEATING = 0x04
+    MOTOR_ENCODER = 0x08
+    ELECTRICAL_SHOCK = 0x10
+    OVERLOAD = 0x20
+
+
+P1_HARDWARE_BITS = HardwareError.INPUT_VOLTAGE | HardwareError.OVERHEATING | HardwareError.OVERLOAD
+P2_ALERT = 0x80
+_P2_ERROR = {None: 0, Fault.RESULT_FAIL: 1, Fault.INSTRUCTION: 2, Fault.CRC: 3, Fault.RANGE: 4,
+             Fault.LENGTH: 5, Fault.LIMIT: 6, Fault.ANGLE_LIMIT: 6, Fault.ACCESS: 7}
+# P1 has no access/length/limit errors of its own: "out of the range for use" is the Range bit.
+_P1_ERROR = {None: 0, Fault.RESULT_FAIL: 0x08, Fault.INSTRUCTION: 0x40, Fault.CRC: 0x10, Fault.RANGE: 0x08,
+             Fault.LENGTH: 0x08, Fault.LIMIT: 0x08, Fault.ANGLE_LIMIT: 0x02, Fault.ACCESS: 0x08}
+CLEAR_MULTI_TURN = b"\x01\x44\x58\x4c\x22"  # Clear's option 0x01 and its fixed key "DXL\""
+
+
+@dataclass(frozen=True)
+class Present:
+    """What the sensors last reported; it survives a reboot, as the shaft's angle does."""
+
+    position_counts: int = 0  # actual shaft position, 4096 per revolution, multi-turn
+    velocity_units: int = 0  # P2 0.229 rpm; P1 0.114 rpm; CCW positive
+    current_units: int = 0  # P2 Present Current, 3.36 mA; P1 Current(68), 4.5 mA
+    voltage_dv: int = 120  # 0.1 V
+    temperature_c: int = 25
+    load_units: int | None = None  # P1 Present Load, 0.1 % of max torque; CCW positive
+
+
+class Mx64:
+    """One servo. `id` and `baud_bps` (and any other EEPROM items by name, in `eeprom`) are
+    its configuration at power-on; a factory reset returns to the e-manual's values."""
+
+    def __init__(self, protocol: int = 2, id: int = 1, baud_bps: int | None = None, *,
+                 eeprom: Mapping[str, int] | None = None, present: Present = Present()):
+        self.protocol = protocol
+        self.table: ControlTable = table_for(protocol)
+        self.memory = bytearray(self.table.end)
+        for item in self.table.items:
+            self._put(item, item.initial)
+        config = dict(eeprom or {})
+        config["ID"] = id
+        if baud_bps is not None:
+            config["Baud Rate"] = baud_code(protocol, baud_bps)
+        for name, value in config.items():
+            item = self.table[name]
+            if item.area is not Area.EEPROM or item.access is Access.R or not item.in_range(value):
+                raise ValueError(f"{name} = {value} is not a writable EEPROM value of model "
+                                 f"{self.table.model_number}")
+            self._put(item, value)
+        self._present = present
+        self._injected = self._sensed = self._latched = 0
+        self._registered: tuple[int, bytes] | None = None
+        self._turn_offset = 0
+        self._boot_time: float | None = None
+        self._boot()
+
+    # -- configuration the bus needs ---------------------------------------------------
+    @property
+    def model_number(self) -> int:
+        return self.table.model_number
+
+    @property
+    def id(self) -> int:
+        return self.value("ID")
+
+    @property
+    def baud_bps(self) -> int:
+        return baud_bps(self.protocol, self.value("Baud Rate"))
+
+    @property
+    def return_delay_s(self) -> float:
+        return self.value("Return Delay Time") * RDT_UNIT_S
+
+    @property
+    def status_return_level(self) -> int:
+        return self.value("Status Return Level")
+
+    # -- what physics reads ------------------------------------------------------------
+    def value(self, name: str) -> int:
+        """The decoded value of a control table item, by its e-manual name."""
+        return self._get(self.table[name])
+
+    @property
+    def torque_enabled(self) -> bool:
+        """Whether the motor may produce torque (P1 also needs Torque Limit > 0)."""
+        on = self.value("Torque Enable") == 1
+        return on and (self.protocol == 2 or self.value("Torque Limit") > 0)
+
+    @property
+    def operating_mode(self) -> OperatingMode:
+        return self._mode(self.memory)
+
+    @property
+    def goal_current_raw(self) -> int:
+        """P2 Goal Current(102), signed, 3.36 mA per unit."""
+        self._need(2, "Goal Current")
+        return self.value("Goal Current")
+
+    @property
+    def goal_torque_raw(self) -> int | None:
+        """P1 Goal Torque(71), signed (CCW positive), 4.5 mA per unit; None unless Torque
+        Ctrl Mode Enable(70) = 1, since the firmware ignores it otherwise."""
+        self._need(1, "Goal Torque")
+        return self.value("Goal Torque") if self.value("Torque Ctrl Mode Enable") == 1 else None
+
+    @property
+    def goal_position_raw(self) -> int:
+        return self.value("Goal Position")
+
+    @property
+    def goal_velocity_raw(self) -> int:
+        """P2 Goal Velocity(104), signed 0.229 rpm; P1 Moving Speed(32) as stored."""
+        return self.value("Goal Velocity" if self.protocol == 2 else "Moving Speed")
+
+    @property
+    def torque_limit_raw(self) -> int:
+        """P1 Torque Limit(34), 0.1 % of max torque; P2 Current Limit(38), 3.36 mA."""
+        return self.value("Torque Limit" if self.protocol == 1 else "Current Limit")
+
+    @property
+    def hardware_error(self) -> int:
+        """The active and latched Hardware Error Status bits."""
+        return self._injected | self._sensed | self._latched
+
+    @property
+    def in_shutdown(self) -> bool:
+        if self.protocol == 2:
+            return bool(self._latched)
+        return bool(self.hardware_error & self.value("Shutdown"))
+
+    # -- what physics writes -------------------------------------------------------------
+    def set_present(self, position_counts: int, velocity_units: int, current_units: int,
+                    voltage: int, temperature: int, *, load_units: int | None = None) -> None:
+        """Update the read-only present values (voltage in 0.1 V, temperature in degC).
+        The firmware's own checks follow: over Temperature Limit is Overheating, outside
+        the voltage limits is Input Voltage Error, and either may shut the motor down."""
+        self._present = Present(position_counts, velocity_units, current_units, voltage, temperature,
+                                load_units)
+        self._encode_present()
+        self._sense()
+        self._apply_hardware()
+
+    def inject_hardware_error(self, bits: int) -> None:
+        """Raise hardware conditions (HardwareError bits); they last until cleared."""
+        if self.protocol == 1 and bits & ~P1_HARDWARE_BITS:
+            raise ValueError(f"Protocol 1.0 firmware reports only bits {int(P1_HARDWARE_BITS):#04x}")
+        self._injected |= bits
+        self._apply_hardware()
+
+    def clear_hardware_error(self, bits: int = 0xFF) -> None:
+        """The injected conditions are gone. A P2 shutdown stays latched until reboot."""
+        self._injected &= ~bits
+        self._apply_hardware()
+
+    def realtime_tick(self, now: float) -> None:
+        """Advance Realtime Tick to `now` (seconds, any monotonic clock)."""
+        if self._boot_time is None:
+            self._boot_time = now
+        ms = int((now - self._boot_time) * 1000) % TICK_MODULO
+        self._put(self.table["Realtime Tick"], ms)
+
+    # -- instructions ----------------------------------------------------------------------
+    def ping_params(self) -> bytes:
+        if self.protocol == 1:
+            return b""
+        return bytes([self.model_number & 0xFF, self.model_number >> 8, self.value("Firmware Version")])
+
+    def read(self, address: int, length: int) -> tuple[Fault | None, bytes]:
+        if address < 0 or length < 0 or address + length > self.table.end:
+            return Fault.ACCESS, b""
+        return None, bytes(self.memory[self._resolve(a)] for a in range(address, address + length))
+
+    def write(self, address: int, data: bytes, *, commit: bool = True) -> Fault | None:
+        """Write data at address, all or nothing. commit=False only checks."""
+        if not data:
+            return Fault.LENGTH
+        staged = bytearray(self.memory)
+        touched: dict[int, Item] = {}
+        covered: set[int] = set()
+        for i, byte in enumerate(data):
+            a = self._resolve(address + i)
+            item = self.table.at(a)
+            if item is None:
+                if i == 0 or address + i >= self.table.end:
+                    return Fault.ACCESS
+                continue  # a reserved byte inside the span: the firmware skips it
+            touched[item.address] = item
+            covered.add(a)
+            staged[a] = byte
+        items = list(touched.values())
+        fault = self._check_access(items, staged) or self._check_length(items, covered) \
+            or self._check_values(items, staged)
+        if fault is None and commit:
+            self.memory[:] = staged
+            self._encode_present()  # Homing Offset and the P1 mode change what is reported
+            self._apply_hardware()
+        return fault
+
+    def reg_write(self, address: int, data: bytes) -> Fault | None:
+        fault = self.write(address, data, commit=False)
+        if fault is None:
+            self._registered = (address, bytes(data))
+            self._put(self.table[self.table.registered], 1)
+        return fault
+
+    def action(self) -> Fault | None:
+        if self._registered is None:
+            return Fault.INSTRUCTION
+        address, data = self._registered
+        self._registered = None
+        self._put(self.table[self.table.registered], 0)
+        return self.write(address, data)
+
+    def factory_reset(self, option: int = 0xFF) -> Fault | None:
+        """0xFF everything, 0x01 all but ID, 0x02 all but ID and Baud Rate (P1: always 0xFF)."""
+        if option not in (0xFF, 0x01, 0x02):
+            return Fault.RANGE
+        kept_names = {0xFF: (), 0x01: ("ID",), 0x02: ("ID", "Baud Rate")}[option]
+        kept = {name: self.value(name) for name in kept_names}
+        for item in self.table.items:
+            if item.area is Area.EEPROM:
+                self._put(item, kept.get(item.name, item.initial))
+        self.reboot()
+        return None
+
+    def reboot(self) -> None:
+        """RAM back to its initial values, EEPROM kept, hardware errors and shutdown cleared."""
+        self._injected = self._latched = 0
+        self._turn_offset = 0
+        self._boot_time = None
+        self._boot()
+
+    def clear(self, params: bytes) -> Fault | None:
+        """P2 Clear: bring Present Position back within one revolution; not while moving."""
+        if bytes(params) != CLEAR_MULTI_TURN:
+            return Fault.RANGE
+        if self.value("Moving"):
+            return Fault.RESULT_FAIL
+        reported = self.value("Present Position")
+        self._turn_offset += reported - reported % 4096
+        self._encode_present()
+        return None
+
+    def status_error(self, fault: Fault | None) -> int:
+        """The ERR byte of a status packet reporting fault (None: success)."""
+        if self.protocol == 2:
+            return _P2_ERROR[fault] | (P2_ALERT if self.hardware_error else 0)
+        return _P1_ERROR[fault] | (self.hardware_error & P1_HARDWARE_BITS)
+
+    # -- internals -----------------------------------------------------------------------
+    def _boot(self) -> None:
+        for item in self.table.items:
+            if item.area is Area.RAM:
+                self._put(item, item.initial)
+        self._encode_present()
+        self._sense()
+        for item in self.table.items:
+            if item.area is Area.RAM and item.initial_from is not None:
+                source = self._get(self.table[item.initial_from])
+                self._put(item, min(max(source, item.minimum), item.maximum))
+        self._apply_hardware()
+
+    def _encode_present(self) -> None:
+        p = self._present
+        if self.protocol == 2:
+            position = p.position_counts + self.value("Homing Offset") - self._turn_offset
+            self._put_clipped("Present Position", position)
+            self._put_clipped("Present Velocity", p.velocity_units)
+            self._put_clipped("Present Current", p.current_units)
+            self._put_clipped("Present Input Voltage", p.voltage_dv)
+            moving = abs(p.velocity_units) > self.value("Moving Threshold")
+        else:
+            if self.operating_mode is OperatingMode.EXTENDED_POSITION:
+                position = max(-28672, min(28672, p.position_counts + self.value("Multi Turn Offset")))
+            else:
+                position = p.position_counts % 4096  # the absolute encoder within one turn
+            self._put_clipped("Present Position", position)
+            self._put("Present Speed", p.velocity_units)  # sign-magnitude saturates by itself
+            self._put_clipped("Current", 2048 + p.current_units)
+            self._put_clipped("Present Voltage", p.voltage_dv)
+            if p.load_units is not None:
+                self._put("Present Load", p.load_units)
+            moving = p.velocity_units != 0
+        self._put_clipped("Present Temperature", p.temperature_c)
+        self._put("Moving", int(moving))
+
+    def _sense(self) -> None:
+        p, sensed = self._present, 0
+        if p.temperature_c > self.value("Temperature Limit"):
+            sensed |= HardwareError.OVERHEATING
+        if not self.value("Min Voltage Limit") <= p.voltage_dv <= self.value("Max Voltage Limit"):
+            sensed |= HardwareError.INPUT_VOLTAGE
+        self._sensed = sensed
+
+    def _apply_hardware(self) -> None:
+        mask = self.value("Shutdown")
+        if self.protocol == 2:
+            tripped = (self._injected | self._sensed) & mask
+            if tripped:
+                self._latched |= tripped
+                self._put("Torque Enable", 0)
+            self._put("Hardware Error Status", self.hardware_error)
+        elif self.hardware_error & mask:
+            self._put("Torque Limit", 0)
+
+    def _check_access(self, items: list[Item], staged: bytearray) -> Fault | None:
+        torque_on = self.value("Torque Enable") == 1
+        eeprom_locked = torque_on if self.protocol == 2 else self.value("Lock") == 1
+        for item in items:
+            if item.access is Access.R or (item.area is Area.EEPROM and eeprom_locked):
+                return Fault.ACCESS
+            # P1 Lock: "the power must be turned off and then turned on again to change into 0".
+            if item.name == "Lock" and self.value("Lock") == 1 and self._get(item, staged) == 0:
+                return Fault.ACCESS
+        return None
+
+    def _check_length(self, items: list[Item], covered: set[int]) -> Fault | None:
+        if self.protocol == 1:
+            return None  # P1 firmware takes part of an item as plain memory
+        for item in items:
+            if not covered.issuperset(range(item.address, item.end)):
+                return Fault.LENGTH
+        return None
+
+    def _check_values(self, items: list[Item], staged: bytearray) -> Fault | None:
+        values = {}
+        for item in items:
+            raw = int.from_bytes(staged[item.address:item.end], "little")
+            value = item.decode(raw)
+            if value is None or not item.in_range(value):
+                return Fault.RANGE
+            values[item.name] = value
+        mode = self._mode(staged)
+        for item in items:
+            for bound in item.bounds:
+                if bound.modes is not None and mode not in bound.modes:
+                    continue
+                limit = self._get(self.table[bound.item], staged)
+                v = values[item.name]
+                ok = {"max": v <= limit, "min": v >= limit, "abs": abs(v) <= limit}[bound.side]
+                if not ok:
+                    return Fault.ANGLE_LIMIT if bound.kind is LimitKind.ANGLE else Fault.LIMIT
+        if values.get("Torque Enable") == 1 and self.protocol == 2 and self.in_shutdown:
+            return Fault.RESULT_FAIL
+        return None
+
+    def _mode(self, memory: bytearray) -> OperatingMode:
+        if self.protocol == 2:
+            return OperatingMode(self._get(self.table["Operating Mode"], memory))
+        return p1_operating_mode(*(self._get(self.table[n], memory) for n in
+                                   ("Torque Ctrl Mode Enable", "CW Angle Limit", "CCW Angle Limit")))
+
+    def _resolve(self, address: int) -> int:
+        """Where a byte really lives: Indirect Data n stands for the byte that Indirect
+        Address n names, unless that is itself indirect data or outside the table."""
+        pointer = self.table.indirect.get(address)
+        if pointer is None:
+            return address
+        target = self.memory[pointer] | self.memory[pointer + 1] << 8
+        return address if target in self.table.indirect or target >= self.table.end else target
+
+    def _get(self, item: Item, memory: bytearray | None = None) -> int:
+        memory = self.memory if memory is None else memory
+        value = item.decode(int.from_bytes(memory[item.address:item.end], "little"))
+        return 0 if value is None else value
+
+    def _put(self, item: Item | str, value: int) -> None:
+        item = self.table[item] if isinstance(item, str) else item
+        self.memory[item.address:item.end] = item.encode(value).to_bytes(item.size, "little")
+
+    def _put_clipped(self, name: str, value: int) -> None:
+        """Saturate a sensor value into its item rather than wrap it."""
+        item = self.table[name]
+        bits = 8 * item.size
+        signed = item.encoding is Encoding.SIGNED
+        lo, hi = (-(1 << bits - 1), (1 << bits - 1) - 1) if signed else (0, (1 << bits) - 1)
+        self._put(item, max(lo, min(hi, value)))
+
+    def _need(self, protocol: int, name: str) -> None:
+        if self.protocol != protocol:
+            raise AttributeError(f"{name} exists only on the Protocol {protocol}.0 firmware")
+
+    def __repr__(self) -> str:
+        return f"Mx64(protocol={self.protocol}, id={self.id}, baud_bps={self.baud_bps})"
