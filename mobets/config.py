@@ -239,6 +239,37 @@ class SimulationConfig(Frozen):
     scenario: str
 
 
+class DynamixelBusConfig(Frozen):
+    """The arm's servo bus and how each servo is mounted on its joint."""
+
+    protocol: Literal[1, 2] = 2
+    baud: Annotated[int, Field(gt=0, le=4_500_000)] = 1_000_000
+    ids: tuple[int, int, int] = (1, 2, 3)
+    zero_counts: tuple[int, int, int] = (2048, 2048, 2048)
+    directions: tuple[Literal[-1, 1], Literal[-1, 1], Literal[-1, 1]] = (1, 1, 1)
+
+    @field_validator("ids")
+    @classmethod
+    def _ids(cls, v: tuple[int, int, int]) -> tuple[int, int, int]:
+        if len(set(v)) != 3 or any(not 0 <= i <= 252 for i in v):
+            raise ValueError("needs three different servo IDs in 0..252")
+        return v
+
+
+class CanBusConfig(Frozen):
+    """The wheel boards' CAN bus (docs/wheel-protocol.md)."""
+
+    bitrate: Annotated[int, Field(gt=0, le=1_000_000)] = 1_000_000
+    nodes: tuple[int, int] = (1, 2)  # right, left
+
+    @field_validator("nodes")
+    @classmethod
+    def _nodes(cls, v: tuple[int, int]) -> tuple[int, int]:
+        if v[0] == v[1] or any(not 1 <= n <= 127 for n in v):
+            raise ValueError("needs two different board nodes in 1..127")
+        return v
+
+
 class MetricsConfig(Frozen):
     convergence_threshold_mm: Positive = 1.0
 
@@ -253,6 +284,8 @@ class MobetsConfig(Frozen):
     loop: LoopConfig
     simulation: SimulationConfig
     metrics: MetricsConfig = MetricsConfig()
+    dynamixel: DynamixelBusConfig = DynamixelBusConfig()
+    can: CanBusConfig = CanBusConfig()
 
     @model_validator(mode="after")
     def _path_height_reachable(self) -> MobetsConfig:
