@@ -19,6 +19,7 @@ import numpy as np
 
 from mobets.config import ScenarioConfig, SineDisturbance, StepDisturbance
 from mobets.model.dynamics import ReducedDynamics
+from mobets.model.multibody import MobileManipulator, integrate_platform
 
 N = 5
 
@@ -113,3 +114,13 @@ class Plant:
             t += h
         self.y, self.t = y, t
         self.total_disturbance[:] = f_sum / n
+
+
+def offset_start(pose_d0: np.ndarray, theta_d0: np.ndarray, offset: np.ndarray,
+                 robot: MobileManipulator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(theta, theta_dot, pose) of a robot that starts `offset` away from theta_d(0), with its
+    platform where those wheel offsets would have rolled it: a zero wheel error then means
+    a zero platform error."""
+    theta0 = np.asarray(theta_d0, dtype=float) + offset
+    pose0 = integrate_platform(np.asarray(pose_d0, dtype=float), (offset[0], offset[1]), robot)
+    return theta0, np.zeros(N), pose0

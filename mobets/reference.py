@@ -207,10 +207,21 @@ def _initial_state(robot: MobileManipulator, path: Path, nominal_arm: np.ndarray
     return np.concatenate([pose, theta])
 
 
+def path_from_config(cfg: MobetsConfig) -> Path:
+    tr = cfg.trajectory
+    return Path(np.array(tr.start, dtype=float), np.array(tr.end, dtype=float), tr.duration_s)
+
+
+def start_of_path(cfg: MobetsConfig, robot: MobileManipulator) -> tuple[np.ndarray, np.ndarray]:
+    """(platform pose, theta) where the reference starts, without building the rest of it."""
+    x = _initial_state(robot, path_from_config(cfg), np.array(cfg.robot.arm.nominal_posture_rad, dtype=float))
+    return x[:3], x[3:]
+
+
 def build_reference(cfg: MobetsConfig, robot: MobileManipulator, horizon_s: float | None = None) -> Reference:
     """theta_d on nodes NODE_STEP_S apart, up to the later of the path's end and horizon_s."""
     tr = cfg.trajectory
-    path = Path(np.array(tr.start, dtype=float), np.array(tr.end, dtype=float), tr.duration_s)
+    path = path_from_config(cfg)
     nominal_arm = np.array(cfg.robot.arm.nominal_posture_rad, dtype=float)
     field = _Clik(robot, path, nominal_arm)
     end = max(tr.duration_s, horizon_s or 0.0)

@@ -13,14 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from firmware_mock.plant import Plant
+from firmware_mock.plant import Plant, offset_start
 from firmware_mock.sensors import SensorModel
 from mobets.config import MobetsConfig, ScenarioConfig
 from mobets.control.law import make_controller
 from mobets.model import nominal_robot, true_robot
 from mobets.model.dynamics import ReducedDynamics
 from mobets.model.kinematics import Kinematics
-from mobets.model.multibody import MobileManipulator, integrate_platform
 from mobets.reference import Reference, build_reference
 from mobets.timeseries import Timeseries
 
@@ -31,14 +30,6 @@ class RunResult:
     exit: str  # "completed" | "interrupted"
     exit_reason: str
     wall_time_s: float
-
-
-def initial_true_state(reference: Reference, offset: np.ndarray, robot: MobileManipulator):
-    """The robot starts `offset` away from theta_d(0), with its platform where those wheel
-    offsets would have rolled it, so that a zero wheel error means a zero platform error."""
-    theta0 = reference.initial_theta + offset
-    pose0 = integrate_platform(reference.initial_pose, (offset[0], offset[1]), robot)
-    return theta0, np.zeros(5), pose0
 
 
 class Simulation:
@@ -62,7 +53,8 @@ class Simulation:
         times = np.arange(n) * dt
         ref = self.reference.sample(times)
         plant, ctl, sensors, kin = self.plant, self.controller, self.sensors, self.kinematics
-        theta0, theta_dot0, pose0 = initial_true_state(self.reference, np.array(self.cfg.initial_offset.theta_rad), self.nominal)
+        theta0, theta_dot0, pose0 = offset_start(self.reference.initial_pose, self.reference.initial_theta,
+                                                 np.array(self.cfg.initial_offset.theta_rad), self.nominal)
         plant.reset(theta0, theta_dot0, pose0)
         ctl.reset(*sensors.measure(plant.theta, plant.theta_dot))
         ts = Timeseries.allocate(n)
