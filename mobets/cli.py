@@ -63,6 +63,33 @@ def simulate(config_path, scenario_file, controller, duration, rate, out_dir, ov
 
 @cli.command()
 @config_option
+@click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Uncertainty scenario of the emulated robot [default: the one the configuration names].")
+@click.option("--protocol", type=click.Choice(["1", "2"]), default=None,
+              help="Servo firmware: 2 = MX-64(2.0), 1 = stock MX-64T [default: dynamixel.protocol].")
+@click.option("--link", type=click.Choice(["serial", "xbee"]), default="serial", show_default=True,
+              help="The arm's link: a serial adapter, or Zigbee radios (latency, throughput).")
+@click.option("--fault", "faults", multiple=True, metavar="SPEC",
+              help="Inject a fault, e.g. silent:id=2,from=4 or drop:bus=dynamixel,p=0.1 (repeatable).")
+@click.option("--lockstep", is_flag=True, help="Advance the physics one control period per command cycle.")
+@click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Control rate of a lock-step cycle in Hz [default: loop.rate_hz].")
+@click.option("--truth", "truth_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Write the ground truth (true state, torques, f) to this CSV file.")
+@click.option("--print-ports", is_flag=True, help="Print one JSON line with the pty paths once they are ready.")
+@set_option
+def emulate(config_path, scenario_file, protocol, link, faults, lockstep, rate, truth_path, print_ports, overrides):
+    """Emulate the robot on two ptys, until SIGINT or SIGTERM."""
+    from mobets.emulate_command import run_emulate
+
+    cfg = load_config(config_path, overrides)
+    scenario = load_scenario(scenario_file or scenario_path(cfg, config_path))
+    sys.exit(run_emulate(cfg, scenario, int(protocol) if protocol else None, link, faults, lockstep, rate,
+                         truth_path, print_ports))
+
+
+@cli.command()
+@config_option
 @set_option
 @click.option("--out", "out_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Write here instead of standard output.")

@@ -1,0 +1,79 @@
+"""The emulator: the emulated robot served on two ptys, with its link model and faults.
+
+    emulator = Emulator(cfg, scenario, EmulatorOptions(...)).start()
+    emulator.ports   # {"dynamixel": "/dev/pts/N", "can": "/dev/pts/M"}
+    ...
+    emulator.stop()  # flushes the ground truth
+
+The ptys take the unmodified dynamixel-sdk PortHandler and python-can's slcan interface:
+any Dynamixel tool can be pointed at the "dynamixel" port.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from firmware_mock.faults import DeviceFaults, FaultyLink, parse_fault
+from firmware_mock.links import XbeeLink, XbeeLinkConfig
+from firmware_mock.pty_link import PtyLink
+from firmware_mock.robot import EmulatedRobot
+from firmware_mock.truth import TruthFile
+from mobets.config import MobetsConfig, ScenarioConfig
+
+
+@dataclass(frozen=True)
+class EmulatorOptions:
+    protocol: int | None = None  # None: the configuration's
+    link: str = "serial"  # "serial" | "xbee"
+    faults: tuple[str, ...] = ()
+    lockstep: bool = False
+    rate_hz: float | None = None  # lock-step period; None: loop.rate_hz
+    truth_path: Path | None = None
+    xbee: XbeeLinkConfig = XbeeLinkConfig()
+
+
+class Emulator:
+    def __init__(self, cfg: MobetsConfig, scenario: ScenarioConfig, options: EmulatorOptions = EmulatorOptions()):
+        if options.link not in ("serial", "xbee"):
+            raise ValueError(f"link must be 'serial' or 'xbee', not {options.link!r}")
+        faults = [parse_fault(s) for s in options.faults]
+        self.options = options
+        self.truth = TruthFile(options.truth_path) if options.truth_path is not None else None
+        rate = options.rate_hz or cfg.loop.rate_hz
+        self.robot = EmulatedRobot(cfg, scenario, lockstep=options.lockstep, period_s=1.0 / rate,
+                                   truth=self.truth, protocol=options.protocol)
+        device_faults = DeviceFaults(faults, self.robot.dynamixel, self.robot.servos)
+        if device_faults.faults:
+            self.robot.on_step.append(device_faults.apply)
+        clock = lambda: self.robot.t  # noqa: E731 - robot time for the fault windows
+        endpoints = {"dynamixel": self.robot.dynamixel_endpoint(), "can": self.robot.can_endpoint()}
+        self.links: dict[str, PtyLink] = {}
+        for name, endpoint in endpoints.items():
+            bus_faults = [f for f in faults if f.kind not in ("silent", "hwerror") and f.bus == name]
+            if bus_faults:
+                endpoint = FaultyLink(endpoint, bus_faults, clock)
+            if options.link == "xbee" and name == "dynamixel":  # the paper's arm ran over Zigbee
+                endpoint = XbeeLink(endpoint, options.xbee)
+            self.links[name] = PtyLink(endpoint)
+
+    @property
+    def ports(self) -> dict[str, str]:
+        return {name: link.path for name, link in self.links.items()}
+
+    def start(self) -> Emulator:
+        for link in self.links.values():
+            link.start()
+        return self
+
+    def stop(self) -> None:
+        for link in self.links.values():
+            link.stop()
+        if self.truth is not None:
+            self.truth.close()
+
+    def __enter__(self) -> Emulator:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

@@ -1,0 +1,164 @@
+"""Fault injection, per bus or device and per time window.
+
+A fault is given as `KIND:key=value,...`, for example
+    drop:bus=dynamixel,p=0.5,from=2,to=3     replies lost with probability p
+    corrupt:bus=can,p=0.01                   one byte of a reply flipped
+    delay:bus=dynamixel,ms=5                 replies late by 5 ms
+    noise:bus=dynamixel,p=0.001              random bytes injected into replies, per byte
+    silent:id=2,from=4                       servo 2 stops answering (unplugged) from t = 4 s
+    hwerror:id=3,at=5,kind=overload          servo 3 raises a hardware error at t = 5 s
+Times are robot time in seconds (the emulator's physics clock); a window without `to`
+lasts to the end. Bus faults wrap an endpoint, as a null modem's manipulator does; device
+faults act on the devices when robot time reaches them.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field
+
+from firmware_mock.dynamixel import HardwareError
+from firmware_mock.pty_link import Endpoint, Output
+from mobets.config import ConfigError
+
+BUS_KINDS = ("drop", "corrupt", "delay", "noise")
+DEVICE_KINDS = ("silent", "hwerror")
+BUSES = ("dynamixel", "can")
+HW_KINDS = {"overload": HardwareError.OVERLOAD, "overheat": HardwareError.OVERHEATING,
+            "voltage": HardwareError.INPUT_VOLTAGE}
+
+
+class FaultSpecError(ConfigError):
+    """A --fault value that cannot be used; the message says what form it takes."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    kind: str
+    bus: str = "dynamixel"
+    id: int | None = None
+    p: float = 1.0
+    ms: float = 0.0
+    start: float = 0.0
+    stop: float = math.inf
+    hw: str = "overload"
+
+    def active(self, t: float) -> bool:
+        return self.start <= t < self.stop
+
+
+def parse_fault(spec: str) -> Fault:
+    kind, _, rest = spec.partition(":")
+    kind = kind.strip()
+    if kind not in BUS_KINDS + DEVICE_KINDS:
+        raise FaultSpecError(f"--fault {spec!r}: unknown kind '{kind}'; use one of {', '.join(BUS_KINDS + DEVICE_KINDS)}")
+    args: dict[str, str] = {}
+    for item in filter(None, (x.strip() for x in rest.split(","))):
+        key, eq, value = item.partition("=")
+        if not eq:
+            raise FaultSpecError(f"--fault {spec!r}: '{item}' is not key=value")
+        args[key.strip()] = value.strip()
+    try:
+        fault = Fault(
+            kind=kind,
+            bus=args.pop("bus", "dynamixel"),
+            id=int(args.pop("id")) if "id" in args else None,
+            p=float(args.pop("p", 1.0)),
+            ms=float(args.pop("ms", 0.0)),
+            start=float(args.pop("at", args.pop("from", 0.0))),
+            stop=float(args.pop("to", math.inf)),
+            hw=args.pop("kind", "overload"),
+        )
+    except ValueError:
+        raise FaultSpecError(f"--fault {spec!r}: id, p, ms, at, from and to take numbers") from None
+    if args:
+        raise FaultSpecError(f"--fault {spec!r}: unknown key(s) {', '.join(sorted(args))}")
+    if fault.bus not in BUSES:
+        raise FaultSpecError(f"--fault {spec!r}: bus must be one of {', '.join(BUSES)}")
+    if not 0.0 <= fault.p <= 1.0:
+        raise FaultSpecError(f"--fault {spec!r}: p is a probability in [0, 1]")
+    if kind in DEVICE_KINDS and fault.id is None:
+        raise FaultSpecError(f"--fault {spec!r}: {kind} needs the servo's id=N")
+    if kind == "hwerror" and fault.hw not in HW_KINDS:
+        raise FaultSpecError(f"--fault {spec!r}: kind must be one of {', '.join(HW_KINDS)}")
+    return fault
+
+
+@dataclass
+class FaultyLink:
+    """Applies the bus faults of one bus to the replies of its endpoint."""
+
+    inner: Endpoint
+    faults: list[Fault]
+    clock: object  # a callable giving robot time
+    seed: int = 7
+    injected: dict[str, int] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self._rng = random.Random(self.seed)
+
+    def receive(self, data: bytes, now: float) -> Output:
+        return self._apply(self.inner.receive(data, now))
+
+    def tick(self, now: float) -> Output:
+        return self._apply(self.inner.tick(now))
+
+    def _count(self, kind: str) -> None:
+        self.injected[kind] = self.injected.get(kind, 0) + 1
+
+    def _apply(self, output: Output) -> Output:
+        t = self.clock()
+        active = [f for f in self.faults if f.active(t)]
+        if not active:
+            return output
+        out: Output = []
+        for when, data in output:
+            keep = True
+            for f in active:
+                if f.kind == "drop" and self._rng.random() < f.p:
+                    keep = False
+                    self._count("drop")
+                elif f.kind == "delay":
+                    when += f.ms / 1000.0
+                    self._count("delay")
+                elif f.kind == "corrupt" and data and self._rng.random() < f.p:
+                    i = self._rng.randrange(len(data))
+                    data = data[:i] + bytes([data[i] ^ (1 << self._rng.randrange(8))]) + data[i + 1:]
+                    self._count("corrupt")
+                elif f.kind == "noise":
+                    noisy = bytearray()
+                    for b in data:
+                        if self._rng.random() < f.p:
+                            noisy.append(self._rng.randrange(256))
+                            self._count("noise")
+                        noisy.append(b)
+                    data = bytes(noisy)
+            if keep:
+                out.append((when, data))
+        return out
+
+
+class DeviceFaults:
+    """Unplugs servos and raises their hardware errors when robot time reaches a fault."""
+
+    def __init__(self, faults: list[Fault], bus, servos):
+        self.faults = [f for f in faults if f.kind in DEVICE_KINDS]
+        self.bus, self.servos = bus, {s.id: s for s in servos}
+        self._raised: set[int] = set()
+
+    def apply(self, t: float) -> None:
+        with self.bus.lock:
+            for k, f in enumerate(self.faults):
+                servo = self.servos.get(f.id)
+                if servo is None:
+                    continue
+                if f.kind == "silent":
+                    present = servo in self.bus.devices
+                    if f.active(t) and present:
+                        self.bus.devices.remove(servo)
+                    elif not f.active(t) and not present and t >= f.stop:
+                        self.bus.devices.append(servo)
+                elif f.kind == "hwerror" and t >= f.start and k not in self._raised:
+                    servo.inject_hardware_error(int(HW_KINDS[f.hw]))
+                    self._raised.add(k)

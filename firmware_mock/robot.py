@@ -1,0 +1,195 @@
+"""The emulated robot: the true robot's physics behind three MX-64s and two wheel boards.
+
+Both buses are endpoints a PtyLink serves, each on its own thread; one lock makes each
+call (a host packet arriving, a timer tick) see the devices and the physics together.
+
+Two ways to advance the physics:
+- real time: before every packet and every tick, the plant integrates up to `now` on the
+  monotonic clock, with the torques the devices currently produce;
+- lock-step: the plant advances by exactly one control period once the setpoints of every
+  bus for that cycle have arrived (a Goal Current or Goal Torque write to each servo, and
+  a setpoint to each wheel board). Nothing else moves it, so a run is repeatable. A bus
+  whose setpoints are in waits, before it serves more traffic, for the other bus to
+  finish the cycle: the two ptys are served on two threads, and the host's next read on
+  one must not overtake its last write on the other.
+After each advance, the sensors of every device are refreshed from the new state.
+
+Ground truth (the true state, torques and the total disturbance f) goes to a side
+channel, never into the protocol.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable
+
+import numpy as np
+
+from firmware_mock.actuators import Mount, Mx64Actuator
+from firmware_mock.dynamixel import DynamixelBus, Mx64
+from firmware_mock.plant import Plant, offset_start
+from firmware_mock.pty_link import Output
+from firmware_mock.wheels import BoardConfig, SlcanAdapter, WheelBoard
+from mobets.config import MobetsConfig, ScenarioConfig
+from mobets.model import nominal_robot, true_robot
+from mobets.model.dynamics import ReducedDynamics
+from mobets.reference import start_of_path
+
+GOAL_ADDRESS = {2: 102, 1: 71}  # Goal Current (P2), Goal Torque (P1)
+REALTIME_MAX_STEP_S = 0.002  # a long gap between packets is integrated in steps this long
+LOCKSTEP_WAIT_S = 1.0  # past this a bus stops waiting for the other (a host using only one)
+
+TruthSink = Callable[[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
+
+
+class _PhysicalMx64(Mx64):
+    """An MX-64 that notes when its setpoint register is written (lock-step needs it)."""
+
+    goal_writes = 0
+
+    def write(self, address: int, data: bytes, *, commit: bool = True):
+        fault = super().write(address, data, commit=commit)
+        goal = GOAL_ADDRESS[self.protocol]
+        if fault is None and commit and address <= goal < address + len(data):
+            self.goal_writes += 1
+        return fault
+
+
+class EmulatedRobot:
+    def __init__(self, cfg: MobetsConfig, scenario: ScenarioConfig, *, lockstep: bool = False,
+                 period_s: float | None = None, truth: TruthSink | None = None, protocol: int | None = None):
+        self.cfg = cfg
+        self.lockstep = lockstep
+        self.period_s = period_s if period_s is not None else 1.0 / cfg.loop.rate_hz
+        self.truth = truth
+        self.lock = threading.RLock()
+        self._cycle_done = threading.Condition(self.lock)
+        nominal = nominal_robot(cfg)
+        self.plant = Plant(ReducedDynamics(true_robot(cfg, scenario)), ReducedDynamics(nominal), scenario,
+                           np.array(cfg.joint_torque_limits), cfg.simulation.plant_max_step_s)
+        pose_d0, theta_d0 = start_of_path(cfg, nominal)
+        self.plant.reset(*offset_start(pose_d0, theta_d0, np.array(cfg.initial_offset.theta_rad), nominal))
+
+        bus_cfg = cfg.dynamixel
+        self.protocol = protocol if protocol is not None else bus_cfg.protocol
+        self.servos = [_PhysicalMx64(self.protocol, i, bus_cfg.baud) for i in bus_cfg.ids]
+        self.actuators = [Mx64Actuator(d, cfg.actuators.arm, Mount(z, s))
+                          for d, z, s in zip(self.servos, bus_cfg.zero_counts, bus_cfg.directions)]
+        self.dynamixel = DynamixelBus(self.protocol, self.servos, bus_cfg.baud)
+        self.boards = [WheelBoard(BoardConfig.from_actuator(n, cfg.actuators.wheel)) for n in cfg.can.nodes]
+        self.can = SlcanAdapter(self.boards, bitrate=cfg.can.bitrate)
+
+        self.t = 0.0  # robot time: seconds of physics integrated so far
+        self.on_step: list[Callable[[float], None]] = []  # e.g. device faults due at a time
+        self._clock_origin: float | None = None
+        self._cycle_marks = self._setpoint_marks()
+        self.cycles = 0
+        self.torque = np.zeros(5)
+        self.sense()
+
+    # -- the two endpoints a PtyLink serves ------------------------------------------------
+    def dynamixel_endpoint(self) -> _Coupled:
+        return _Coupled(self, self.dynamixel, "dynamixel")
+
+    def can_endpoint(self) -> _Coupled:
+        return _Coupled(self, self.can, "can")
+
+    # -- physics -------------------------------------------------------------------------
+    def applied_torque(self) -> np.ndarray:
+        """[tau_R, tau_L, tau_1, tau_2, tau_3] that the devices produce at this instant."""
+        tau = np.empty(5)
+        tau[0], tau[1] = (b.wheel_torque_nm for b in self.boards)
+        qd = self.plant.theta_dot
+        for i, a in enumerate(self.actuators):
+            tau[2 + i] = a.joint_torque(qd[2 + i])
+        return tau
+
+    def step(self, dt: float) -> None:
+        """Integrate dt seconds of physics with the devices' torques held, then sense."""
+        self.torque = self.applied_torque()
+        self.plant.advance(dt, self.torque)
+        self.t += dt
+        for hook in self.on_step:
+            hook(self.t)
+        self.sense()
+        if self.truth is not None:
+            p = self.plant
+            self.truth(self.t, p.theta, p.theta_dot, p.pose, self.torque, p.total_disturbance)
+
+    def sense(self) -> None:
+        theta, theta_dot = self.plant.theta, self.plant.theta_dot
+        with self.dynamixel.lock:
+            for i, a in enumerate(self.actuators):
+                a.sense(theta[2 + i], theta_dot[2 + i], self.torque[2 + i])
+        for k, b in enumerate(self.boards):
+            b.set_wheel_state(theta[k], theta_dot[k])
+
+    def follow_clock(self, now: float) -> None:
+        """Real time: integrate up to `now`."""
+        if self._clock_origin is None:
+            self._clock_origin = now - self.t
+        due = now - self._clock_origin - self.t
+        while due > 1e-6:
+            dt = min(due, REALTIME_MAX_STEP_S)
+            self.step(dt)
+            due -= dt
+
+    def _setpoint_marks(self) -> tuple[int, ...]:
+        return tuple(d.goal_writes for d in self.servos) + tuple(b.setpoints_received for b in self.boards)
+
+    def _complete(self, bus: str) -> bool:
+        """Whether every device of `bus` has its setpoint for the current cycle."""
+        marks = self._setpoint_marks()
+        span = slice(0, len(self.servos)) if bus == "dynamixel" else slice(len(self.servos), None)
+        return all(m > c for m, c in zip(marks[span], self._cycle_marks[span]))
+
+    def wait_for_cycle(self, bus: str) -> None:
+        """Lock-step: hold `bus`'s next traffic until the other bus completes the cycle."""
+        other = "can" if bus == "dynamixel" else "dynamixel"
+        deadline = time.monotonic() + LOCKSTEP_WAIT_S
+        while self._complete(bus) and not self._complete(other):
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return
+            self._cycle_done.wait(left)
+
+    def after_traffic(self) -> None:
+        """Lock-step: one period per cycle, once every device has its setpoint."""
+        if self._complete("dynamixel") and self._complete("can"):
+            self._cycle_marks = self._setpoint_marks()
+            self.step(self.period_s)
+            self.cycles += 1
+            self._cycle_done.notify_all()
+
+    def torque_states(self) -> dict[str, bool]:
+        """Which motors could produce torque now, as seen from the devices' side."""
+        states = {f"servo_{d.id}": d.torque_enabled for d in self.servos}
+        states.update({f"wheel_{b.config.node}": b.enabled for b in self.boards})
+        return states
+
+
+class _Coupled:
+    """An endpoint whose traffic first brings the physics up to date (real time), and
+    afterwards may complete a cycle (lock-step)."""
+
+    def __init__(self, robot: EmulatedRobot, inner, bus: str):
+        self.robot, self.inner, self.bus = robot, inner, bus
+
+    def receive(self, data: bytes, now: float) -> Output:
+        with self.robot.lock:
+            if self.robot.lockstep:
+                self.robot.wait_for_cycle(self.bus)
+                now = time.monotonic()  # the wait took time: replies go out from now
+            else:
+                self.robot.follow_clock(now)
+            out = self.inner.receive(data, now)
+            if self.robot.lockstep:
+                self.robot.after_traffic()
+            return out
+
+    def tick(self, now: float) -> Output:
+        with self.robot.lock:
+            if not self.robot.lockstep:
+                self.robot.follow_clock(now)
+            return self.inner.tick(now)

@@ -1,0 +1,39 @@
+"""The emulator's ground truth, written to a side channel (a CSV file), never the protocol."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+JOINTS = ("R", "L", "1", "2", "3")
+HEADER = ",".join(["t"] + [f"{k}_{j}" for k in ("theta", "theta_dot") for j in JOINTS]
+                  + ["pose_x", "pose_y", "pose_phi"] + [f"{k}_{j}" for k in ("tau", "f") for j in JOINTS])
+
+
+class TruthFile:
+    """One row per physics step; buffered, and flushed on close so nothing is lost."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self._f: TextIO = self.path.open("w", buffering=1 << 16)
+        self._f.write(HEADER + "\n")
+        self.rows = 0
+
+    def __call__(self, t: float, theta: np.ndarray, theta_dot: np.ndarray, pose: np.ndarray,
+                 tau: np.ndarray, f: np.ndarray) -> None:
+        values = np.concatenate(([t], theta, theta_dot, pose, tau, f))
+        self._f.write(",".join(f"{v:.9g}" for v in values) + "\n")
+        self.rows += 1
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.flush()
+            self._f.close()
+
+
+def read_truth(path: str | Path) -> dict[str, np.ndarray]:
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    names = HEADER.split(",")
+    return {n: data[:, i] for i, n in enumerate(names)}

@@ -1,0 +1,41 @@
+"""`mobets emulate`: the emulator as a process of its own, serving until a signal."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from firmware_mock.emulator import Emulator, EmulatorOptions
+from mobets.config import MobetsConfig, ScenarioConfig
+
+
+def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, protocol: int | None, link: str,
+                faults: tuple[str, ...], lockstep: bool, rate_hz: float | None, truth_path: Path | None,
+                print_ports: bool) -> int:
+    options = EmulatorOptions(protocol=protocol, link=link, faults=tuple(faults), lockstep=lockstep,
+                              rate_hz=rate_hz, truth_path=truth_path)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    emulator = Emulator(cfg, scenario, options).start()
+    try:
+        if print_ports:
+            print(json.dumps(emulator.ports), flush=True)
+        else:
+            print(f"mobets emulate: Dynamixel (Protocol {emulator.robot.protocol}.0) on {emulator.ports['dynamixel']}, "
+                  f"wheel boards (SLCAN) on {emulator.ports['can']}; Ctrl-C stops", file=sys.stderr, flush=True)
+        while not stop.wait(0.2):
+            for link_ in emulator.links.values():
+                if link_.error is not None:
+                    print(f"mobets emulate: error: {type(link_.error).__name__}: {link_.error}", file=sys.stderr)
+                    return 1
+    finally:
+        emulator.stop()
+    states = emulator.robot.torque_states()
+    on = [k for k, v in states.items() if v]
+    print(f"mobets emulate: stopped at robot time {emulator.robot.t:.3f} s; "
+          f"torque on: {', '.join(on) if on else 'none'}", file=sys.stderr, flush=True)
+    return 0
