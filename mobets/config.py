@@ -16,6 +16,7 @@ from typing import Annotated, Any, Literal
 from pydantic import (
     AfterValidator,
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     ValidationError,
@@ -32,7 +33,9 @@ class ConfigError(ValueError):
 
 
 class Frozen(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid", strict=False)
+    # Strict: TOML has its own types, and `true` or "500" is not a rate. Lists arrive as
+    # tuples (see _as_tuples), so strictness costs nothing there.
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
 
 
 def _vector(n: int):
@@ -167,12 +170,27 @@ class ActuatorsConfig(Frozen):
 
 # --- control -----------------------------------------------------------------------------
 
-Gain = float | Vec5
+def _gain_input(v: Any) -> tuple[float, ...]:
+    """One number for every joint, or one per joint; nothing else (one clear error)."""
+    def number(x: Any) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+    if number(v):
+        return per_joint(float(v))
+    if isinstance(v, (list, tuple)):
+        if len(v) != N_JOINTS:
+            raise ValueError(f"needs exactly {N_JOINTS} numbers, got {len(v)} (one per joint, or a single number for all)")
+        if all(number(x) for x in v):
+            return per_joint(tuple(v))
+    raise ValueError(f"must be a valid number, or a list of {N_JOINTS} numbers (one per joint)")
+
+
+Gain = Annotated[tuple[float, ...], BeforeValidator(_gain_input)]
 
 
 class ControllerConfig(Frozen):
-    sigma1: float
-    sigma2: float
+    sigma1: Annotated[float, Field(allow_inf_nan=False)]
+    sigma2: Annotated[float, Field(allow_inf_nan=False)]
     k1: Gain
     k2: Gain
     k3: Gain
@@ -183,8 +201,8 @@ class ControllerConfig(Frozen):
 
     @field_validator("k1", "k2", "k3", "k4")
     @classmethod
-    def _positive_gain(cls, v: Gain) -> tuple[float, ...]:
-        gains = per_joint(v)
+    def _positive_gain(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        gains = v
         if any(not (math.isfinite(k) and k > 0) for k in gains):
             raise ValueError("must be > 0 on every joint (paper, eqs. 16 and 20)")
         return gains
@@ -370,15 +388,20 @@ def _key(loc: tuple[Any, ...]) -> str:
     for p in loc:
         if isinstance(p, int):
             parts.append(f"[{p}]")
-        elif p in ("step", "sine") or str(p).startswith(("function-", "tagged-union")):
+        elif p in _UNION_TAGS or str(p).startswith(("function-", "tagged-union")):
             continue
         else:
             parts.append(("." if parts else "") + str(p))
     return "".join(parts)
 
 
+_UNION_TAGS = ("step", "sine")  # pydantic puts the discriminator's value in the location
+
+
 def _lookup(data: Any, loc: tuple[Any, ...]) -> tuple[bool, Any]:
     for p in loc:
+        if isinstance(data, dict) and p not in data and p in _UNION_TAGS:
+            continue
         try:
             data = data[p]
         except (KeyError, IndexError, TypeError):
@@ -403,9 +426,11 @@ def describe_errors(err: ValidationError, data: dict, source: str, model: type[B
     lines = []
     for e in err.errors():
         loc = tuple(e["loc"])
-        key = _key(loc) or "(top level)"
+        key = _key(loc)
         msg = e["msg"].removeprefix("Value error, ")
-        if e["type"] == "extra_forbidden":
+        if not key:  # a rule across several keys: its message names them
+            lines.append(f"{source}: {msg}")
+        elif e["type"] == "extra_forbidden":
             known = _known_keys(model, loc)
             close = difflib.get_close_matches(str(loc[-1]), known, n=1)
             hint = f"; did you mean '{close[0]}'?" if close else (f"; known keys: {', '.join(known)}" if known else "")
@@ -419,19 +444,29 @@ def describe_errors(err: ValidationError, data: dict, source: str, model: type[B
     return "\n".join(lines)
 
 
-def _read_toml(path: Path) -> dict:
+def _read_toml(path: Path, what: str = "configuration file", option: str = "--config") -> dict:
     try:
         with path.open("rb") as f:
             return tomllib.load(f)
     except FileNotFoundError:
-        raise ConfigError(f"{path}: no such configuration file (pass --config PATH)") from None
+        raise ConfigError(f"{path}: no such {what} (pass {option} PATH)") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, not a {what} (pass {option} PATH)") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{path}: not valid TOML: {e}") from None
 
 
+def _as_tuples(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _as_tuples(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return tuple(_as_tuples(v) for v in x)
+    return x
+
+
 def _validate(model: type[Frozen], data: dict, source: str):
     try:
-        return model.model_validate(data)
+        return model.model_validate(_as_tuples(data))
     except ValidationError as e:
         raise ConfigError(describe_errors(e, data, source, model)) from None
 
@@ -463,4 +498,4 @@ def scenario_path(cfg: MobetsConfig, config_path: str | Path | None = None) -> P
 
 def load_scenario(path: str | Path) -> ScenarioConfig:
     path = Path(path)
-    return parse_scenario(_read_toml(path), str(path))
+    return parse_scenario(_read_toml(path, "scenario file", "--scenario"), str(path))

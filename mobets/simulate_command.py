@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from mobets.config import MobetsConfig, ScenarioConfig
@@ -42,7 +43,7 @@ def run_simulate(cfg: MobetsConfig, scenario: ScenarioConfig, controller: str, d
     out_dir = out_dir or default_out_dir("simulate", controller)
     result = Simulation(cfg, scenario, controller, duration_s, rate_hz).run()
     if result.timeseries.rows == 0:
-        print("mobets: interrupted before the first tick; nothing to write")
+        print("mobets: interrupted before the first tick; nothing to write", file=sys.stderr)
         return 130
     metrics = simulation_metrics(cfg, scenario, controller, rate_hz, duration_s, result)
     metrics["config"] = str(config_path)
