@@ -1,0 +1,129 @@
+"""One full bus cycle over the ptys, against `mobets emulate` in its own process.
+
+    python bench/bus_cycle.py [--cycles N]
+
+A cycle is what the control loop does every period: a Sync Read of Present Current,
+Velocity and Position (10 bytes at 126) from the 3 MX-64s and a Sync Write of Goal Current
+(2 bytes at 102), then a SYNC to the wheel boards, their 2 x 2 state frames, and the 2
+setpoints. Measured per cycle: time (p50, p99) and the host process's CPU time.
+
+Rows:
+- our TransportPortHandler against the plain SDK PortHandler, at 1 Mbps;
+- both at 1 and 4 Mbps against the bytes-on-wire limit: the emulated bus times its
+  replies by wire time at the baud and the servos' return delay (0 here, as configure
+  sets it), so a cycle can't beat the limit; the ratio says what the rest costs.
+The emulator runs in real time in another process, so its physics does not count against
+the host's CPU; on a 2-core VM the two still compete for the cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import dynamixel_sdk as sdk
+import numpy as np
+
+from drivers.dynamixel.port import TransportPortHandler
+from drivers.dynamixel.timing import PacketTiming
+from drivers.wheels.client import WheelBoards
+from mobets.config import load_config
+
+IDS = (1, 2, 3)
+# Protocol 2.0 bytes of one cycle: Sync Read 14 + N, N statuses of 11 + 10, Sync Write
+# 14 + N (1 + 2) (performance-anchors section 2).
+DXL_BYTES = (14 + 3) + 3 * (11 + 10) + (14 + 3 * 3)
+# CAN bits: SYNC (1 B), 2 x ENCODER (8 B), 2 x DRIVE (4 B), 2 x SETPOINT (2 B), at
+# 47 + 8 n bits plus worst-case stuffing (docs/wheel-protocol.md).
+CAN_BITS = sum(47 + 8 * n + (34 + 8 * n - 1) // 4 for n in (1, 8, 8, 4, 4, 2, 2))
+
+
+def start_emulator(baud: int) -> tuple[subprocess.Popen, dict]:
+    exe = Path(sys.executable).parent / "mobets"
+    proc = subprocess.Popen([str(exe), "emulate", "--print-ports", "--set", f"dynamixel.baud={baud}"],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    ports = json.loads(proc.stdout.readline())
+    return proc, ports
+
+
+def run(kind: str, baud: int, cycles: int) -> dict:
+    proc, ports = start_emulator(baud)
+    try:
+        if kind == "ours":
+            port = TransportPortHandler.from_url(ports["dynamixel"], baud, 2.0, PacketTiming(return_delay_s=0.0))
+        else:
+            port = sdk.PortHandler(ports["dynamixel"])
+        port.openPort()
+        port.setBaudRate(baud)
+        ph = sdk.PacketHandler(2.0)
+        for i in IDS:  # what configure does: RDT 0, current mode
+            ph.write1ByteTxRx(port, i, 9, 0)
+            ph.write1ByteTxRx(port, i, 11, 0)
+        bus = can.Bus(interface="slcan", channel=ports["can"], bitrate=1_000_000)
+        wheels = WheelBoards(bus, load_config().actuators.wheel)
+        wheels.configure(timeout=2.0)
+        reader = sdk.GroupSyncRead(port, ph, 126, 10)
+        writer = sdk.GroupSyncWrite(port, ph, 102, 2)
+        for i in IDS:
+            reader.addParam(i)
+            writer.addParam(i, [0, 0])
+        times, arm_times = np.empty(cycles), np.empty(cycles)
+        failures = 0
+        cpu0 = time.process_time()
+        wall0 = time.perf_counter()
+        for k in range(cycles):
+            t0 = time.perf_counter()
+            ok = reader.txRxPacket() == sdk.COMM_SUCCESS
+            for i in IDS:
+                reader.getData(i, 132, 4)
+            writer.txPacket()
+            arm_times[k] = time.perf_counter() - t0
+            wheels.sync()
+            reading = wheels.read(0.05)
+            wheels.write_torque(0.0, 0.0)
+            times[k] = time.perf_counter() - t0
+            failures += (not ok) or bool(reading.missing)
+        cpu = time.process_time() - cpu0
+        wall = time.perf_counter() - wall0
+        bus.shutdown()
+        port.closePort()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=10)
+    limit = DXL_BYTES * 10 / baud + CAN_BITS / 1_000_000
+    return {
+        "kind": kind, "baud": baud, "p50_ms": float(np.percentile(times, 50) * 1e3),
+        "p99_ms": float(np.percentile(times, 99) * 1e3), "arm_p50_ms": float(np.percentile(arm_times, 50) * 1e3),
+        "arm_limit_ms": DXL_BYTES * 10 / baud * 1e3, "cpu_ms_per_cycle": cpu / cycles * 1e3,
+        "cpu_over_wall": cpu / wall, "failures": failures, "limit_ms": limit * 1e3,
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cycles", type=int, default=2000)
+    args = ap.parse_args()
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    rows = [run("ours", 1_000_000, args.cycles), run("plain SDK", 1_000_000, args.cycles),
+            run("ours", 4_000_000, args.cycles), run("plain SDK", 4_000_000, args.cycles)]
+    print(f"| PortHandler | baud | cycle p50 ms | p99 ms | wire limit ms | p50 / limit | arm part p50 ms | "
+          f"arm wire limit ms | host CPU ms/cycle | CPU / wall | failed cycles |  ({args.cycles} cycles each)")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['kind']} | {r['baud'] / 1e6:g} M | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} | {r['limit_ms']:.2f} | "
+              f"{r['p50_ms'] / r['limit_ms']:.2f} | {r['arm_p50_ms']:.2f} | {r['arm_limit_ms']:.2f} | "
+              f"{r['cpu_ms_per_cycle']:.2f} | {r['cpu_over_wall']:.2f} | {r['failures']} |")
+    ours, plain = rows[0], rows[1]
+    print(f"\nAt 1 Mbps, ours / plain SDK: time {ours['p50_ms'] / plain['p50_ms']:.2f}, "
+          f"CPU {ours['cpu_ms_per_cycle'] / plain['cpu_ms_per_cycle']:.2f}")
+
+
+if __name__ == "__main__":
+    main()
