@@ -1,0 +1,396 @@
+"""Mx64Arm: the arm's three MX-64s in current (torque) mode, with a ros2_control lifecycle.
+
+    arm = Mx64Arm(TransportPortHandler.from_url(url, bus.baud, float(bus.protocol)), bus, actuator)
+    arm.configure()      # UNCONFIGURED -> INACTIVE: talk to the servos, set them up, torque off
+    arm.activate()       # INACTIVE -> ACTIVE: zero goal, torque on (verified)
+    state = arm.read()   # every cycle: one group read; never sleeps
+    arm.write(torques)   # every cycle: one Sync Write; never sleeps
+    arm.deactivate()     # ACTIVE -> INACTIVE: zero goal, torque off on every servo
+    arm.close()          # -> FINALIZED
+
+Both firmwares: P2 (model 311) reads Present Current/Velocity/Position in one Sync Read
+of 10 bytes at 126 and writes Goal Current(102); P1 (model 310) reads Present Position/
+Speed/Load in one Bulk Read of 6 bytes at 36 and writes Goal Torque(71). The P1 table has
+no current next to the position, so its torque comes from Present Load, an estimate in
+0.1 % of full scale, taken as the configured stall torque (kt x current_limit_a, as the
+actuator configuration defines it).
+
+Units live in drivers.dynamixel.units, registers in .tables, errors in .errors, and the
+retried transactions in .transactions; this module is only the lifecycle and the cycle.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+
+from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT
+
+from drivers.dynamixel import units
+from drivers.dynamixel.errors import (CommunicationError, ConfigurationError, DeviceError, DynamixelError,
+                                      LifecycleError, ServoErrors, raise_collected)
+from drivers.dynamixel.port import TransportPortHandler
+from drivers.dynamixel.state import ArmState, Lifecycle, ServoInfo
+from drivers.dynamixel.tables import (MODEL_NUMBER, P1_HARDWARE_BITS, P2_OPERATING_MODE_CURRENT,
+                                      STATUS_RETURN_ALL, HardwareError, model_name, table_for)
+from drivers.dynamixel.transactions import Transactions
+from drivers.dynamixel.units import Joint
+from drivers.transport import TransportError
+from mobets.config import ArmActuatorConfig, DynamixelBusConfig
+
+# One missed reply costs a packet timeout (wire time + link latency + return delay + the
+# 3 ms default margin, ~4 ms at 1 Mbps): 10 ms allows about two retries and bounds what a
+# bad cycle can overrun.
+DEFAULT_RETRY_BUDGET_S = 0.010
+REBOOT_POLL_S = 0.02
+P1_SIGN_MAGNITUDE_MAX = units.SIGN_MAGNITUDE_MAX
+
+__all__ = ["ArmState", "Lifecycle", "Mx64Arm", "ServoInfo"]
+
+
+class Mx64Arm:
+    def __init__(self, port: TransportPortHandler, bus: DynamixelBusConfig, actuator: ArmActuatorConfig, *,
+                 retries: int = 2, retry_budget_s: float = DEFAULT_RETRY_BUDGET_S,
+                 gear_ratios: Sequence[float] = (1.0, 1.0, 1.0), reboot_timeout_s: float = 2.0):
+        self.port, self.bus, self.actuator = port, bus, actuator
+        self.protocol = bus.protocol
+        self.table = table_for(self.protocol)
+        self.ids = tuple(bus.ids)
+        self.joints = tuple(Joint(z, d, g, actuator.counts_per_rev)
+                            for z, d, g in zip(bus.zero_counts, bus.directions, gear_ratios, strict=True))
+        self.tx = Transactions(port, self.protocol, {sid: k + 1 for k, sid in enumerate(self.ids)},
+                               retries=retries, retry_budget_s=retry_budget_s)
+        self.reboot_timeout_s = reboot_timeout_s
+        self.state = Lifecycle.UNCONFIGURED
+        self.servos: dict[int, ServoInfo] = {}
+        self.last_read_errors: dict[int, CommunicationError] = {}
+        p2 = self.protocol == 2
+        self._unit_a = units.P2_CURRENT_UNIT_A if p2 else units.P1_CURRENT_UNIT_A
+        # The configured unit is the P2 one (Present Velocity); P1 Present Speed has its own.
+        self._velocity_rpm = actuator.velocity_unit_rpm if p2 else units.P1_VELOCITY_UNIT_RPM
+        self._goal = "Goal Current" if p2 else "Goal Torque"
+        self._limit = "Current Limit" if p2 else "Torque Limit"
+        names = (("Present Current", "Present Velocity", "Present Position") if p2
+                 else ("Present Load", "Present Speed", "Present Position"))
+        self._block = self.table.span(names)  # P2: (126, 10); P1: (36, 6)
+        self._effort, self._velocity, self._position = (self.table[n] for n in names)
+
+    # --- lifecycle -----------------------------------------------------------------------
+
+    def configure(self) -> None:
+        """Find every servo, check it is an MX-64 on this firmware, and set it up for
+        current mode with torque off. Raises ConfigurationError, DeviceError or
+        CommunicationError; the arm stays UNCONFIGURED then."""
+        self._require("configure", Lifecycle.UNCONFIGURED, Lifecycle.INACTIVE)
+        if self.port.protocol_version != float(self.protocol):
+            raise ConfigurationError(
+                f"configure: the port speaks Protocol {self.port.protocol_version:.1f} but [dynamixel] protocol "
+                f"= {self.protocol}; open it with protocol_version={float(self.protocol)}")
+        self.state = Lifecycle.UNCONFIGURED
+        self._open()
+        models = self._find_servos()
+        self._check_models(models)
+        self.servos = {sid: self._configure_servo(sid, models[sid]) for sid in self.ids}
+        self.state = Lifecycle.INACTIVE
+
+    def activate(self) -> None:
+        """Torque on with a zero setpoint, verified by reading back. On any failure every
+        servo is switched off again before the error is raised."""
+        self._require("activate", Lifecycle.INACTIVE, Lifecycle.ACTIVE)
+        try:
+            for sid in self.ids:
+                self.tx.write(sid, self._goal, 0, "activate")
+                if self.protocol == 1:  # RAM on P1, so it is set here rather than at configure
+                    self.tx.write(sid, "Torque Ctrl Mode Enable", 1, "activate")
+                self._enable(sid)
+        except DynamixelError:
+            self._all_off_quietly()
+            self.state = Lifecycle.INACTIVE
+            raise
+        self.state = Lifecycle.ACTIVE
+
+    def deactivate(self) -> None:
+        """Zero every setpoint, then torque off on EVERY servo, whatever fails on the way;
+        raises one ServoErrors at the end naming the servos that could not be reached."""
+        if self.state in (Lifecycle.UNCONFIGURED, Lifecycle.FINALIZED):
+            return
+        errors: dict[int, DynamixelError] = {}
+        goal_error: DynamixelError | None = None
+        try:
+            self.tx.sync_write("deactivate", self._goal, {sid: 0 for sid in self.ids})
+        except DynamixelError as e:
+            goal_error = e
+        for sid in self.ids:
+            try:
+                # A servo that shut down reports it in every status; torque off still took.
+                self.tx.write(sid, "Torque Enable", 0, "deactivate", allow_alert=True)
+            except DynamixelError as e:
+                errors[sid] = e
+        self.state = Lifecycle.INACTIVE
+        if errors:
+            off = [str(s) for s in self.ids if s not in errors]
+            note = f"torque is off on servo(s) {', '.join(off)}" if off else "no servo confirmed torque off"
+            if goal_error is not None:
+                note += f"; zeroing the goals failed too: {goal_error}"
+            raise ServoErrors("deactivate", errors, note)
+        if goal_error is not None:
+            raise goal_error
+
+    def close(self) -> None:
+        """Deactivate if active, then close the port. Safe to call twice."""
+        if self.state is Lifecycle.FINALIZED:
+            return
+        try:
+            if self.state is Lifecycle.ACTIVE:
+                self.deactivate()
+        finally:
+            self.state = Lifecycle.FINALIZED
+            if self.port.is_open:
+                self.port.closePort()
+
+    def __enter__(self) -> Mx64Arm:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- the cycle (never sleeps) ----------------------------------------------------------
+
+    def read(self) -> ArmState:
+        """Joint angles, velocities and torques of every servo from one group read. A servo
+        without a usable reply after the retries is listed in `failed` (its values NaN,
+        its error in last_read_errors); a servo reporting an error raises DeviceError."""
+        self._require("read", Lifecycle.INACTIVE, Lifecycle.ACTIVE)
+        start, length = self._block
+        replies, failures = self.tx.group_read("read", start, length, self.ids)
+        stamp = time.monotonic()
+        faults = [f for sid, (_, error) in replies.items() if (f := self.tx.fault(sid, error)) is not None]
+        if faults:
+            self.tx.counters.device_errors += len(faults)
+            raise DeviceError("read", faults)
+        q, qd, tau = [], [], []
+        for sid, joint in zip(self.ids, self.joints):
+            values = self._decode(sid, joint, replies[sid][0], start) if sid in replies else None
+            if values is None:
+                q.append(math.nan), qd.append(math.nan), tau.append(math.nan)
+                failures.setdefault(sid, self.tx.comm_error("read: implausible value", sid, COMM_RX_CORRUPT, 1))
+            else:
+                q.append(values[0]), qd.append(values[1]), tau.append(values[2])
+        self.last_read_errors = failures
+        return ArmState(tuple(q), tuple(qd), tuple(tau), tuple(s for s in self.ids if s in failures), stamp)
+
+    def write(self, torques_nm: Sequence[float]) -> tuple[float, ...]:
+        """Send joint torques (N m) in one Sync Write of the current setpoint, each clipped to
+        the servo's limit. Returns the torques actually commanded (clipped, quantized)."""
+        self._require("write", Lifecycle.ACTIVE)
+        if len(torques_nm) != len(self.ids):
+            raise ValueError(f"write: {len(self.ids)} torques needed, got {len(torques_nm)}")
+        if not all(math.isfinite(t) for t in torques_nm):
+            raise ValueError(f"write: torques must be finite, got {tuple(torques_nm)}")
+        kt = self.actuator.torque_constant_nm_per_a
+        goals = {sid: units.goal_units(t, joint, kt, self._unit_a, self.servos[sid].goal_limit)
+                 for sid, joint, t in zip(self.ids, self.joints, torques_nm)}
+        self.tx.sync_write("write", self._goal, goals)
+        return tuple(units.units_to_joint_nm(goals[sid], joint, kt, self._unit_a)
+                     for sid, joint in zip(self.ids, self.joints))
+
+    # --- faults --------------------------------------------------------------------------
+
+    def hardware_errors(self) -> dict[int, HardwareError]:
+        """Each servo's hardware conditions (P2 Hardware Error Status; P1 status bits)."""
+        self._require("hardware_errors", Lifecycle.INACTIVE, Lifecycle.ACTIVE)
+        out, errors = {}, {}
+        for sid in self.ids:
+            try:
+                if self.protocol == 2:
+                    out[sid] = HardwareError(self.tx.read(sid, "Hardware Error Status", "hardware_errors",
+                                                          allow_alert=True))
+                else:
+                    _, error = self.tx.read_status(sid, "Present Temperature", "hardware_errors")
+                    out[sid] = HardwareError(error & P1_HARDWARE_BITS)
+            except DynamixelError as e:
+                errors[sid] = e
+        raise_collected("hardware_errors", errors)
+        return out
+
+    def reboot(self, servo_id: int) -> None:
+        """Clear a shutdown. P2: the Reboot instruction, a wait until the servo answers
+        again, and its settings restored. P1 has no Reboot: the driver restores Torque
+        Limit, which the shutdown set to 0. Either way the servo is left torque-off with a
+        zero setpoint (call activate() to enable it); DeviceError if the condition lasts.
+        Not for the cycle: this one waits."""
+        self._require("reboot", Lifecycle.UNCONFIGURED, Lifecycle.INACTIVE, Lifecycle.ACTIVE)
+        if servo_id not in self.ids:
+            raise ConfigurationError(f"reboot: servo {servo_id} is not on this arm (IDs {self.ids})",
+                                     servo_id=servo_id)
+        self._open()
+        if self.protocol == 2:
+            self.tx.reboot(servo_id)  # its status may carry the Alert being cleared
+            self._wait_for(servo_id)
+        else:
+            _, error = self.tx.read_status(servo_id, "Present Temperature", "reboot")
+            self.tx.check("reboot", servo_id, error)  # the condition is still there
+            self.tx.write(servo_id, "Torque Enable", 0, "reboot")
+            self.tx.write(servo_id, self._goal, 0, "reboot")
+        if self.state is not Lifecycle.UNCONFIGURED:
+            info = self.servos[servo_id]
+            self.servos[servo_id] = self._configure_servo(servo_id, info.model_number)
+
+    # --- metrics -------------------------------------------------------------------------
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """Driver counters (per transaction) merged with the port's (per packet, prefixed
+        port_); crc_errors are the frames whose CRC or checksum the host found wrong."""
+        port = self.port.counters.as_dict()
+        return {**self.tx.counters.as_dict(), "crc_errors": port["crc_errors"],
+                **{f"port_{k}": v for k, v in port.items()}}
+
+    # --- internals -----------------------------------------------------------------------
+
+    def _require(self, operation: str, *allowed: Lifecycle) -> None:
+        if self.state not in allowed:
+            raise LifecycleError(f"{operation}() needs the arm {' or '.join(s.name for s in allowed)}, "
+                                 f"but it is {self.state.name}")
+
+    def _open(self) -> None:
+        if self.port.is_open:
+            return
+        try:
+            self.port.openPort()
+        except TransportError as e:
+            raise CommunicationError(f"open {self.port.getPortName()}: {e}", operation="open") from e
+
+    def _find_servos(self) -> dict[int, int]:
+        """{ID: model number}; ConfigurationError naming every servo that did not answer."""
+        models, missing = {}, {}
+        for sid in self.ids:
+            try:
+                models[sid], error = self.tx.ping(sid)
+            except CommunicationError as e:
+                missing[sid] = e
+                continue
+            self.tx.check("configure: ping", sid, error)
+        if missing:
+            first = next(iter(missing))
+            raise ConfigurationError(
+                f"configure: {', '.join(self.tx.label(i) for i in missing)} did not answer a Protocol "
+                f"{self.protocol}.0 ping at {self.port.getBaudRate()} bps on {self.port.getPortName()}; fix: check "
+                "power and cables, and that the ID, baud and firmware protocol match [dynamixel] in the configuration",
+                servo_id=first, joint=self.tx.joints[first]) from missing[first]
+        for sid in self.ids:
+            if models[sid] is None:  # P1: the model is a Read, which needs SRL >= 1
+                self._status_return_all(sid)
+                models[sid] = self.tx.read(sid, "Model Number", "configure")
+        return models
+
+    def _check_models(self, models: dict[int, int]) -> None:
+        expected = MODEL_NUMBER[self.protocol]
+        wrong = {sid: m for sid, m in models.items() if m != expected}
+        if not wrong:
+            return
+        found = "; ".join(f"{self.tx.label(s)} is {model_name(m)} (model {m})" for s, m in wrong.items())
+        other = 3 - self.protocol
+        hint = (f"set [dynamixel] protocol = {other}" if MODEL_NUMBER[other] in wrong.values()
+                else "fit MX-64s, or flash their firmware with DYNAMIXEL Wizard")
+        first = next(iter(wrong))
+        raise ConfigurationError(f"configure: expected {model_name(expected)} (model {expected}): {found}; fix: {hint}",
+                                 servo_id=first, joint=self.tx.joints[first])
+
+    def _configure_servo(self, sid: int, model: int) -> ServoInfo:
+        op = "configure"
+        self._status_return_all(sid)
+        self.tx.write(sid, "Torque Enable", 0, op)  # a servo in shutdown raises DeviceError here
+        firmware = self.tx.read(sid, "Firmware Version", op)
+        self._setting(sid, "Return Delay Time", 0)  # the servo answers at once
+        if self.protocol == 2:
+            self._setting(sid, "Operating Mode", P2_OPERATING_MODE_CURRENT)  # EEPROM: needs torque off
+        limit = self.tx.read(sid, self._limit, op)
+        if self.protocol == 1 and limit == 0:
+            # What a past shutdown leaves (its condition is gone: the status had no bits).
+            limit = self.tx.read(sid, "Max Torque", op)
+            self.tx.write(sid, "Torque Limit", limit, op)
+        if limit == 0:
+            raise ConfigurationError(f"configure: {self.tx.label(sid)}: {self._limit} is 0, so it cannot make "
+                                     f"torque; fix: set {self._limit} (and Max Torque on P1) above 0",
+                                     servo_id=sid, joint=self.tx.joints[sid])
+        register = limit if self.protocol == 2 else min(limit, P1_SIGN_MAGNITUDE_MAX)
+        goal_limit = units.limit_units(self.actuator.current_limit_a, self._unit_a, register)
+        return ServoInfo(sid, self.tx.joints[sid], model, firmware, limit, goal_limit)
+
+    def _status_return_all(self, sid: int) -> None:
+        """Status Return Level 2, so that every write is acknowledged. Below 2 a write may
+        go unanswered, so a timeout on this one write is judged by reading back."""
+        name = "Status Return Level"
+        try:
+            if self.tx.read(sid, name, "configure", retries=0) == STATUS_RETURN_ALL:
+                return
+        except CommunicationError:
+            pass  # level 0 answers pings only
+        try:
+            self.tx.write(sid, name, STATUS_RETURN_ALL, "configure", retries=0)
+        except CommunicationError as e:
+            if e.result != COMM_RX_TIMEOUT:
+                raise
+        self._verify(sid, name, STATUS_RETURN_ALL, self.tx.read(sid, name, "configure"))
+
+    def _setting(self, sid: int, name: str, value: int) -> None:
+        """Write an EEPROM setting only if it differs (EEPROM wears), and check it took."""
+        if self.tx.read(sid, name, "configure") == value:
+            return
+        try:
+            self.tx.write(sid, name, value, "configure")
+        except DeviceError as e:
+            lock = "power-cycle to clear Lock(47), then retry" if self.protocol == 1 else "torque must be off"
+            raise ConfigurationError(f"configure: {self.tx.label(sid)} refused {name} = {value} ({e}); fix: {lock}",
+                                     servo_id=sid, joint=self.tx.joints[sid]) from e
+        self._verify(sid, name, value, self.tx.read(sid, name, "configure"))
+
+    def _verify(self, sid: int, name: str, wanted: int, got: int) -> None:
+        if got != wanted:
+            raise ConfigurationError(f"configure: {self.tx.label(sid)} kept {name} = {got} after a write of "
+                                     f"{wanted}; the setting was refused", servo_id=sid, joint=self.tx.joints[sid])
+
+    def _enable(self, sid: int) -> None:
+        for _ in range(self.tx.retries + 1):
+            self.tx.write(sid, "Torque Enable", 1, "activate")
+            on = self.tx.read(sid, "Torque Enable", "activate") == 1
+            if on and (self.protocol == 2 or self.tx.read(sid, "Torque Ctrl Mode Enable", "activate") == 1):
+                return
+        raise ConfigurationError(f"activate: {self.tx.label(sid)} reads Torque Enable = 0 after enabling it; "
+                                 "the servo refused torque", servo_id=sid, joint=self.tx.joints[sid])
+
+    def _all_off_quietly(self) -> None:
+        for sid in self.ids:
+            try:
+                self.tx.write(sid, "Torque Enable", 0, "activate rollback", allow_alert=True, retries=0)
+            except DynamixelError:
+                pass  # the error being raised is the one that matters
+
+    def _wait_for(self, sid: int) -> None:
+        deadline = time.monotonic() + self.reboot_timeout_s
+        while True:
+            try:
+                self.tx.ping(sid, retries=0)
+                return
+            except CommunicationError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(REBOOT_POLL_S)
+
+    def _decode(self, sid: int, joint: Joint, data: bytes, start: int) -> tuple[float, float, float] | None:
+        try:
+            counts = units.decode_bytes(self._position, data, self._position.address - start)
+            speed = units.decode_bytes(self._velocity, data, self._velocity.address - start)
+            effort = units.decode_bytes(self._effort, data, self._effort.address - start)
+        except ValueError:  # no valid encoding (P1 sign-magnitude above 0x7FF)
+            return None
+        kt = self.actuator.torque_constant_nm_per_a
+        if self.protocol == 2:
+            angle = units.counts_to_rad(counts, joint)
+            torque = units.units_to_joint_nm(effort, joint, kt, self._unit_a)
+        else:
+            angle = units.counts_to_rad(counts, joint, wrap=True)  # P1 counts within one turn
+            torque = units.load_to_joint_nm(effort, joint, self.actuator.torque_limit_nm)
+        return angle, units.velocity_to_rad_s(speed, joint, self._velocity_rpm), torque

@@ -1,0 +1,311 @@
+"""Servo-bus transactions through dynamixel-sdk: retried within a budget, failures typed.
+
+Each call is one logical transaction (a Read, a Write, a Ping, a group read, a Sync
+Write). A failure to get a usable reply (timeout, corrupt status, port busy, TX failure,
+or a servo saying it received a corrupted packet) is retried while fewer than `retries`
+retries were made and `retry_budget_s` has not run out since the first attempt
+(time.monotonic). Nothing here sleeps: a retry costs only the wait for its reply.
+
+Group reads send with the SDK's GroupSyncRead (P2) and BulkRead (P1, which repairs the
+SDK's GroupBulkRead there) but receive here: the SDK's group rxPacket throws away each
+status's error byte, so an Alert or a P1 overload bit would go unseen, and it takes the
+statuses strictly in list order, so one silent servo also costs every servo listed after
+it (its loop discards their packets while it waits for the silent one's). Here statuses
+are taken as they arrive and matched by ID, and only the missing IDs are asked again.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass
+from typing import TypeVar
+
+from dynamixel_sdk import (BROADCAST_ID, COMM_PORT_BUSY, COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS,
+                           COMM_TX_FAIL, INST_PING, GroupSyncRead, GroupSyncWrite, PacketHandler)
+from dynamixel_sdk import protocol1_packet_handler as sdk_p1
+from dynamixel_sdk import protocol2_packet_handler as sdk_p2
+
+from drivers.dynamixel.bulk_read import BulkRead
+from drivers.dynamixel.errors import CommunicationError, DeviceError, ServoFault, servo_label
+from drivers.dynamixel.port import TransportPortHandler
+from drivers.dynamixel.tables import (P1_HARDWARE_BITS, P2_ALERT, P2_CRC_ERROR, P2_ERROR_NUMBER_MASK,
+                                      P1StatusError, table_for)
+from drivers.dynamixel.units import decode, encode_bytes
+from drivers.transport import TransportError
+
+T = TypeVar("T")
+
+# Why a result code failed, and what to do about it.
+_CAUSES: Mapping[int, tuple[str, str]] = {
+    COMM_RX_TIMEOUT: ("no reply", "check the servo's power and cable, and that it runs Protocol {p}.0 as ID {id} "
+                                  "at {baud} bps"),
+    COMM_RX_CORRUPT: ("a corrupt reply", "check the cable and its termination; lower the baud or raise "
+                                         "PacketTiming.margin_s if the link is slow"),
+    COMM_PORT_BUSY: ("the port busy", "one Mx64Arm owns its port: do not share it between threads"),
+    COMM_TX_FAIL: ("the instruction not sent", "the port did not take the whole packet; check the adapter"),
+}
+
+
+@dataclass
+class DriverCounters:
+    """Counted per logical transaction and attempt; the port counts packets and bytes."""
+
+    transactions: int = 0  # attempts, retries included
+    retries: int = 0
+    timeouts: int = 0  # replies that did not come (per servo, per attempt)
+    corrupt: int = 0  # statuses the SDK rejected (bad CRC/checksum, cut short, malformed)
+    tx_failures: int = 0  # instruction packets the port did not take, or port busy
+    device_errors: int = 0  # statuses with an error the driver raised DeviceError for
+    device_crc_errors: int = 0  # servos reporting they received a corrupted instruction
+
+    def as_dict(self) -> dict[str, int]:
+        return asdict(self)
+
+
+class Transactions:
+    def __init__(self, port: TransportPortHandler, protocol: int, joints: Mapping[int, int], *,
+                 retries: int = 2, retry_budget_s: float = 0.01, clock: Callable[[], float] = time.monotonic):
+        if retries < 0 or retry_budget_s < 0:
+            raise ValueError("retries and retry_budget_s must be >= 0")
+        self.port = port
+        self.protocol = protocol
+        self.ph = PacketHandler(float(protocol))
+        self.table = table_for(protocol)
+        self.joints = dict(joints)  # servo ID -> joint number, for messages
+        self.retries = retries
+        self.retry_budget_s = retry_budget_s
+        self.clock = clock
+        self.counters = DriverCounters()
+        self._sdk = sdk_p2 if protocol == 2 else sdk_p1
+        self._data_at = sdk_p2.PKT_PARAMETER0 + 1 if protocol == 2 else sdk_p1.PKT_PARAMETER0
+        self._group_reads: dict[tuple[int, int, tuple[int, ...]], object] = {}
+        self._sync_writes: dict[str, GroupSyncWrite] = {}
+
+    def label(self, servo_id: int) -> str:
+        if servo_id == BROADCAST_ID:
+            return "servos " + ", ".join(map(str, self.joints)) + " (broadcast)"
+        return servo_label(servo_id, self.joints.get(servo_id))
+
+    # --- single-servo transactions -------------------------------------------------------
+
+    def ping(self, servo_id: int, *, retries: int | None = None) -> tuple[int | None, int]:
+        """(model number, status error byte). A Ping is answered whatever the Status Return
+        Level; the P1 status carries no model, and the SDK's P1 ping follows it with a Read
+        that a servo at level 0 ignores, so on P1 only the Ping is sent (model None)."""
+        if self.protocol == 2:
+            return self._retrying("ping", servo_id, lambda: self.ph.ping(self.port, servo_id), retries)
+
+        def bare_ping() -> tuple[None, int, int]:
+            packet = [0] * 6  # FF FF ID LEN INST CHK, as the SDK's own ping builds it
+            packet[sdk_p1.PKT_ID], packet[sdk_p1.PKT_LENGTH], packet[sdk_p1.PKT_INSTRUCTION] = servo_id, 2, INST_PING
+            _, result, error = self.ph.txRxPacket(self.port, packet)
+            return None, result, error
+
+        return self._retrying("ping", servo_id, bare_ping, retries)
+
+    def read_status(self, servo_id: int, name: str, operation: str = "read", *,
+                    retries: int | None = None) -> tuple[int | None, int]:
+        """(value, status error byte); the value is None when the status carried no data."""
+        reg = self.table[name]
+        data, error = self._retrying(f"{operation}: read {name}", servo_id,
+                                     lambda: self.ph.readTxRx(self.port, servo_id, reg.address, reg.size),
+                                     retries)
+        if len(data) != reg.size:
+            return None, error
+        return decode(reg, int.from_bytes(bytes(data), "little")), error
+
+    def read(self, servo_id: int, name: str, operation: str, *, allow_alert: bool = False,
+             retries: int | None = None) -> int:
+        value, error = self.read_status(servo_id, name, operation, retries=retries)
+        self.check(operation, servo_id, error, allow_alert=allow_alert)
+        if value is None:
+            raise self.comm_error(f"{operation}: read {name}", servo_id, COMM_RX_CORRUPT, 1)
+        return value
+
+    def write(self, servo_id: int, name: str, value: int, operation: str, *, allow_alert: bool = False,
+              retries: int | None = None) -> None:
+        reg = self.table[name]
+        data = list(encode_bytes(reg, value))
+        _, error = self._retrying(
+            f"{operation}: write {name} = {value}", servo_id,
+            lambda: (None, *self.ph.writeTxRx(self.port, servo_id, reg.address, reg.size, data)), retries)
+        self.check(operation, servo_id, error, allow_alert=allow_alert)
+
+    def reboot(self, servo_id: int) -> int:
+        """P2 Reboot; the status goes out before the servo restarts. Returns its error byte."""
+        _, error = self._retrying("reboot", servo_id,
+                                  lambda: (None, *self.ph.reboot(self.port, servo_id)), None)
+        return error
+
+    def hardware_status(self, servo_id: int) -> int | None:
+        """P2 Hardware Error Status(70), or None if it could not be read."""
+        try:
+            value, _ = self.read_status(servo_id, "Hardware Error Status")
+        except CommunicationError:
+            return None
+        return value
+
+    # --- status error bytes --------------------------------------------------------------
+
+    def fault(self, servo_id: int, error: int, *, allow_alert: bool = False) -> ServoFault | None:
+        """The decoded fault a status error byte reports, or None if there is none to raise.
+        allow_alert: a hardware condition alone is no failure of this instruction (the
+        servo carried it out), as when switching torque off on a servo that shut down."""
+        if error == 0:
+            return None
+        if self.protocol == 2:
+            if allow_alert and error & P2_ERROR_NUMBER_MASK == 0:
+                return None
+            hw = self.hardware_status(servo_id) if error & P2_ALERT else None
+            return ServoFault.from_status(2, servo_id, self.joints.get(servo_id), error, hw)
+        if allow_alert and error & ~P1_HARDWARE_BITS == 0:
+            return None
+        return ServoFault.from_status(1, servo_id, self.joints.get(servo_id), error)
+
+    def check(self, operation: str, servo_id: int, error: int, *, allow_alert: bool = False) -> None:
+        fault = self.fault(servo_id, error, allow_alert=allow_alert)
+        if fault is not None:
+            self.counters.device_errors += 1
+            raise DeviceError(operation, [fault])
+
+    # --- group transactions --------------------------------------------------------------
+
+    def group_read(self, operation: str, start: int, length: int, ids: Sequence[int]
+                   ) -> tuple[dict[int, tuple[bytes, int]], dict[int, CommunicationError]]:
+        """({id: (data, error byte)}, {id: why it has no data}) for one block per servo."""
+        began = self.clock()
+        pending, got, crc_reported = list(ids), {}, {}
+        attempt = 0
+        while True:
+            attempt += 1
+            self.counters.transactions += 1
+            result = self._send_group_read(operation, start, length, pending)
+            if result == COMM_SUCCESS:
+                statuses, result = self._receive(pending, length)
+            else:
+                self._count(result)
+                statuses = {}
+            for sid, (data, error) in statuses.items():
+                if self._device_crc(error):
+                    crc_reported[sid] = (data, error)
+                elif len(data) == length or error:
+                    got[sid] = (data, error)
+                else:
+                    self.counters.corrupt += 1
+            pending = [i for i in pending if i not in got]
+            if not pending:
+                return got, {}
+            if result == COMM_SUCCESS:
+                result = COMM_RX_CORRUPT  # every status came, but not all were usable
+            if attempt > self.retries or self.clock() - began >= self.retry_budget_s:
+                for sid in [i for i in pending if i in crc_reported]:
+                    got[sid] = crc_reported[sid]  # the servo's own word: DeviceError, not a timeout
+                failed = {i: self.comm_error(f"{operation}: group read", i, result, attempt)
+                          for i in pending if i not in got}
+                return got, failed
+            self.counters.retries += 1
+
+    def sync_write(self, operation: str, name: str, values: Mapping[int, int]) -> None:
+        """One Sync Write of `name` to every servo in values. It has no reply, so only a
+        packet the port did not take can fail (and is retried)."""
+        reg = self.table[name]
+        group = self._sync_writes.get(name)
+        if group is None:
+            group = self._sync_writes[name] = GroupSyncWrite(self.port, self.ph, reg.address, reg.size)
+        group.clearParam()
+        for sid, value in values.items():
+            group.addParam(sid, list(encode_bytes(reg, value)))
+        self._retrying(f"{operation}: sync write {name}", BROADCAST_ID, lambda: (None, group.txPacket(), 0), None)
+
+    # --- internals -----------------------------------------------------------------------
+
+    def _retrying(self, operation: str, servo_id: int, attempt: Callable[[], tuple[T, int, int]],
+                  retries: int | None) -> tuple[T, int]:
+        retries = self.retries if retries is None else retries
+        began, n = self.clock(), 0
+        while True:
+            n += 1
+            self.counters.transactions += 1
+            try:
+                value, result, error = attempt()
+            except TransportError as e:
+                raise CommunicationError(f"{operation}: the link failed: {e}", servo_id=servo_id,
+                                         joint=self.joints.get(servo_id), operation=operation,
+                                         attempts=n) from e
+            if result == COMM_SUCCESS and not self._device_crc(error):
+                return value, error
+            self._count(result, error)
+            if n > retries or self.clock() - began >= self.retry_budget_s:
+                if result == COMM_SUCCESS:
+                    return value, error  # the servo kept reporting a CRC error: let check() say so
+                raise self.comm_error(operation, servo_id, result, n)
+            self.counters.retries += 1
+
+    def _send_group_read(self, operation: str, start: int, length: int, ids: Sequence[int]) -> int:
+        key = (start, length, tuple(ids))
+        group = self._group_reads.get(key)
+        if group is None:
+            if self.protocol == 2:
+                group = GroupSyncRead(self.port, self.ph, start, length)
+                for sid in ids:
+                    group.addParam(sid)
+            else:
+                group = BulkRead(self.port, self.ph)
+                for sid in ids:
+                    group.addParam(sid, start, length)
+            self._group_reads[key] = group
+        try:
+            return group.txPacket()
+        except TransportError as e:
+            raise CommunicationError(f"{operation}: the link failed: {e}", operation=operation) from e
+
+    def _receive(self, ids: Sequence[int], length: int) -> tuple[dict[int, tuple[bytes, int]], int]:
+        """Statuses in arrival order until every ID has answered or the deadline passed."""
+        statuses: dict[int, tuple[bytes, int]] = {}
+        result = COMM_SUCCESS
+        try:
+            for _ in range(2 * len(ids) + 2):  # each pass consumes a packet or ends the wait
+                if len(statuses) == len(ids):
+                    break
+                packet, result = (self.ph.rxPacket(self.port, False) if self.protocol == 2
+                                  else self.ph.rxPacket(self.port))
+                if result == COMM_RX_TIMEOUT:
+                    break
+                if result != COMM_SUCCESS:
+                    self.counters.corrupt += 1
+                    continue
+                sid = packet[self._sdk.PKT_ID]
+                if sid in ids and sid not in statuses:
+                    data = bytes(packet[self._data_at : self._data_at + length])
+                    statuses[sid] = (data, packet[self._sdk.PKT_ERROR])
+        except TransportError as e:
+            raise CommunicationError(f"group read: the link failed: {e}") from e
+        finally:
+            self.port.is_using = False  # the transaction ends here even if a status never came
+        self.counters.timeouts += len(ids) - len(statuses)
+        return statuses, result
+
+    def _device_crc(self, error: int) -> bool:
+        crc = (error & P2_ERROR_NUMBER_MASK) == P2_CRC_ERROR if self.protocol == 2 else bool(
+            error & P1StatusError.CHECKSUM)
+        if crc:
+            self.counters.device_crc_errors += 1
+        return crc
+
+    def _count(self, result: int, error: int = 0) -> None:
+        if result == COMM_RX_TIMEOUT:
+            self.counters.timeouts += 1
+        elif result == COMM_RX_CORRUPT:
+            self.counters.corrupt += 1
+        elif result in (COMM_TX_FAIL, COMM_PORT_BUSY):
+            self.counters.tx_failures += 1
+
+    def comm_error(self, operation: str, servo_id: int, result: int, attempts: int) -> CommunicationError:
+        text = self.ph.getTxRxResult(result)
+        cause, fix = _CAUSES.get(result, (f"result {result}", ""))
+        fix = fix.format(p=self.protocol, id=servo_id, baud=self.port.getBaudRate())
+        message = (f"{operation}: {self.label(servo_id)}: {cause} after {attempts} attempt(s) "
+                   f"on {self.port.getPortName()} {text}" + (f"; fix: {fix}" if fix else ""))
+        return CommunicationError(message, servo_id=servo_id, joint=self.joints.get(servo_id),
+                                  operation=operation, result=result, result_text=text, attempts=attempts)

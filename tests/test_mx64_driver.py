@@ -1,0 +1,540 @@
+"""The host MX-64 driver (drivers.dynamixel.mx64) against emulated servos over real ptys.
+
+Every lifecycle test runs on both firmwares: P2 (model 311, Sync Read at 126, Goal Current)
+and P1 (model 310, Bulk Read at 36, Goal Torque). The servos are firmware_mock's Mx64s on
+a DynamixelBus served by PtyLink; the driver reaches them through TransportPortHandler on
+a pty:// URL, exactly as it would a U2D2. Expected values are computed here from the
+e-manual's units, not from drivers.dynamixel.units, so a wrong conversion fails.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import pytest
+from dynamixel_sdk import COMM_RX_TIMEOUT
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from drivers.dynamixel import PacketTiming, TransportPortHandler
+from drivers.dynamixel import units
+from drivers.dynamixel.errors import (CommunicationError, ConfigurationError, DeviceError, LifecycleError,
+                                      ServoErrors, ServoFault)
+from drivers.dynamixel.mx64 import Lifecycle, Mx64Arm
+from drivers.dynamixel.tables import MX64_P1, MX64_P2, Encoding, HardwareError, table_for
+from drivers.dynamixel.units import Joint
+from firmware_mock.dynamixel import DynamixelBus, Mx64
+from firmware_mock.dynamixel import control_table as mock_tables
+from firmware_mock.emulator import Emulator, EmulatorOptions
+from firmware_mock.pty_link import PtyLink
+from mobets.config import DynamixelBusConfig, load_config
+
+BAUD = 1_000_000
+# This VM stalls for tens of ms at times; a stall must not turn into a lost reply. Each
+# deliberately missing reply costs about this long.
+TIMING = PacketTiming(margin_s=0.1)
+ZEROS, DIRECTIONS = (2048, 1000, 3000), (1, -1, 1)
+ACTUATOR = load_config().actuators.arm  # kt 1.46 N m/A, 4.1 A, 4096 counts, 0.229 rpm
+KT, LIMIT_A = 1.46, 4.1
+RAD_PER_COUNT = 2 * math.pi / 4096
+RPM = 2 * math.pi / 60
+PROTOCOLS = pytest.mark.parametrize("protocol", [2, 1], ids=["P2", "P1"])
+
+
+class Dropper:
+    """An endpoint wrapper that loses the next `drop_next` replies, as a noisy wire would."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.drop_next = 0
+        self.dropped = 0
+
+    def receive(self, data: bytes, now: float):
+        kept = []
+        for when, reply in self.inner.receive(data, now):
+            if self.drop_next > 0:
+                self.drop_next -= 1
+                self.dropped += 1
+                continue
+            kept.append((when, reply))
+        return kept
+
+    def tick(self, now: float):
+        return self.inner.tick(now)
+
+
+class OtherModel(Mx64):
+    """A servo that answers a ping (P2) and a Model Number read (P1) with another model."""
+
+    def __init__(self, protocol: int, id: int, model: int):
+        self._model = model
+        super().__init__(protocol, id, BAUD)
+        self.memory[0:2] = model.to_bytes(2, "little")
+
+    @property
+    def model_number(self) -> int:
+        return self._model
+
+
+@dataclass
+class Rig:
+    devices: dict[int, Mx64]
+    bus: DynamixelBus
+    dropper: Dropper
+    link: PtyLink
+    arm: Mx64Arm
+
+    def silence(self, servo_id: int) -> None:
+        with self.bus.lock:
+            self.bus.devices.remove(self.devices[servo_id])
+
+
+@pytest.fixture
+def make_rig():
+    made: list[Rig] = []
+
+    def make(protocol: int, devices: list[Mx64] | None = None, *, retries: int = 2) -> Rig:
+        devices = devices if devices is not None else [Mx64(protocol, i, BAUD) for i in (1, 2, 3)]
+        bus = DynamixelBus(protocol, devices, BAUD)
+        dropper = Dropper(bus)
+        link = PtyLink(dropper).start()
+        port = TransportPortHandler.from_url("pty://" + link.path, BAUD, float(protocol), TIMING)
+        cfg = DynamixelBusConfig(protocol=protocol, baud=BAUD, ids=(1, 2, 3), zero_counts=ZEROS,
+                                 directions=DIRECTIONS)
+        arm = Mx64Arm(port, cfg, ACTUATOR, retries=retries, retry_budget_s=5.0)
+        rig = Rig({d.id: d for d in devices}, bus, dropper, link, arm)
+        made.append(rig)
+        return rig
+
+    yield make
+    for rig in made:
+        rig.arm.close()
+        rig.link.stop()
+        assert rig.link.error is None
+
+
+def goal_raw(device: Mx64) -> int:
+    return device.goal_current_raw if device.protocol == 2 else device.value("Goal Torque")
+
+
+# --- configure -----------------------------------------------------------------------------
+
+
+@PROTOCOLS
+def test_configure_sets_return_delay_status_level_and_mode(make_rig, protocol):
+    if protocol == 2:
+        devices = [Mx64(2, i, BAUD) for i in (1, 2, 3)]
+        devices[0].write(68, b"\x01")  # SRL is RAM on P2: set it as a previous program left it
+        devices[1].write(68, b"\x00")  # level 0: reads go unanswered, so the driver must write blind
+    else:
+        devices = [Mx64(1, i, BAUD, eeprom={"Status Return Level": s}) for i, s in ((1, 1), (2, 0), (3, 2))]
+    rig = make_rig(protocol, devices)
+    assert [d.value("Return Delay Time") for d in devices] == [250] * 3
+
+    rig.arm.configure()
+
+    assert rig.arm.state is Lifecycle.INACTIVE
+    for d in devices:
+        assert d.value("Return Delay Time") == 0
+        assert d.status_return_level == 2
+        assert not d.torque_enabled
+        if protocol == 2:
+            assert d.value("Operating Mode") == 0  # current mode
+        else:
+            assert d.value("Torque Ctrl Mode Enable") == 0  # RAM: left to activate()
+    info = rig.arm.servos[2]
+    assert (info.servo_id, info.joint, info.model_number) == (2, 2, 311 if protocol == 2 else 310)
+
+
+@PROTOCOLS
+def test_configure_rejects_a_wrong_model_before_touching_any_servo(make_rig, protocol):
+    model = 310 if protocol == 2 else 1020
+    devices = [Mx64(protocol, 1, BAUD), OtherModel(protocol, 2, model), Mx64(protocol, 3, BAUD)]
+    rig = make_rig(protocol, devices)
+    with pytest.raises(ConfigurationError) as err:
+        rig.arm.configure()
+    message = str(err.value)
+    assert "servo 2 (joint 2)" in message and f"model {model}" in message
+    assert "protocol = 1" in message if protocol == 2 else "XM430-W350" in message
+    assert err.value.servo_id == 2
+    assert rig.arm.state is Lifecycle.UNCONFIGURED
+    assert [d.value("Return Delay Time") for d in devices] == [250] * 3
+
+
+@PROTOCOLS
+def test_configure_names_a_missing_servo(make_rig, protocol):
+    rig = make_rig(protocol, [Mx64(protocol, 1, BAUD), Mx64(protocol, 3, BAUD)])
+    with pytest.raises(ConfigurationError, match=r"servo 2 \(joint 2\) did not answer") as err:
+        rig.arm.configure()
+    cause = err.value.__cause__
+    assert isinstance(cause, CommunicationError) and cause.servo_id == 2
+    assert cause.result == COMM_RX_TIMEOUT and cause.result_text == "[TxRxResult] There is no status packet!"
+    assert rig.arm.state is Lifecycle.UNCONFIGURED
+
+
+def test_configure_refuses_a_port_of_the_other_protocol():
+    port = TransportPortHandler.from_url("pty:///dev/null", BAUD, 1.0, TIMING)
+    arm = Mx64Arm(port, DynamixelBusConfig(protocol=2), ACTUATOR)
+    with pytest.raises(ConfigurationError, match="Protocol 1.0"):
+        arm.configure()
+    assert not port.is_open
+
+
+# --- lifecycle -----------------------------------------------------------------------------
+
+
+@PROTOCOLS
+def test_activate_and_deactivate_switch_every_servo(make_rig, protocol):
+    rig = make_rig(protocol)
+    with pytest.raises(LifecycleError):
+        rig.arm.read()
+    rig.arm.configure()
+    with pytest.raises(LifecycleError):
+        rig.arm.write((0.0, 0.0, 0.0))
+
+    rig.arm.activate()
+    assert rig.arm.state is Lifecycle.ACTIVE
+    assert all(d.torque_enabled for d in rig.devices.values())
+    assert all(goal_raw(d) == 0 for d in rig.devices.values())
+    if protocol == 1:
+        assert all(d.value("Torque Ctrl Mode Enable") == 1 for d in rig.devices.values())
+
+    rig.arm.write((1.0, 1.0, 1.0))
+    rig.arm.deactivate()
+    assert rig.arm.state is Lifecycle.INACTIVE
+    assert not any(d.torque_enabled for d in rig.devices.values())
+    assert all(goal_raw(d) == 0 for d in rig.devices.values())
+
+
+@PROTOCOLS
+def test_deactivate_disables_the_others_when_one_servo_is_silent(make_rig, protocol):
+    rig = make_rig(protocol)
+    rig.arm.configure()
+    rig.arm.activate()
+    rig.silence(2)
+
+    with pytest.raises(ServoErrors) as err:
+        rig.arm.deactivate()
+
+    assert list(err.value.errors) == [2]
+    assert isinstance(err.value.errors[2], CommunicationError)
+    assert "servo 2 (joint 2)" in str(err.value) and "torque is off on servo(s) 1, 3" in str(err.value)
+    assert [rig.devices[i].torque_enabled for i in (1, 2, 3)] == [False, True, False]
+    assert rig.arm.state is Lifecycle.INACTIVE
+
+
+@PROTOCOLS
+def test_close_switches_torque_off_and_ends_the_lifecycle(make_rig, protocol):
+    rig = make_rig(protocol)
+    rig.arm.configure()
+    rig.arm.activate()
+    rig.arm.close()
+    assert not any(d.torque_enabled for d in rig.devices.values())
+    assert rig.arm.state is Lifecycle.FINALIZED and not rig.arm.port.is_open
+    with pytest.raises(LifecycleError):
+        rig.arm.read()
+
+
+# --- read ----------------------------------------------------------------------------------
+
+
+@PROTOCOLS
+def test_read_converts_what_the_servos_report(make_rig, protocol):
+    rig = make_rig(protocol)
+    rig.arm.configure()
+    d = rig.devices
+    if protocol == 2:
+        d[1].set_present(2048 + 512, 100, 200, 120, 30)
+        d[2].set_present(1000 - 1024, -50, -300, 120, 30)
+        d[3].set_present(3000 - 2 * 4096, 7, 0, 120, 30)  # two turns back: P2 counts are multi-turn
+        angles = (512 * RAD_PER_COUNT, 1024 * RAD_PER_COUNT, -2 * 4096 * RAD_PER_COUNT)
+        velocities = (100 * 0.229 * RPM, 50 * 0.229 * RPM, 7 * 0.229 * RPM)
+        torques = (200 * 3.36e-3 * KT, 300 * 3.36e-3 * KT, 0.0)
+    else:
+        d[1].set_present(2048 + 512, 100, 0, 120, 30, load_units=250)
+        d[2].set_present(1000 - 1024, -50, 0, 120, 30, load_units=-100)
+        d[3].set_present(3000 + 2000 + 4096, 7, 0, 120, 30, load_units=0)  # P1 wraps: reads 904
+        angles = (512 * RAD_PER_COUNT, 1024 * RAD_PER_COUNT, 2000 * RAD_PER_COUNT)
+        velocities = (100 * 0.114 * RPM, 50 * 0.114 * RPM, 7 * 0.114 * RPM)
+        torques = (0.25 * KT * LIMIT_A, 0.1 * KT * LIMIT_A, 0.0)  # load in 0.1 % of stall torque
+
+    state = rig.arm.read()
+
+    assert state.ok and state.failed == ()
+    assert state.positions_rad == pytest.approx(angles, rel=1e-12, abs=1e-12)
+    assert state.velocities_rad_s == pytest.approx(velocities, rel=1e-12, abs=1e-12)
+    assert state.torques_nm == pytest.approx(torques, rel=1e-12, abs=1e-12)
+
+
+@PROTOCOLS
+def test_read_matches_the_emulated_robots_joint_angles(protocol, cfg, scenario):
+    # Lock-step: the plant moves only when a full cycle of setpoints arrives, so what the
+    # servos report stays the plant's state while we read it.
+    with Emulator(cfg, scenario, EmulatorOptions(protocol=protocol, lockstep=True)) as emu:
+        port = TransportPortHandler.from_url("pty://" + emu.ports["dynamixel"], cfg.dynamixel.baud,
+                                             float(protocol), TIMING)
+        bus = cfg.dynamixel.model_copy(update={"protocol": protocol})
+        with Mx64Arm(port, bus, cfg.actuators.arm, retry_budget_s=5.0) as arm:
+            arm.configure()
+            state = arm.read()
+        theta = emu.robot.plant.theta[2:5]
+    assert state.ok
+    assert any(abs(t) > 0.1 for t in theta)  # a posture, not all zeros
+    assert state.positions_rad == pytest.approx(tuple(theta), abs=0.5 * RAD_PER_COUNT + 1e-12)
+
+
+@PROTOCOLS
+def test_read_reports_a_silent_servo_and_still_reads_the_one_after_it(make_rig, protocol):
+    rig = make_rig(protocol)
+    rig.arm.configure()
+    rig.devices[3].set_present(3000 + 100, 0, 0, 120, 30)
+    rig.silence(2)
+
+    state = rig.arm.read()
+
+    assert state.failed == (2,) and not state.ok
+    assert math.isnan(state.positions_rad[1]) and math.isnan(state.torques_nm[1])
+    assert state.positions_rad[2] == pytest.approx(100 * RAD_PER_COUNT)
+    assert rig.arm.last_read_errors[2].result == COMM_RX_TIMEOUT
+    assert rig.arm.counters["retries"] == 2  # asked twice more, for servo 2 alone
+
+
+@PROTOCOLS
+def test_a_dropped_reply_is_retried(make_rig, protocol):
+    rig = make_rig(protocol)
+    rig.arm.configure()
+    before = rig.arm.counters
+    rig.dropper.drop_next = 1
+
+    state = rig.arm.read()
+
+    assert rig.dropper.dropped == 1
+    assert state.ok
+    after = rig.arm.counters
+    assert after["retries"] == before["retries"] + 1
+    assert after["timeouts"] > before["timeouts"] and after["port_timeouts"] > before["port_timeouts"]
+
+
+@PROTOCOLS
+def test_without_retries_a_dropped_reply_is_a_failed_servo(make_rig, protocol):
+    rig = make_rig(protocol, retries=0)
+    rig.arm.configure()
+    rig.dropper.drop_next = 1  # the first status of the group read: servo 1's
+    state = rig.arm.read()
+    assert state.failed == (1,)
+    assert rig.arm.counters["retries"] == 0
+
+
+# --- write ---------------------------------------------------------------------------------
+
+
+@PROTOCOLS
+def test_write_sets_the_goal_registers_with_sign_and_clipping(make_rig, protocol):
+    limit = {2: {"Current Limit": 500}, 1: {"Max Torque": 600}}[protocol]  # servo 3's own limit
+    devices = [Mx64(protocol, 1, BAUD), Mx64(protocol, 2, BAUD), Mx64(protocol, 3, BAUD, eeprom=limit)]
+    rig = make_rig(protocol, devices)
+    rig.arm.configure()
+    rig.arm.activate()
+
+    sent = rig.arm.write((0.5, 0.5, -100.0))
+    rig.arm.read()  # its reply comes after the servos have run the Sync Write
+
+    unit = 3.36e-3 if protocol == 2 else 4.5e-3
+    one = round(0.5 / KT / unit)  # P2: 102 (101.9); P1: 76 (76.1)
+    config_limit = math.floor(LIMIT_A / unit)  # P2: 1220; P1: 911
+    assert config_limit < (1941 if protocol == 2 else 1023)
+    expected = (one, -one, -min(config_limit, 500 if protocol == 2 else 600))  # joint 2 mounted reversed
+    assert tuple(goal_raw(rig.devices[i]) for i in (1, 2, 3)) == expected
+    if protocol == 1:  # on the wire: sign-magnitude, bit 10 = CW
+        raw = [rig.devices[i].memory[71] | rig.devices[i].memory[72] << 8 for i in (1, 2, 3)]
+        assert raw == [one, 0x400 | one, 0x400 | 600]
+    assert sent == pytest.approx((one * unit * KT, one * unit * KT, -abs(expected[2]) * unit * KT))
+
+    rig.arm.write((0.0, -0.5, 2.0))
+    rig.arm.read()
+    assert goal_raw(rig.devices[2]) == one  # reversed: a negative joint torque is a positive current
+
+
+@PROTOCOLS
+def test_write_refuses_non_finite_torques_and_sends_nothing(make_rig, protocol):
+    rig = make_rig(protocol)
+    rig.arm.configure()
+    rig.arm.activate()
+    rig.arm.write((0.5, 0.5, 0.5))
+    for bad in ((math.nan, 0.0, 0.0), (0.0, math.inf, 0.0), (0.0, 0.0)):
+        with pytest.raises(ValueError):
+            rig.arm.write(bad)
+    rig.arm.read()
+    assert goal_raw(rig.devices[1]) != 0
+
+
+# --- hardware errors -----------------------------------------------------------------------
+
+
+@PROTOCOLS
+def test_overload_raises_device_error_and_reboot_clears_it(make_rig, protocol):
+    rig = make_rig(protocol)
+    rig.arm.configure()
+    rig.arm.activate()
+    rig.devices[3].inject_hardware_error(HardwareError.OVERLOAD)
+
+    with pytest.raises(DeviceError, match=r"servo 3 \(joint 3\).*overload") as err:
+        rig.arm.read()
+    assert err.value.hardware == HardwareError.OVERLOAD
+    assert [f.servo_id for f in err.value.faults] == [3]
+    assert rig.arm.hardware_errors() == {1: 0, 2: 0, 3: HardwareError.OVERLOAD}
+    assert not rig.devices[3].torque_enabled  # the servo's own shutdown
+
+    if protocol == 1:
+        with pytest.raises(DeviceError, match="overload"):  # no Reboot on P1: the condition must go
+            rig.arm.reboot(3)
+        rig.devices[3].clear_hardware_error()
+        assert rig.devices[3].value("Torque Limit") == 0
+    rig.arm.reboot(3)
+
+    assert rig.arm.read().ok
+    assert rig.arm.hardware_errors() == {1: 0, 2: 0, 3: 0}
+    assert rig.devices[3].value("Return Delay Time") == 0 and rig.devices[3].status_return_level == 2
+    rig.arm.activate()
+    assert rig.devices[3].torque_enabled
+    if protocol == 1:
+        assert rig.devices[3].value("Torque Limit") == 1023
+
+
+def test_p2_shutdown_refuses_activate_with_the_decoded_alert(make_rig):
+    rig = make_rig(2)
+    rig.arm.configure()
+    rig.devices[1].inject_hardware_error(HardwareError.OVERHEATING)
+    with pytest.raises(DeviceError, match=r"activate: servo 1 \(joint 1\): hardware Alert: overheating.*reboot\(1\)"):
+        rig.arm.activate()
+    assert rig.arm.state is Lifecycle.INACTIVE
+    assert not any(d.torque_enabled for d in rig.devices.values())
+
+
+# --- tables, errors and units --------------------------------------------------------------
+
+
+@pytest.mark.parametrize("host, mock", [(MX64_P2, mock_tables.MX64_P2), (MX64_P1, mock_tables.MX64_P1)],
+                         ids=["P2", "P1"])
+def test_host_tables_agree_with_the_emulators_independent_table(host, mock):
+    assert host.model_number == mock.model_number
+    for reg in host.registers:
+        item = mock[reg.name]
+        assert (reg.address, reg.size) == (item.address, item.size), reg.name
+        assert reg.writable == (item.access is mock_tables.Access.RW), reg.name
+        assert reg.area.value == item.area.value, reg.name
+        assert reg.encoding.value == item.encoding.value, reg.name
+
+
+def test_tables_hold_the_e_manual_addresses():
+    p2, p1 = table_for(2), table_for(1)
+    assert p2.span(("Present Current", "Present Velocity", "Present Position")) == (126, 10)
+    assert p1.span(("Present Position", "Present Speed", "Present Load")) == (36, 6)
+    assert p2.as_pairs()["Goal Current"] == (102, 2) and p2.name_at[70] == "Hardware Error Status"
+    assert p1.as_pairs()["Goal Torque"] == (71, 2) and p1["Goal Torque"].encoding is Encoding.SIGN_MAGNITUDE
+
+
+def test_servo_faults_decode_both_firmwares():
+    alert = ServoFault.from_status(2, 3, 3, 0x80, hardware_status=0x20)
+    assert alert.alert and alert.error_number == 0 and alert.hardware == HardwareError.OVERLOAD
+    assert "overload" in alert.describe() and "reboot(3)" in alert.describe()
+    access = ServoFault.from_status(2, 1, 1, 0x07)
+    assert "Access Error" in access.describe() and not access.alert
+    p1 = ServoFault.from_status(1, 2, 2, 0x21)
+    assert p1.hardware == HardwareError.OVERLOAD | HardwareError.INPUT_VOLTAGE and p1.error_bits == 0x21
+    assert "angle limit" in ServoFault.from_status(1, 2, 2, 0x02).describe()
+
+
+def test_units_known_values():
+    centre = Joint()
+    assert units.counts_to_rad(2048 + 1024, centre) == pytest.approx(math.pi / 2)
+    assert units.velocity_to_rad_s(1, centre) == pytest.approx(0.02398, abs=1e-5)  # e-manual: 0.229 rpm
+    assert units.velocity_to_rad_s(-1, Joint(direction=-1), units.P1_VELOCITY_UNIT_RPM) == pytest.approx(
+        0.114 * RPM)
+    assert units.p1_current_register_to_amps(2048) == 0.0
+    assert units.p1_current_register_to_amps(2148) == pytest.approx(0.45)
+    assert units.amps_to_p1_current_register(-0.45) == 1948
+    assert units.encode_bytes(MX64_P2["Goal Current"], -1) == b"\xff\xff"
+    assert units.encode_bytes(MX64_P1["Goal Torque"], -5) == bytes([5, 0x04])
+    assert units.decode(MX64_P2["Present Position"], 0xFFFFFFFE) == -2
+    assert units.servo_amps_to_joint_nm(1.0, Joint(gear_ratio=2.0, direction=-1), KT) == -2 * KT
+    assert units.limit_units(LIMIT_A, units.P2_CURRENT_UNIT_A) == 1220
+    assert units.limit_units(LIMIT_A, units.P2_CURRENT_UNIT_A, register_limit=500) == 500
+    with pytest.raises(ValueError):
+        units.sign_magnitude_encode(1024)
+    with pytest.raises(ValueError):
+        units.sign_magnitude_decode(0x800)
+    with pytest.raises(ValueError):
+        units.encode(MX64_P2["Current Limit"], -1)
+    with pytest.raises(ValueError):
+        Joint(direction=0)
+
+
+joints = st.builds(Joint, st.integers(0, 4095), st.sampled_from([-1, 1]),
+                   st.floats(0.1, 10.0, allow_nan=False), st.just(4096))
+
+
+@settings(max_examples=300, deadline=None)
+@given(joints, st.integers(-(1 << 24), 1 << 24))
+def test_counts_survive_a_round_trip_through_radians(joint, counts):
+    assert units.rad_to_counts(units.counts_to_rad(counts, joint), joint) == counts
+
+
+@settings(max_examples=300, deadline=None)
+@given(joints, st.floats(-50.0, 50.0, allow_nan=False))
+def test_radians_round_to_within_half_a_count(joint, angle):
+    back = units.counts_to_rad(units.rad_to_counts(angle, joint), joint)
+    assert abs(back - angle) <= joint.rad_per_count / 2 * (1 + 1e-9) + 1e-12
+
+
+@settings(max_examples=300, deadline=None)
+@given(joints, st.integers(-(1 << 20), 1 << 20))
+def test_wrapped_counts_land_within_half_a_turn_of_the_same_angle(joint, counts):
+    wrapped = units.counts_to_rad(counts % 4096, joint, wrap=True)
+    half_turn = math.pi / joint.gear_ratio
+    assert -half_turn - 1e-9 <= wrapped < half_turn + 1e-9
+    turns = (units.counts_to_rad(counts, joint) - wrapped) / (2 * half_turn)
+    assert turns == pytest.approx(round(turns), abs=1e-6)
+
+
+@settings(max_examples=300, deadline=None)
+@given(joints, st.integers(-(1 << 20), 1 << 20), st.sampled_from([0.229, 0.114]))
+def test_velocity_units_round_trip(joint, vel, unit_rpm):
+    omega = units.velocity_to_rad_s(vel, joint, unit_rpm)
+    assert units.rad_s_to_velocity(omega, joint, unit_rpm) == vel
+
+
+@given(st.integers(-1023, 1023))
+def test_sign_magnitude_round_trip(value):
+    raw = units.sign_magnitude_encode(value)
+    assert 0 <= raw <= 0x7FF and bool(raw & 0x400) == (value < 0)
+    assert units.sign_magnitude_decode(raw) == value
+
+
+@given(st.integers(0, 0x7FF).filter(lambda r: r != 0x400))  # 0x400 is "-0", which encodes as 0
+def test_sign_magnitude_raw_round_trip(raw):
+    assert units.sign_magnitude_encode(units.sign_magnitude_decode(raw)) == raw
+
+
+@settings(max_examples=300, deadline=None)
+@given(joints, st.floats(-50.0, 50.0, allow_nan=False), st.sampled_from([3.36e-3, 4.5e-3]),
+       st.integers(0, 2000))
+def test_goal_units_are_clipped_signed_and_within_half_a_unit(joint, torque, unit_a, limit):
+    goal = units.goal_units(torque, joint, KT, unit_a, limit)
+    assert abs(goal) <= limit
+    servo_amps = joint.direction * torque / (joint.gear_ratio * KT)
+    assert goal == 0 or (goal > 0) == (servo_amps > 0)
+    if abs(servo_amps) / unit_a <= limit - 0.5:  # not clipped
+        sent = units.units_to_joint_nm(goal, joint, KT, unit_a)
+        assert abs(sent - torque) <= unit_a * KT * joint.gear_ratio / 2 * (1 + 1e-9)
+
+
+@given(st.integers(0, 4095))
+def test_p1_current_register_round_trip(raw):
+    assert units.amps_to_p1_current_register(units.p1_current_register_to_amps(raw)) == raw
+
+
+@given(st.integers(-1023, 1023))
+def test_p1_load_round_trip(load):
+    assert units.fraction_to_load(units.load_to_fraction(load)) == load
