@@ -11,10 +11,11 @@ any Dynamixel tool can be pointed at the "dynamixel" port.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from firmware_mock.faults import DeviceFaults, FaultyLink, parse_fault
+from firmware_mock.faults import DeviceFaults, FaultSpecError, FaultyLink, parse_fault
 from firmware_mock.links import XbeeLink, XbeeLinkConfig
 from firmware_mock.pty_link import PtyLink
 from firmware_mock.robot import EmulatedRobot
@@ -31,6 +32,7 @@ class EmulatorOptions:
     rate_hz: float | None = None  # lock-step period; None: loop.rate_hz
     truth_path: Path | None = None
     xbee: XbeeLinkConfig = XbeeLinkConfig()
+    wire_time: bool = True  # False: the servos' replies leave at once (no wire time at the baud)
 
 
 class Emulator:
@@ -38,14 +40,21 @@ class Emulator:
         if options.link not in ("serial", "xbee"):
             raise ValueError(f"link must be 'serial' or 'xbee', not {options.link!r}")
         faults = [parse_fault(s) for s in options.faults]
+        for spec, fault in zip(options.faults, faults):
+            if fault.id is not None and fault.id not in cfg.dynamixel.ids:
+                raise FaultSpecError(f"--fault {spec!r}: no servo has id {fault.id}; the bus has "
+                                     f"{', '.join(map(str, cfg.dynamixel.ids))}")
         self.options = options
         self.truth = TruthFile(options.truth_path) if options.truth_path is not None else None
         rate = options.rate_hz or cfg.loop.rate_hz
         self.robot = EmulatedRobot(cfg, scenario, lockstep=options.lockstep, period_s=1.0 / rate,
                                    truth=self.truth, protocol=options.protocol)
+        if not options.wire_time:
+            self.robot.dynamixel.timing_baud = math.inf
         device_faults = DeviceFaults(faults, self.robot.dynamixel, self.robot.servos)
         if device_faults.faults:
             self.robot.on_step.append(device_faults.apply)
+            device_faults.apply(self.robot.t)  # those due at t = 0 hold before the first step
         clock = lambda: self.robot.t  # noqa: E731 - robot time for the fault windows
         endpoints = {"dynamixel": self.robot.dynamixel_endpoint(), "can": self.robot.can_endpoint()}
         self.links: dict[str, PtyLink] = {}
@@ -64,9 +73,12 @@ class Emulator:
     def start(self) -> Emulator:
         for link in self.links.values():
             link.start()
+        if not self.options.lockstep:
+            self.robot.start_clock()
         return self
 
     def stop(self) -> None:
+        self.robot.stop_clock()
         for link in self.links.values():
             link.stop()
         if self.truth is not None:

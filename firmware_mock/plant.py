@@ -67,6 +67,11 @@ class Plant:
         self.y = np.zeros(2 * N + 3)  # [theta, theta_dot, x_v, y_v, phi_v]
         self.total_disturbance = np.zeros(N)
         self.applied_torque = np.zeros(N)
+        # Extra Coulomb friction per joint, set by whoever models the motors: an unpowered
+        # gearbox resists being back-driven. Smoothed over a wider band than the joint
+        # friction, so that it stays within what RK4 at the substep can integrate.
+        self.holding = np.zeros(N)
+        self.holding_velocity_scale = 0.1
 
     def reset(self, theta: np.ndarray, theta_dot: np.ndarray, pose: np.ndarray, t: float = 0.0) -> None:
         self.t = t
@@ -88,6 +93,8 @@ class Plant:
     def _derivative(self, t: float, y: np.ndarray, tau: np.ndarray) -> np.ndarray:
         theta, theta_dot = y[:N], y[N:2 * N]
         generalized = tau + self.external(t) - self.friction(theta_dot)
+        if self.holding.any():
+            generalized -= self.holding * np.tanh(theta_dot / self.holding_velocity_scale)
         dy = np.empty_like(y)
         dy[:N] = theta_dot
         dy[N:2 * N] = self.dyn.forward(theta, theta_dot, generalized)

@@ -4,11 +4,12 @@ Both buses are endpoints a PtyLink serves, each on its own thread; one lock make
 call (a host packet arriving, a timer tick) see the devices and the physics together.
 
 Two ways to advance the physics:
-- real time: before every packet and every tick, the plant integrates up to `now` on the
-  monotonic clock, with the torques the devices currently produce;
+- real time: a thread of its own integrates the plant up to the monotonic clock every
+  REALTIME_MAX_STEP_S, with the torques the devices currently produce; a packet is
+  answered from the latest state and never waits for the physics to catch up;
 - lock-step: the plant advances by exactly one control period once the setpoints of every
-  bus for that cycle have arrived (a Goal Current or Goal Torque write to each servo, and
-  a setpoint to each wheel board). Nothing else moves it, so a run is repeatable. A bus
+  bus for that cycle have arrived (a Goal Current or Goal Torque in a Sync Write to each
+  servo, and a setpoint to each wheel board). Nothing else moves it, so a run is repeatable. A bus
   whose setpoints are in waits, before it serves more traffic, for the other bus to
   finish the cycle: the two ptys are served on two threads, and the host's next read on
   one must not overtake its last write on the other.
@@ -44,16 +45,22 @@ TruthSink = Callable[[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.
 
 
 class _PhysicalMx64(Mx64):
-    """An MX-64 that notes when its setpoint register is written (lock-step needs it)."""
+    goal_writes = 0  # setpoints received by group write: a control cycle's, not set-up's
 
-    goal_writes = 0
 
-    def write(self, address: int, data: bytes, *, commit: bool = True):
-        fault = super().write(address, data, commit=commit)
+class _CycleBus(DynamixelBus):
+    """A bus that notes which servos got their setpoint in a Sync or Bulk Write.
+
+    The loop sends its setpoints that way; set-up and shutdown write one servo at a time,
+    so they never complete a lock-step cycle by themselves."""
+
+    def _group_write(self, writes):
+        super()._group_write(writes)
         goal = GOAL_ADDRESS[self.protocol]
-        if fault is None and commit and address <= goal < address + len(data):
-            self.goal_writes += 1
-        return fault
+        devices = self.devices_by_id
+        for dxl_id, address, data in writes:
+            if address <= goal < address + len(data) and dxl_id in devices:
+                devices[dxl_id].goal_writes += 1
 
 
 class EmulatedRobot:
@@ -76,17 +83,23 @@ class EmulatedRobot:
         self.servos = [_PhysicalMx64(self.protocol, i, bus_cfg.baud) for i in bus_cfg.ids]
         self.actuators = [Mx64Actuator(d, cfg.actuators.arm, Mount(z, s))
                           for d, z, s in zip(self.servos, bus_cfg.zero_counts, bus_cfg.directions)]
-        self.dynamixel = DynamixelBus(self.protocol, self.servos, bus_cfg.baud)
+        self.dynamixel = _CycleBus(self.protocol, self.servos, bus_cfg.baud)
         self.boards = [WheelBoard(BoardConfig.from_actuator(n, cfg.actuators.wheel)) for n in cfg.can.nodes]
         self.can = SlcanAdapter(self.boards, bitrate=cfg.can.bitrate)
 
         self.t = 0.0  # robot time: seconds of physics integrated so far
         self.on_step: list[Callable[[float], None]] = []  # e.g. device faults due at a time
+        self._clock_stop = threading.Event()
+        self._clock_thread: threading.Thread | None = None
         self._clock_origin: float | None = None
         self._cycle_marks = self._setpoint_marks()
+        self._gave_up: set[str] = set()  # buses that waited LOCKSTEP_WAIT_S this cycle
         self.cycles = 0
         self.torque = np.zeros(5)
         self.sense()
+        if truth is not None:  # the start, so that row k is the state after k periods
+            p = self.plant
+            truth(0.0, p.theta, p.theta_dot, p.pose, self.torque, np.full(5, np.nan))
 
     # -- the two endpoints a PtyLink serves ------------------------------------------------
     def dynamixel_endpoint(self) -> _Coupled:
@@ -108,6 +121,11 @@ class EmulatedRobot:
     def step(self, dt: float) -> None:
         """Integrate dt seconds of physics with the devices' torques held, then sense."""
         self.torque = self.applied_torque()
+        arm, wheel = self.cfg.actuators.arm.unpowered_holding_nm, self.cfg.actuators.wheel.unpowered_holding_nm
+        h = self.plant.holding
+        h[0], h[1] = (0.0 if b.enabled else wheel for b in self.boards)
+        for i, d in enumerate(self.servos):
+            h[2 + i] = 0.0 if d.torque_enabled else arm
         self.plant.advance(dt, self.torque)
         self.t += dt
         for hook in self.on_step:
@@ -135,29 +153,56 @@ class EmulatedRobot:
             self.step(dt)
             due -= dt
 
+    def start_clock(self) -> None:
+        """Real time: follow the monotonic clock on a thread until stop_clock()."""
+        def run() -> None:
+            while not self._clock_stop.wait(REALTIME_MAX_STEP_S):
+                with self.lock:
+                    self.follow_clock(time.monotonic())
+
+        with self.lock:
+            self.follow_clock(time.monotonic())  # sets the clock's origin: robot time 0 is now
+        self._clock_thread = threading.Thread(target=run, name="emulator-physics", daemon=True)
+        self._clock_thread.start()
+
+    def stop_clock(self) -> None:
+        self._clock_stop.set()
+        if self._clock_thread is not None:
+            self._clock_thread.join(timeout=2.0)
+
     def _setpoint_marks(self) -> tuple[int, ...]:
         return tuple(d.goal_writes for d in self.servos) + tuple(b.setpoints_received for b in self.boards)
 
     def _complete(self, bus: str) -> bool:
-        """Whether every device of `bus` has its setpoint for the current cycle."""
+        """Whether every device of `bus` has its setpoint for the current cycle. A servo
+        that is off the bus (a `silent` fault) cannot get one, so it is not waited for."""
         marks = self._setpoint_marks()
-        span = slice(0, len(self.servos)) if bus == "dynamixel" else slice(len(self.servos), None)
-        return all(m > c for m, c in zip(marks[span], self._cycle_marks[span]))
+        n = len(self.servos)
+        if bus == "dynamixel":
+            on_bus = [d in self.dynamixel.devices for d in self.servos]
+            return all(m > c or not here for m, c, here in zip(marks[:n], self._cycle_marks[:n], on_bus))
+        return all(m > c for m, c in zip(marks[n:], self._cycle_marks[n:]))
 
-    def wait_for_cycle(self, bus: str) -> None:
-        """Lock-step: hold `bus`'s next traffic until the other bus completes the cycle."""
+    def wait_for_cycle(self, bus: str) -> bool:
+        """Lock-step: hold `bus`'s next traffic until the other bus completes the cycle.
+        Returns whether it waited. A bus waits out LOCKSTEP_WAIT_S once per cycle at most."""
         other = "can" if bus == "dynamixel" else "dynamixel"
+        if bus in self._gave_up or not (self._complete(bus) and not self._complete(other)):
+            return False
         deadline = time.monotonic() + LOCKSTEP_WAIT_S
         while self._complete(bus) and not self._complete(other):
             left = deadline - time.monotonic()
             if left <= 0:
-                return
+                self._gave_up.add(bus)
+                break
             self._cycle_done.wait(left)
+        return True
 
     def after_traffic(self) -> None:
         """Lock-step: one period per cycle, once every device has its setpoint."""
         if self._complete("dynamixel") and self._complete("can"):
             self._cycle_marks = self._setpoint_marks()
+            self._gave_up.clear()
             self.step(self.period_s)
             self.cycles += 1
             self._cycle_done.notify_all()
@@ -170,26 +215,27 @@ class EmulatedRobot:
 
 
 class _Coupled:
-    """An endpoint whose traffic first brings the physics up to date (real time), and
-    afterwards may complete a cycle (lock-step)."""
+    """An endpoint that shares the robot's lock with the physics, and whose traffic may
+    complete a lock-step cycle."""
 
     def __init__(self, robot: EmulatedRobot, inner, bus: str):
         self.robot, self.inner, self.bus = robot, inner, bus
 
     def receive(self, data: bytes, now: float) -> Output:
         with self.robot.lock:
-            if self.robot.lockstep:
-                self.robot.wait_for_cycle(self.bus)
-                now = time.monotonic()  # the wait took time: replies go out from now
-            else:
+            if not self.robot.lockstep:
                 self.robot.follow_clock(now)
-            out = self.inner.receive(data, now)
-            if self.robot.lockstep:
+                return self.inner.receive(data, now)
+            # Lock-step: byte by byte, so that a packet that came in the same chunk as this
+            # bus's last setpoint of a cycle waits for the cycle as a later one would.
+            out: Output = []
+            for k in range(len(data)):
+                if self.robot.wait_for_cycle(self.bus):
+                    now = max(now, time.monotonic())  # the wait took time: replies go out from now
+                out += self.inner.receive(data[k:k + 1], now)
                 self.robot.after_traffic()
             return out
 
     def tick(self, now: float) -> Output:
         with self.robot.lock:
-            if not self.robot.lockstep:
-                self.robot.follow_clock(now)
             return self.inner.tick(now)

@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import TextIO
 
 import numpy as np
 
 JOINTS = ("R", "L", "1", "2", "3")
-HEADER = ",".join(["t"] + [f"{k}_{j}" for k in ("theta", "theta_dot") for j in JOINTS]
+HEADER = ",".join(["t", "mono"] + [f"{k}_{j}" for k in ("theta", "theta_dot") for j in JOINTS]
                   + ["pose_x", "pose_y", "pose_phi"] + [f"{k}_{j}" for k in ("tau", "f") for j in JOINTS])
 
 
 class TruthFile:
-    """One row per physics step; buffered, and flushed on close so nothing is lost."""
+    """One row per physics step, and one for the start; buffered, and flushed on close.
+
+    A row holds the state at its time t, and tau and f over the step that ended there."""
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
@@ -23,7 +26,9 @@ class TruthFile:
 
     def __call__(self, t: float, theta: np.ndarray, theta_dot: np.ndarray, pose: np.ndarray,
                  tau: np.ndarray, f: np.ndarray) -> None:
-        values = np.concatenate(([t], theta, theta_dot, pose, tau, f))
+        """A row for robot time t; `mono` (time.monotonic(), system-wide) lets a host on the
+        same machine align the row with its own ticks."""
+        values = np.concatenate(([t, time.monotonic()], theta, theta_dot, pose, tau, f))
         self._f.write(",".join(f"{v:.9g}" for v in values) + "\n")
         self.rows += 1
 

@@ -14,9 +14,12 @@ from mobets.config import MobetsConfig, ScenarioConfig
 
 def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, protocol: int | None, link: str,
                 faults: tuple[str, ...], lockstep: bool, rate_hz: float | None, truth_path: Path | None,
-                print_ports: bool) -> int:
+                print_ports: bool, status_path: Path | None = None, wire_time: bool = True) -> int:
     options = EmulatorOptions(protocol=protocol, link=link, faults=tuple(faults), lockstep=lockstep,
-                              rate_hz=rate_hz, truth_path=truth_path)
+                              rate_hz=rate_hz, truth_path=truth_path, wire_time=wire_time)
+    # The physics thread holds the GIL for whole substeps; the default 5 ms switch interval
+    # would let it keep a waiting packet's thread out for that long.
+    sys.setswitchinterval(0.0002)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
@@ -36,6 +39,9 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, protocol: int | Non
         emulator.stop()
     states = emulator.robot.torque_states()
     on = [k for k, v in states.items() if v]
+    if status_path is not None:
+        status_path.write_text(json.dumps({"robot_time_s": emulator.robot.t, "cycles": emulator.robot.cycles,
+                                           "torque_on": states}) + "\n")
     print(f"mobets emulate: stopped at robot time {emulator.robot.t:.3f} s; "
           f"torque on: {', '.join(on) if on else 'none'}", file=sys.stderr, flush=True)
     return 0

@@ -102,6 +102,9 @@ class DynamixelBus:
         self._packet_start = 0.0
         self._last_rx = 0.0
         self._bus_free_at = 0.0
+        # Replies are timed at this rate; math.inf turns the wire-time model off (a bench
+        # measuring the host's own cost sets that), the devices still need `baud` to hear.
+        self.timing_baud: float = baud
         self.lock = threading.RLock()
         self.garbage_bytes = 0  # bytes dropped while hunting for a header
         self.gap_drops = 0  # partial packets dropped by the byte-to-byte gap rule
@@ -276,7 +279,7 @@ class DynamixelBus:
         return _Reply(d, packet)
 
     def _schedule(self, replies: list[_Reply], start: float, length: int, now: float) -> Output:
-        times = reply_schedule(self.baud, start, length, now, self._bus_free_at,
+        times = reply_schedule(self.timing_baud, start, length, now, self._bus_free_at,
                                [(r.device.return_delay_s, len(r.packet)) for r in replies])
         if times:
             self._bus_free_at = times[-1][1]
