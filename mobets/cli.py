@@ -63,6 +63,56 @@ def simulate(config_path, scenario_file, controller, duration, rate, out_dir, ov
 
 @cli.command()
 @config_option
+@click.option("--emulate", is_flag=True, help="Run against the emulator (started and stopped here).")
+@click.option("--port", default=None, metavar="DEV|URL",
+              help="The servos' port on a real robot, e.g. /dev/ttyUSB0 or xbee:///dev/ttyUSB0?mode=api&remote=...")
+@click.option("--can", "can_spec", default=None, metavar="IFACE:CHANNEL",
+              help="The wheel boards' CAN bus with --port, e.g. slcan:/dev/ttyACM0 or socketcan:can0.")
+@click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Uncertainty scenario of the emulated robot (with --emulate).")
+@click.option("--controller", type=click.Choice(sorted(CONTROLLERS)), default="eso-nftsm", show_default=True)
+@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Seconds to run [default: the trajectory's duration].")
+@click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Control rate in Hz [default: loop.rate_hz on a serial bus; lower over XBee].")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output directory [default: runs/<time>-<mode>-<controller>].")
+@click.option("--lockstep", is_flag=True, help="With --emulate: one physics period per control cycle (repeatable).")
+@click.option("--fault", "faults", multiple=True, metavar="SPEC", help="With --emulate: inject a fault (repeatable).")
+@click.option("--protocol", type=click.Choice(["1", "2"]), default=None,
+              help="Servo firmware: 2 = MX-64(2.0), 1 = stock MX-64T [default: dynamixel.protocol].")
+@click.option("--link", type=click.Choice(["serial", "xbee"]), default="serial", show_default=True,
+              help="With --emulate: the arm's link.")
+@click.option("--no-wire-time", is_flag=True, help="With --emulate: no wire-time model on the servos' bus (benchmarks).")
+@set_option
+def run(config_path, emulate, port, can_spec, scenario_file, controller, duration, rate, out_dir, lockstep, faults,
+        protocol, link, no_wire_time, overrides):
+    """Run the hard-timed control loop on the emulator (--emulate) or on the robot (--port)."""
+    from mobets.outputs import default_out_dir
+    from mobets.run_command import RunRequest, default_rate, run as run_loop
+
+    if emulate == (port is not None):
+        raise click.UsageError("give exactly one of --emulate or --port DEV")
+    if not emulate and (lockstep or faults or scenario_file or no_wire_time):
+        raise click.UsageError("--lockstep, --fault, --scenario and --no-wire-time need --emulate")
+    if port is not None and can_spec is None:
+        raise click.UsageError("--port needs --can IFACE:CHANNEL for the wheel boards, e.g. --can slcan:/dev/ttyACM0")
+    cfg = load_config(config_path, overrides)
+    if protocol is not None:
+        cfg = cfg.model_copy(update={"dynamixel": cfg.dynamixel.model_copy(update={"protocol": int(protocol)})})
+    mode = "emulate" if emulate else "robot"
+    scenario = load_scenario(scenario_file or scenario_path(cfg, config_path)) if emulate else None
+    req = RunRequest(controller=controller, duration_s=duration or cfg.trajectory.duration_s,
+                     rate_hz=rate or default_rate(cfg, link if emulate else ("xbee" if str(port).startswith("xbee") else "serial")),
+                     out_dir=out_dir or default_out_dir(mode, controller), emulate=emulate, port=port, can=can_spec,
+                     lockstep=lockstep, faults=tuple(faults), protocol=int(protocol) if protocol else None, link=link,
+                     config_path=config_path, scenario_path=scenario_file,
+                     scenario_name=scenario.name if scenario is not None else None, wire_time=not no_wire_time)
+    sys.exit(run_loop(cfg, req))
+
+
+@cli.command()
+@config_option
 @click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Uncertainty scenario of the emulated robot [default: the one the configuration names].")
 @click.option("--protocol", type=click.Choice(["1", "2"]), default=None,
@@ -76,16 +126,20 @@ def simulate(config_path, scenario_file, controller, duration, rate, out_dir, ov
               help="Control rate of a lock-step cycle in Hz [default: loop.rate_hz].")
 @click.option("--truth", "truth_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Write the ground truth (true state, torques, f) to this CSV file.")
+@click.option("--no-wire-time", is_flag=True, help="Send the servos' replies at once, without the wire time at the baud.")
+@click.option("--status", "status_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="On exit, write which motors still had torque, as JSON, to this file.")
 @click.option("--print-ports", is_flag=True, help="Print one JSON line with the pty paths once they are ready.")
 @set_option
-def emulate(config_path, scenario_file, protocol, link, faults, lockstep, rate, truth_path, print_ports, overrides):
+def emulate(config_path, scenario_file, protocol, link, faults, lockstep, rate, truth_path, no_wire_time, status_path,
+            print_ports, overrides):
     """Emulate the robot on two ptys, until SIGINT or SIGTERM."""
     from mobets.emulate_command import run_emulate
 
     cfg = load_config(config_path, overrides)
     scenario = load_scenario(scenario_file or scenario_path(cfg, config_path))
     sys.exit(run_emulate(cfg, scenario, int(protocol) if protocol else None, link, faults, lockstep, rate,
-                         truth_path, print_ports))
+                         truth_path, print_ports, status_path, wire_time=not no_wire_time))
 
 
 @cli.command()

@@ -139,6 +139,7 @@ class ArmActuatorConfig(Frozen):
     velocity_limit_rad_s: Positive
     counts_per_rev: Annotated[int, Field(gt=0)]
     velocity_unit_rpm: Positive
+    unpowered_holding_nm: NonNegative = 0.0  # gear friction holding the joint with torque off (emulator)
 
     @property
     def torque_limit_nm(self) -> float:
@@ -153,6 +154,7 @@ class WheelActuatorConfig(Frozen):
     armature_kgm2: NonNegative
     velocity_limit_rad_s: Positive
     velocity_window_s: Annotated[float, Field(gt=0, le=1.0)]
+    unpowered_holding_nm: NonNegative = 0.0  # gear friction holding the wheel with the board disabled (emulator)
 
     @property
     def torque_limit_nm(self) -> float:
@@ -250,6 +252,11 @@ class InitialOffsetConfig(Frozen):
 
 class LoopConfig(Frozen):
     rate_hz: Annotated[float, Field(gt=0, le=20000.0, allow_inf_nan=False)]
+    spin_us: Annotated[float, Field(ge=0, le=10000)] = 200.0  # sleep until this long before a deadline, then spin
+    max_consecutive_failures: Annotated[int, Field(ge=1)] = 10  # failed reads in a row before a safe stop
+    max_stale_ms: Annotated[float, Field(gt=0)] = 100.0  # time without a good read before a safe stop
+    start_tolerance_rad: Annotated[float, Field(gt=0, le=6.3)] = 0.3  # farther from theta_d(0): drive there first
+    approach_rate_rad_s: Annotated[float, Field(gt=0, le=6.0)] = 1.0  # peak joint rate while driving there
 
 
 class SimulationConfig(Frozen):

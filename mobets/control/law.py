@@ -54,7 +54,9 @@ class Controller(ABC):
         """Start from a measured state (before the first step, and after a hold)."""
 
     def step(self, theta: np.ndarray, theta_dot: np.ndarray, theta_d: np.ndarray, theta_d_dot: np.ndarray,
-             theta_d_ddot: np.ndarray, dt: float) -> ControlOutput:
+             theta_d_ddot: np.ndarray, dt: float, fresh: bool = True) -> ControlOutput:
+        """fresh=False: theta, theta_dot are the last good measurement, held after a failed
+        read; an observer then predicts instead of correcting on stale data."""
         o, g = self.out, self.gains
         np.subtract(theta, theta_d, out=o.e1)
         np.subtract(theta_dot, theta_d_dot, out=o.e2)
@@ -70,14 +72,14 @@ class Controller(ABC):
         if self.torque_limits is not None:
             np.clip(tau, -self.torque_limits, self.torque_limits, out=tau)
         o.tau[:] = tau
-        self._observe(theta, M, o.tau, dt)
+        self._observe(theta, M, o.tau, dt, fresh)
         return o
 
     @abstractmethod
     def _total_disturbance(self, M: np.ndarray, bias: np.ndarray | None) -> np.ndarray:
         """f of eq. (11) as this law knows it."""
 
-    def _observe(self, theta: np.ndarray, M: np.ndarray, tau: np.ndarray, dt: float) -> None:
+    def _observe(self, theta: np.ndarray, M: np.ndarray, tau: np.ndarray, dt: float, fresh: bool) -> None:
         """See the torque that was sent (an observer's input)."""
 
 
@@ -114,8 +116,11 @@ class EsoNftsmController(Controller):
         self.out.x3_hat[:] = self.z[2]
         return self.z[2]
 
-    def _observe(self, theta, M, tau, dt):
-        self.z = eso_step(self.z, theta, np.linalg.solve(M, tau), dt, self.eso)
+    def _observe(self, theta, M, tau, dt, fresh):
+        # On a held measurement, y = z1 makes the innovation zero: the observer runs on its
+        # model alone until fresh data returns, instead of chasing a frozen position.
+        y = theta if fresh else self.z[0]
+        self.z = eso_step(self.z, y, np.linalg.solve(M, tau), dt, self.eso)
 
 
 CONTROLLERS: dict[str, type[Controller]] = {c.name: c for c in (NftsmController, EsoNftsmController)}

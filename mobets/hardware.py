@@ -1,0 +1,145 @@
+"""RobotHardware: the arm's MX-64s and the wheel boards behind one lifecycle.
+
+configure opens both links and sets every device up with torque off; activate reads the
+state and enables torque; read and write run each cycle and never sleep (the wheels'
+replies are awaited at most `wheel_wait_s`); deactivate zeroes the torques and turns
+every motor off, trying each even when another fails.
+
+In real time the wheels' SYNC for a cycle goes out right after the previous cycle's
+setpoints, so the boards' replies (about 3 ms through an SLCAN adapter, measured on the
+emulator) arrive while the loop waits for its deadline and the arm's Sync Read runs; the
+encoders are then sampled up to one period before the tick. In lock-step there is no
+deadline, and the SYNC goes out at the read, after the emulator has stepped the physics.
+"""
+
+from __future__ import annotations
+
+import math
+
+import can
+import numpy as np
+
+from drivers.dynamixel.mx64 import Mx64Arm
+from drivers.dynamixel.port import TransportPortHandler
+from drivers.dynamixel.timing import PacketTiming
+from drivers.wheels.client import BusSettings, WheelBoards
+from mobets.config import ConfigError, MobetsConfig
+from mobets.loop.hardware import Measurement
+
+RETURN_DELAY_S = 0.0  # configure sets Return Delay Time 0
+
+
+class RobotHardware:
+    def __init__(self, cfg: MobetsConfig, dynamixel_url: str, can_interface: str, can_channel: str, *,
+                 rate_hz: float, lockstep: bool = False):
+        self.cfg = cfg
+        self.dynamixel_url, self.can_interface, self.can_channel = dynamixel_url, can_interface, can_channel
+        period = 1.0 / rate_hz
+        # Lock-step has no deadline, only an emulator that may be slower than the wire.
+        self.wheel_wait_s = 0.25 if lockstep else max(0.9 * period, 0.001)
+        # The boards' watchdog guards a real robot in real time; a lock-step emulator may
+        # stall for longer than a period without anything being wrong.
+        self.watchdog_s = 1.0 if lockstep else max(0.05, 10 * period)
+        self.port: TransportPortHandler | None = None
+        self.arm: Mx64Arm | None = None
+        self.can_bus: can.BusABC | None = None
+        self.wheels: WheelBoards | None = None
+        self.m = Measurement()
+        self.pipeline_sync = not lockstep
+        self._sync_pending = False
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def configure(self) -> list[str]:
+        bus = self.cfg.dynamixel
+        self.port = TransportPortHandler.from_url(self.dynamixel_url, bus.baud, float(bus.protocol),
+                                                  PacketTiming(return_delay_s=RETURN_DELAY_S))
+        if not self.port.openPort():
+            raise ConfigError(f"{self.dynamixel_url}: could not open the servos' port")
+        notes = list(getattr(self.port.transport, "warnings", []) or [])
+        self.arm = Mx64Arm(self.port, bus, self.cfg.actuators.arm)
+        self.arm.configure()
+        try:
+            self.can_bus = can.Bus(interface=self.can_interface, channel=self.can_channel,
+                                   bitrate=self.cfg.can.bitrate)
+        except (can.CanError, OSError, ValueError, ImportError) as e:
+            raise ConfigError(f"--can {self.can_interface}:{self.can_channel}: could not open the wheel boards' "
+                              f"bus ({e}); check the interface name and the device") from None
+        right, left = self.cfg.can.nodes
+        self.wheels = WheelBoards(self.can_bus, self.cfg.actuators.wheel, BusSettings(right_node=right, left_node=left,
+                                                                             watchdog_s=self.watchdog_s))
+        self.wheels.configure()
+        return notes
+
+    def activate(self) -> Measurement:
+        m = self.read(0.0, 0.0)
+        if m.ok:
+            self.arm.activate()
+            self.wheels.enable()
+        return m
+
+    def read(self, t: float, dt: float) -> Measurement:
+        m = self.m
+        if not self._sync_pending:
+            self.wheels.sync()  # before the arm's Sync Read, so the boards answer meanwhile
+        self._sync_pending = False
+        arm = self.arm.read()
+        wheels = self.wheels.read(self.wheel_wait_s)
+        m.theta[2:] = arm.positions_rad
+        m.theta_dot[2:] = arm.velocities_rad_s
+        problems = []
+        if arm.failed:
+            problems.append(f"servo(s) {', '.join(map(str, arm.failed))} did not answer")
+        for k, side in enumerate(("right", "left")):
+            w = wheels.states.get(side)
+            if w is None:
+                problems.append(f"{side} wheel board did not answer")
+                continue
+            m.theta[k], m.theta_dot[k] = w.angle_rad, w.velocity_rad_s
+        if wheels.faults:
+            problems.append("wheel board fault: " + ", ".join(f"{s} {f!r}" for s, f in wheels.faults.items()))
+        m.ok = not problems and bool(np.all(np.isfinite(m.theta)))
+        m.error = "; ".join(problems)
+        return m
+
+    def write(self, t: float, dt: float, tau: np.ndarray) -> None:
+        self.arm.write(tau[2:])
+        self.wheels.write_torque(float(tau[0]), float(tau[1]))
+        if self.pipeline_sync:
+            self.wheels.sync()
+            self._sync_pending = True
+
+    def deactivate(self) -> list[str]:
+        errors: list[str] = []
+        if self.wheels is not None:
+            for action in (lambda: self.wheels.write_torque(0.0, 0.0), self.wheels.disable):
+                try:
+                    action()
+                except Exception as e:  # noqa: BLE001 - every motor gets its chance to go off
+                    errors.append(f"wheel boards: {type(e).__name__}: {e}")
+        if self.arm is not None:
+            try:
+                self.arm.deactivate()
+            except Exception as e:  # noqa: BLE001
+                errors.append(f"arm: {type(e).__name__}: {e}")
+        return errors
+
+    def close(self) -> None:
+        if self.arm is not None:
+            try:
+                self.arm.close()
+            except Exception:  # noqa: BLE001 - closing must not mask the run's outcome
+                pass
+        if self.can_bus is not None:
+            self.can_bus.shutdown()
+
+    def counters(self) -> dict:
+        arm = self.arm.counters if self.arm is not None else {}
+        wheels = vars(self.wheels.counters) if self.wheels is not None and hasattr(self.wheels, "counters") else {}
+        return {
+            "transactions": arm.get("transactions", 0),
+            "retries": arm.get("retries", 0),
+            "timeouts": arm.get("timeouts", 0) + int(wheels.get("timeouts", 0) or 0),
+            "crc_errors": arm.get("crc_errors", 0),
+            "arm": arm,
+            "wheels": {k: v for k, v in wheels.items() if isinstance(v, (int, float)) and math.isfinite(v)},
+        }

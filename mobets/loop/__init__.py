@@ -1,0 +1,1 @@
+"""The hard-timed control loop: its schedule, its statistics, its process."""

@@ -1,0 +1,157 @@
+"""The control loop: read, estimate and control, write, publish, on absolute deadlines.
+
+Each tick
+  read     hardware.read(t, dt): the arm's Sync Read and the wheels' SYNC
+  compute  the reference at t, the controller's step, odometry
+  write    hardware.write(t, dt, tau)
+  publish  one row into the telemetry ring (never blocks; a full ring drops and counts)
+and the time of each section is recorded. Nothing here does file, log or Rerun I/O.
+
+A failed read holds the last good state and tells the controller so. N consecutive
+failures, or T ms without a good read, end the run in a safe stop. Every way out (the
+end, a signal, a fault, an exception) leaves through `finally`, which deactivates the
+hardware: torques zeroed and every motor disabled.
+"""
+
+from __future__ import annotations
+
+import signal
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from mobets.control.law import Controller
+from mobets.loop.approach import with_approach
+from mobets.loop.hardware import Hardware
+from mobets.loop.rows import SLICES, WIDTH
+from mobets.loop.schedule import Schedule
+from mobets.loop.stats import LoopStats
+from mobets.model.multibody import MobileManipulator, integrate_platform
+from mobets.reference import ReferenceSamples
+from mobets.telemetry.ring import TelemetryRing
+
+
+def _hold_signals() -> None:
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    except ValueError:  # not the main thread: the caller owns the signals
+        pass
+
+
+class SafeStop(Exception):
+    """The bus failed beyond its budget; the message is the reason, in one line."""
+
+
+@dataclass(frozen=True)
+class FaultBudget:
+    max_consecutive_failures: int = 5
+    max_stale_s: float = 0.05
+
+
+@dataclass
+class LoopResult:
+    exit: str  # "completed" | "interrupted" | "safe_stop"
+    exit_reason: str
+    ticks: int
+    missed: int
+    stats: LoopStats
+    cpu_s: float
+    wall_s: float
+    deactivate_errors: list[str]
+
+
+class ControlLoop:
+    def __init__(self, hardware: Hardware, controller: Controller, reference: ReferenceSamples,
+                 robot: MobileManipulator, ring: TelemetryRing, rate_hz: float, *, lockstep: bool = False,
+                 budget: FaultBudget = FaultBudget(), spin_s: float = 0.0002, start_tolerance: float = 0.3,
+                 approach_rate: float = 1.0):
+        self.hw, self.ctl, self.ref, self.robot, self.ring = hardware, controller, reference, robot, ring
+        self.rate_hz, self.dt = rate_hz, 1.0 / rate_hz
+        self.lockstep, self.budget, self.spin_s = lockstep, budget, spin_s
+        self.start_tolerance, self.approach_rate = start_tolerance, approach_rate
+        self.stats = LoopStats(len(reference.t))
+        self._row = np.zeros(WIDTH)
+
+    def run(self) -> LoopResult:
+        exit, reason = "completed", "end of the trajectory"
+        k = 0
+        missed = 0
+        errors: list[str] = []
+        schedule: Schedule | None = None
+        cpu0, wall0 = time.process_time(), time.monotonic()
+        try:
+            m = self.hw.activate()
+            if not m.ok:
+                raise SafeStop(f"no valid state at activation: {m.error}")
+            held_theta, held_theta_dot = m.theta.copy(), m.theta_dot.copy()
+            self.ref = ref = with_approach(self.ref, held_theta, self.dt, self.start_tolerance, self.approach_rate)
+            n = len(ref.t)
+            if n > self.stats.capacity:
+                self.stats = LoopStats(n)
+            pose = self.ref.pose[0].copy()
+            last_wheels = held_theta[:2].copy()
+            self.ctl.reset(held_theta, held_theta_dot)
+            schedule = Schedule(self.dt, self.spin_s)
+            last_good = time.monotonic()
+            failures = 0
+            last_k = -1
+            clock = time.perf_counter
+            row, S = self._row, SLICES
+            while True:
+                lateness = 0.0 if self.lockstep else schedule.wait()
+                k = schedule.tick - 1 if not self.lockstep else k
+                if k >= n:
+                    break
+                t = float(ref.t[k])
+                t_read = clock()
+                m = self.hw.read(t, self.dt)
+                now = time.monotonic()
+                if m.ok:
+                    held_theta[:], held_theta_dot[:] = m.theta, m.theta_dot
+                    failures, last_good = 0, now
+                else:
+                    failures += 1
+                    if failures >= self.budget.max_consecutive_failures:
+                        raise SafeStop(f"{failures} consecutive failed reads at t = {t:.3f} s: {m.error}")
+                    if now - last_good > self.budget.max_stale_s:
+                        raise SafeStop(f"no good read for {1e3 * (now - last_good):.0f} ms at t = {t:.3f} s: {m.error}")
+                t_compute = clock()
+                # After skipped periods the observer and the discrete law must step the time
+                # that really passed, not one period.
+                dt_tick = self.dt * (k - last_k) if last_k >= 0 else self.dt
+                last_k = k
+                out = self.ctl.step(held_theta, held_theta_dot, ref.theta[k], ref.theta_dot[k], ref.theta_ddot[k],
+                                    dt_tick, fresh=m.ok)
+                pose = integrate_platform(pose, (held_theta[0] - last_wheels[0], held_theta[1] - last_wheels[1]),
+                                          self.robot)
+                last_wheels[:] = held_theta[:2]
+                t_write = clock()
+                self.hw.write(t, self.dt, out.tau)
+                t_publish = clock()
+                row[0], row[1], row[2], row[3] = t, now, lateness, 1.0 if m.ok else 0.0
+                row[S["theta_meas"]] = held_theta
+                row[S["theta_dot_meas"]] = held_theta_dot
+                row[S["theta_d"]] = ref.theta[k]
+                row[S["e1"]], row[S["e2"]], row[S["s"]] = out.e1, out.e2, out.s
+                row[S["tau"]], row[S["x3_hat"]] = out.tau, out.x3_hat
+                row[S["pose_odom"]], row[S["pose_d"]], row[S["P_d"]] = pose, ref.pose[k], ref.P[k]
+                self.ring.push(row)
+                t_end = clock()
+                self.stats.record(lateness, t_compute - t_read, t_write - t_compute, t_publish - t_write,
+                                  t_end - t_publish)
+                if self.lockstep:
+                    k += 1
+        except KeyboardInterrupt:
+            exit, reason = "interrupted", f"interrupted at t = {k * self.dt:.3f} s"
+        except SafeStop as e:
+            exit, reason = "safe_stop", str(e)
+        except Exception as e:  # a driver's error, or a bug: either way the motors go off first
+            exit, reason = "safe_stop", f"{type(e).__name__}: {e}"
+        finally:
+            _hold_signals()  # a second Ctrl-C must not cut the shutdown short
+            errors = self.hw.deactivate()
+        missed = schedule.missed if schedule is not None else 0
+        return LoopResult(exit, reason, self.stats.n, missed, self.stats, time.process_time() - cpu0,
+                          time.monotonic() - wall0, errors)

@@ -1,0 +1,96 @@
+"""The control loop's own process: build everything, configure, run, report back.
+
+The parent keeps the terminal, the telemetry and the files; the child keeps the robot.
+They share a telemetry ring (shared memory) and a pipe, over which the child sends
+one-line notes while it sets up and the LoopResult summary at the end.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import signal
+from dataclasses import dataclass
+
+import numpy as np
+
+from mobets.config import MobetsConfig
+from mobets.control.law import make_controller
+from mobets.loop.control_loop import ControlLoop, FaultBudget
+from mobets.loop.realtime import enter_realtime, leave_realtime
+from mobets.loop.rows import WIDTH
+from mobets.model import nominal_robot
+from mobets.model.dynamics import ReducedDynamics
+from mobets.reference import build_reference
+from mobets.telemetry.ring import TelemetryRing
+
+
+@dataclass(frozen=True)
+class LoopSpec:
+    """Everything the child needs, picklable."""
+
+    cfg: MobetsConfig
+    controller: str
+    duration_s: float
+    rate_hz: float
+    dynamixel_url: str
+    can_interface: str
+    can_channel: str
+    lockstep: bool
+    ring_name: str
+    ring_capacity: int
+    cpu: int | None = None
+
+
+def _child(spec: LoopSpec, conn) -> None:
+    signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM ends a run as Ctrl-C does
+    from mobets.hardware import RobotHardware  # the drivers are the child's alone
+
+    ring = TelemetryRing.attach(spec.ring_name, spec.ring_capacity, WIDTH)
+    hardware = None
+    try:
+        robot = nominal_robot(spec.cfg)
+        n = int(np.floor(spec.duration_s * spec.rate_hz + 1e-9)) + 1
+        reference = build_reference(spec.cfg, robot, horizon_s=spec.duration_s).sample(np.arange(n) / spec.rate_hz)
+        controller = make_controller(spec.controller, spec.cfg, ReducedDynamics(robot))
+        hardware = RobotHardware(spec.cfg, spec.dynamixel_url, spec.can_interface, spec.can_channel,
+                                 rate_hz=spec.rate_hz, lockstep=spec.lockstep)
+        for note in hardware.configure():
+            conn.send(("note", note))
+        lc = spec.cfg.loop
+        loop = ControlLoop(hardware, controller, reference, robot, ring, spec.rate_hz, lockstep=spec.lockstep,
+                           budget=FaultBudget(lc.max_consecutive_failures, lc.max_stale_ms / 1000.0),
+                           spin_s=lc.spin_us * 1e-6, start_tolerance=lc.start_tolerance_rad,
+                           approach_rate=lc.approach_rate_rad_s)
+        for note in enter_realtime(spec.cpu) if not spec.lockstep else []:
+            conn.send(("note", note))
+        conn.send(("running", None))
+        try:
+            result = loop.run()
+        finally:
+            leave_realtime()
+        summary = {
+            "exit": result.exit, "exit_reason": result.exit_reason, "ticks": result.ticks, "missed": result.missed,
+            **result.stats.summary(), "cpu_s": result.cpu_s, "wall_s": result.wall_s,
+            "deactivate_errors": result.deactivate_errors, "bus": hardware.counters(),
+        }
+        conn.send(("result", summary))
+    except KeyboardInterrupt:
+        conn.send(("result", {"exit": "interrupted", "exit_reason": "interrupted before the loop started",
+                              "ticks": 0, "missed": 0}))
+    except Exception as e:  # noqa: BLE001 - reported to the parent as one line
+        conn.send(("error", f"{type(e).__name__}: {e}"))
+    finally:
+        if hardware is not None:
+            hardware.close()
+        ring.close()
+        conn.close()
+
+
+def start_loop(spec: LoopSpec):
+    """(process, parent end of the pipe); the process is started."""
+    ctx = mp.get_context("spawn")  # a clean interpreter: no inherited threads or locks
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(spec, child), name="mobets-loop")
+    proc.start()
+    child.close()
+    return proc, parent

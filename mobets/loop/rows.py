@@ -1,0 +1,34 @@
+"""The layout of one telemetry row: what the loop publishes each tick."""
+
+from __future__ import annotations
+
+import numpy as np
+
+# name -> width; the order is the row's
+FIELDS: dict[str, int] = {
+    "t": 1,            # the tick's nominal time k T, s
+    "mono": 1,         # time.monotonic() when the read returned: aligns with the emulator's truth
+    "lateness": 1,     # wake-up past the deadline, s
+    "fresh": 1,        # 1 if this tick's read succeeded, 0 if the last good state was held
+    "theta_meas": 5,
+    "theta_dot_meas": 5,
+    "theta_d": 5,
+    "e1": 5,
+    "e2": 5,
+    "s": 5,
+    "tau": 5,
+    "x3_hat": 5,
+    "pose_odom": 3,    # the platform's pose from wheel odometry
+    "pose_d": 3,
+    "P_d": 4,
+}
+WIDTH = sum(FIELDS.values())
+SLICES: dict[str, slice] = {}
+_at = 0
+for _name, _w in FIELDS.items():
+    SLICES[_name] = slice(_at, _at + _w)
+    _at += _w
+
+
+def columns(rows: np.ndarray) -> dict[str, np.ndarray]:
+    return {name: rows[:, s] for name, s in SLICES.items()}

@@ -1,0 +1,289 @@
+"""`mobets run`: the control loop on the emulator or on the robot, and what it leaves.
+
+The parent process starts the emulator (with --emulate) and the loop's own process,
+drains the telemetry ring while the loop runs, shows a progress line at a terminal, and
+at the end merges the emulator's ground truth, computes the metrics and writes them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mobets.config import ConfigError, MobetsConfig
+from mobets.loop.process import LoopSpec, start_loop
+from mobets.loop.rows import WIDTH, columns
+from mobets.metrics import run_metrics
+from mobets.model import nominal_robot
+from mobets.model.kinematics import Kinematics
+from mobets.outputs import write_run
+from mobets.summary import summary_table
+from mobets.telemetry.ring import TelemetryRing
+from mobets.timeseries import Timeseries
+
+EXIT_SAFE_STOP = 3
+EXIT_LOOP_ERROR = 4
+RING_SECONDS = 2.0  # the consumer may fall this far behind before the loop drops rows
+PROGRESS_EVERY_S = 0.5
+
+
+XBEE_RATE_HZ = 30.0  # one Sync Read and Sync Write cycle takes ~25-31 ms over Zigbee (performance-anchors 2)
+
+
+def default_rate(cfg: MobetsConfig, link: str) -> float:
+    """loop.rate_hz on a serial bus; over XBee what the radio link can carry."""
+    return min(cfg.loop.rate_hz, XBEE_RATE_HZ) if link == "xbee" else cfg.loop.rate_hz
+
+
+@dataclass(frozen=True)
+class RunRequest:
+    controller: str
+    duration_s: float
+    rate_hz: float
+    out_dir: Path
+    emulate: bool
+    port: str | None = None
+    can: str | None = None  # "interface:channel"
+    lockstep: bool = False
+    faults: tuple[str, ...] = ()
+    protocol: int | None = None
+    link: str = "serial"
+    config_path: Path | None = None
+    scenario_path: Path | None = None
+    scenario_name: str | None = None
+    wire_time: bool = True
+
+
+class Emulator:
+    """`mobets emulate` as a child process, for --emulate."""
+
+    def __init__(self, req: RunRequest, cfg_path: Path | None, out_dir: Path):
+        exe = Path(sys.executable).parent / "mobets"
+        self.truth = out_dir / "truth.csv"
+        self.status = out_dir / "emulator_status.json"
+        args = [str(exe), "emulate", "--print-ports", "--truth", str(self.truth), "--status", str(self.status),
+                "--link", req.link, "--rate", repr(req.rate_hz)]
+        if cfg_path is not None:
+            args += ["--config", str(cfg_path)]
+        if req.scenario_path is not None:
+            args += ["--scenario", str(req.scenario_path)]
+        if req.lockstep:
+            args.append("--lockstep")
+        if not req.wire_time:
+            args.append("--no-wire-time")
+        if req.protocol is not None:
+            args += ["--protocol", str(req.protocol)]
+        for f in req.faults:
+            args += ["--fault", f]
+        # Its own session: a Ctrl-C at the terminal must reach the loop first, and the
+        # emulator only when the loop has turned every motor off.
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     start_new_session=True)
+        line = self.proc.stdout.readline()
+        if not line:
+            err = self.proc.stderr.read().strip().splitlines()
+            raise ConfigError(err[-1] if err else "the emulator did not start")
+        self.ports = json.loads(line)
+
+    def stop(self) -> dict:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+        return json.loads(self.status.read_text()) if self.status.exists() else {}
+
+
+def _interrupt_forwarder(loop_proc, flag: dict):
+    def handler(signum, frame):
+        flag["signal"] = signum
+        if loop_proc.is_alive():
+            loop_proc.terminate()  # SIGTERM: the loop treats it as Ctrl-C and deactivates
+    return handler
+
+
+def _progress(rows: np.ndarray, total: int, rate: float) -> str:
+    c = columns(rows[-1:])
+    t = float(c["t"][0, 0])
+    err = 1e3 * float(np.abs(c["e1"][0]).max())
+    return f"\r  t {t:6.2f} s  tick {int(round(t * rate)):6d}/{total - 1}  |e1| max {err:7.2f} mrad   "
+
+
+def _truth_rows(truth: dict[str, np.ndarray], rows: dict[str, np.ndarray]) -> np.ndarray:
+    """Index of the truth row that holds the true state at each tick's read: the last
+    physics step before the read returned (both stamped with the system-wide monotonic
+    clock). In lock-step that is exactly the state the read saw."""
+    idx = np.searchsorted(truth["mono"], rows["mono"][:, 0], side="right") - 1
+    return np.clip(idx, 0, len(truth["t"]) - 1)
+
+
+def _timeseries(rows: np.ndarray, truth: dict | None, lockstep: bool, kin: Kinematics) -> Timeseries:
+    c = columns(rows)
+    n = len(rows)
+    ts = Timeseries.allocate(n)
+    ts.rows = n
+    ts.t[:] = c["t"][:, 0]
+    cols = ts.columns
+    cols["theta_meas"][:] = c["theta_meas"]
+    cols["theta_d"][:], cols["e1"][:], cols["e2"][:], cols["s"][:] = c["theta_d"], c["e1"], c["e2"], c["s"]
+    cols["tau"][:], cols["x3_hat"][:] = c["tau"], c["x3_hat"]
+    cols["P_d"][:], cols["pose_d"][:] = c["P_d"], c["pose_d"]
+    if truth is not None:
+        k = _truth_rows(truth, c)
+        theta = np.column_stack([truth[f"theta_{j}"] for j in ("R", "L", "1", "2", "3")])[k]
+        pose = np.column_stack([truth["pose_x"], truth["pose_y"], truth["pose_phi"]])[k]
+        f = np.column_stack([truth[f"f_{j}"] for j in ("R", "L", "1", "2", "3")])
+        # f over the step that follows the read, the first to carry this tick's torque
+        cols["f"][:] = f[np.minimum(k + 1, len(f) - 1)]
+    else:  # on the robot the truth is what the sensors say
+        theta, pose = c["theta_meas"], c["pose_odom"]
+    cols["theta"][:], cols["pose"][:] = theta, pose
+    cols["P_e"][:] = np.array([kin.ee_pose(pose[i], theta[i]) for i in range(n)])
+    return ts
+
+
+def run(cfg: MobetsConfig, req: RunRequest) -> int:
+    req.out_dir.mkdir(parents=True, exist_ok=True)
+    emulator = Emulator(req, req.config_path, req.out_dir) if req.emulate else None
+    if emulator is not None:
+        dxl_url, (can_if, can_ch) = emulator.ports["dynamixel"], ("slcan", emulator.ports["can"])
+    else:
+        dxl_url = req.port
+        can_if, _, can_ch = (req.can or "").partition(":")
+        if not can_ch:
+            raise ConfigError(f"--can {req.can!r}: give INTERFACE:CHANNEL, for example slcan:/dev/ttyACM0 or socketcan:can0")
+    n = int(math.floor(req.duration_s * req.rate_hz + 1e-9)) + 1
+    ring = TelemetryRing.create(max(256, int(RING_SECONDS * req.rate_hz)), WIDTH)
+    spec = LoopSpec(cfg, req.controller, req.duration_s, req.rate_hz, dxl_url, can_if, can_ch, req.lockstep,
+                    ring.name, ring.capacity)
+    flag: dict = {}
+    proc, conn = start_loop(spec)
+    old = {s: signal.signal(s, _interrupt_forwarder(proc, flag)) for s in (signal.SIGINT, signal.SIGTERM)}
+    chunks: list[np.ndarray] = []
+    result: dict | None = None
+    error: str | None = None
+    tty = sys.stdout.isatty()
+    last_progress = 0.0
+    try:
+        while True:
+            got = ring.pop()
+            if len(got):
+                chunks.append(got)
+                if tty and time.monotonic() - last_progress > PROGRESS_EVERY_S:
+                    sys.stdout.write(_progress(got, n, req.rate_hz))
+                    sys.stdout.flush()
+                    last_progress = time.monotonic()
+            while conn.poll():
+                try:
+                    kind, payload = conn.recv()
+                except EOFError:  # the child closed its end: it has finished, or died
+                    break
+                if kind == "note":
+                    print(f"mobets: {payload}", file=sys.stderr)
+                elif kind == "result":
+                    result = payload
+                elif kind == "error":
+                    error = payload
+            if result is not None or error is not None or not proc.is_alive():
+                break
+            time.sleep(0.02)
+        proc.join(timeout=30)
+        got = ring.pop()
+        if len(got):
+            chunks.append(got)
+        dropped = ring.dropped
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        ring.close()
+        status = emulator.stop() if emulator is not None else {}
+    if tty:
+        sys.stdout.write("\n")
+    if error is not None and result is None:
+        print(f"mobets: error: {error}", file=sys.stderr)
+        return EXIT_LOOP_ERROR if not error.startswith(("ConfigError", "PortNotFound", "PortBusy",
+                                                         "PortPermissionDenied")) else 2
+    if result is None:
+        print("mobets: error: the control loop's process ended without a result", file=sys.stderr)
+        return EXIT_LOOP_ERROR
+    rows = np.concatenate(chunks) if chunks else np.empty((0, WIDTH))
+    truth = _read_truth(emulator) if emulator is not None else None
+    ts = _timeseries(rows, truth, req.lockstep, Kinematics(nominal_robot(cfg))) if len(rows) else None
+    on_path = rows[:, 0] >= 0  # ticks before 0 drove the robot to the path's start
+    ts_path = _timeseries(rows[on_path], truth, req.lockstep, Kinematics(nominal_robot(cfg))) \
+        if on_path.any() else None
+    metrics = _metrics(cfg, req, result, ts_path, truth, dropped, status)
+    metrics["loop"]["approach_s"] = float(-rows[0, 0]) if len(rows) and rows[0, 0] < 0 else 0.0
+    if ts is not None:
+        write_run(req.out_dir, metrics, ts)
+    else:
+        (req.out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    if "tracking" in metrics:
+        print(summary_table(metrics, req.out_dir))
+    print(_loop_line(metrics))
+    if result["exit"] == "safe_stop":
+        print(f"mobets: safe stop: {result['exit_reason']}", file=sys.stderr)
+        return EXIT_SAFE_STOP
+    return 130 if result["exit"] == "interrupted" else 0
+
+
+def _read_truth(emulator: Emulator) -> dict | None:
+    from firmware_mock.truth import read_truth
+
+    return read_truth(emulator.truth) if emulator.truth.exists() and emulator.truth.stat().st_size else None
+
+
+def _metrics(cfg: MobetsConfig, req: RunRequest, result: dict, ts: Timeseries | None, truth: dict | None,
+             dropped: int, status: dict) -> dict:
+    ticks = result.get("ticks", 0)
+    m = {
+        "controller": req.controller,
+        "mode": "emulate" if req.emulate else "robot",
+        "rate_hz": float(req.rate_hz),
+        "duration_s": float(req.duration_s),
+        "exit": result["exit"],
+        "exit_reason": result["exit_reason"],
+        "scenario": req.scenario_name if req.emulate else "the robot",
+        "lockstep": req.lockstep,
+        "boundary_layer": cfg.controller.boundary_layer,
+        "discretization": cfg.controller.discretization,
+    }
+    if ts is not None:
+        m.update(run_metrics(ts, cfg.metrics.convergence_threshold_mm))
+        m["tracking_source"] = "emulator ground truth" if truth is not None else "measured (sensors and odometry)"
+    wall = result.get("wall_s") or 0.0
+    m["loop"] = {
+        "ticks": ticks,
+        "missed": result.get("missed", 0),
+        "lateness_us": result.get("lateness_us"),
+        "sections_us": result.get("sections_us"),
+        "cpu_percent": 100.0 * result["cpu_s"] / wall if wall else None,
+        "achieved_rate_hz": ticks / wall if wall else None,
+        "telemetry_dropped": dropped,
+        "deactivate_errors": result.get("deactivate_errors", []),
+    }
+    m["bus"] = result.get("bus", {})
+    if status:
+        m["emulator"] = {"torque_on_at_exit": [k for k, v in status.get("torque_on", {}).items() if v],
+                         "robot_time_s": status.get("robot_time_s"), "cycles": status.get("cycles")}
+    return m
+
+
+def _loop_line(m: dict) -> str:
+    loop = m["loop"]
+    late = loop["lateness_us"] or {}
+    fmt = lambda x: "n/a" if x is None else f"{x:.0f}"  # noqa: E731
+    rate = loop["achieved_rate_hz"]
+    return (f"  loop: {loop['ticks']} ticks at {rate:.1f} Hz, {loop['missed']} missed, lateness p50/p99/max "
+            f"{fmt(late.get('p50'))}/{fmt(late.get('p99'))}/{fmt(late.get('max'))} us, "
+            f"CPU {loop['cpu_percent'] or 0:.0f} %, telemetry dropped {loop['telemetry_dropped']}"
+            if rate else "  loop: did not run")

@@ -1,0 +1,1 @@
+"""Telemetry: what leaves the control loop, without ever blocking it."""
