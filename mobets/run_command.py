@@ -210,8 +210,14 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
         sys.stdout.write("\n")
     if error is not None and result is None:
         print(f"mobets: error: {error}", file=sys.stderr)
-        return EXIT_LOOP_ERROR if not error.startswith(("ConfigError", "PortNotFound", "PortBusy",
-                                                         "PortPermissionDenied")) else 2
+        # What there is to keep is the reason: no tick ran, and no motor was enabled.
+        (req.out_dir / "metrics.json").write_text(json.dumps({
+            "controller": req.controller, "mode": "emulate" if req.emulate else "robot",
+            "rate_hz": float(req.rate_hz), "duration_s": float(req.duration_s), "exit": "safe_stop",
+            "exit_reason": error, "loop": {"ticks": 0}}, indent=2) + "\n")
+        bad_input = error.startswith(("ConfigError", "PortNotFound", "PortBusy", "PortPermissionDenied",
+                                      "InvalidTransportUrl"))
+        return 2 if bad_input else EXIT_LOOP_ERROR
     if result is None:
         print("mobets: error: the control loop's process ended without a result", file=sys.stderr)
         return EXIT_LOOP_ERROR
