@@ -140,12 +140,14 @@ class FaultyLink:
 
 
 class DeviceFaults:
-    """Unplugs servos and raises their hardware errors when robot time reaches a fault."""
+    """Unplugs servos and raises their hardware errors when robot time reaches a fault.
+    A hardware error's condition goes at `to`, if given (a P2 shutdown stays latched)."""
 
     def __init__(self, faults: list[Fault], bus, servos):
         self.faults = [f for f in faults if f.kind in DEVICE_KINDS]
         self.bus, self.servos = bus, {s.id: s for s in servos}
         self._raised: set[int] = set()
+        self._cleared: set[int] = set()
 
     def apply(self, t: float) -> None:
         with self.bus.lock:
@@ -159,6 +161,10 @@ class DeviceFaults:
                         self.bus.devices.remove(servo)
                     elif not f.active(t) and not present and t >= f.stop:
                         self.bus.devices.append(servo)
-                elif f.kind == "hwerror" and t >= f.start and k not in self._raised:
-                    servo.inject_hardware_error(int(HW_KINDS[f.hw]))
-                    self._raised.add(k)
+                elif f.kind == "hwerror":
+                    if t >= f.start and k not in self._raised:
+                        servo.inject_hardware_error(int(HW_KINDS[f.hw]))
+                        self._raised.add(k)
+                    if t >= f.stop and k in self._raised and k not in self._cleared:
+                        servo.clear_hardware_error(int(HW_KINDS[f.hw]))
+                        self._cleared.add(k)

@@ -87,6 +87,8 @@ class PtyLink:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+            if self._thread.is_alive():  # closing now could hand its fd to someone else
+                return
         for fd in (self.master, self._slave):
             try:
                 os.close(fd)
