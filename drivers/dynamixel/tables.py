@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 from enum import Enum, IntFlag
 from types import MappingProxyType
 
+from drivers.protocol import dxl1
+
 
 class Encoding(Enum):
     UNSIGNED = "unsigned"
@@ -183,16 +185,8 @@ class HardwareError(IntFlag):
     OVERLOAD = 0x20
 
 
-class P1StatusError(IntFlag):
-    """P1 status packet error bits (bit 7 is always 0)."""
-
-    INPUT_VOLTAGE = 0x01
-    ANGLE_LIMIT = 0x02
-    OVERHEATING = 0x04
-    RANGE = 0x08
-    CHECKSUM = 0x10
-    OVERLOAD = 0x20
-    INSTRUCTION = 0x40
+# P1 status packet error bits: the codec's, under the driver's name.
+P1StatusError = dxl1.ErrorBit
 
 
 P1_HARDWARE_BITS = P1StatusError.INPUT_VOLTAGE | P1StatusError.OVERHEATING | P1StatusError.OVERLOAD
