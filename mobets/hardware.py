@@ -27,6 +27,11 @@ from mobets.config import ConfigError, MobetsConfig
 from mobets.loop.hardware import Measurement
 
 RETURN_DELAY_S = 0.0  # configure sets Return Delay Time 0
+ACTIVATE_WAIT_S, ACTIVATE_TRIES = 0.1, 3  # the first state's wait for the wheel boards, and its tries
+LOCKSTEP_PATIENCE_S = 0.25  # lock-step: how long a reply or a write may take (no deadline to keep)
+# Setting up and shutting down keep no deadline either: a reply held up past a cycle's
+# margin would time out, then arrive late and be taken for the next transaction's.
+SETUP_MARGIN_S = 0.05
 
 
 class RobotHardware:
@@ -36,7 +41,8 @@ class RobotHardware:
         self.dynamixel_url, self.can_interface, self.can_channel = dynamixel_url, can_interface, can_channel
         period = 1.0 / rate_hz
         # Lock-step has no deadline, only an emulator that may be slower than the wire.
-        self.wheel_wait_s = 0.25 if lockstep else max(0.9 * period, 0.001)
+        self.wheel_wait_s = LOCKSTEP_PATIENCE_S if lockstep else max(0.9 * period, 0.001)
+        self.lockstep = lockstep
         # The boards' watchdog guards a real robot in real time; a lock-step emulator may
         # stall for longer than a period without anything being wrong.
         self.watchdog_s = 1.0 if lockstep else max(0.05, 10 * period)
@@ -51,8 +57,15 @@ class RobotHardware:
     # -- lifecycle -------------------------------------------------------------------------
     def configure(self) -> list[str]:
         bus = self.cfg.dynamixel
+        # Lock-step: the servos' replies wait for the emulator's physics step, which on a
+        # loaded host can take longer than a reply's 3 ms margin; a timed-out read retried
+        # there leaves a late status behind, and the run stops being repeatable.
+        margin = {"margin_s": LOCKSTEP_PATIENCE_S} if self.lockstep else {}
+        self._cycle_timing = PacketTiming(return_delay_s=RETURN_DELAY_S, **margin)
+        self._setup_timing = PacketTiming(return_delay_s=RETURN_DELAY_S,
+                                          margin_s=max(SETUP_MARGIN_S, self._cycle_timing.margin_s))
         self.port = TransportPortHandler.from_url(self.dynamixel_url, bus.baud, float(bus.protocol),
-                                                  PacketTiming(return_delay_s=RETURN_DELAY_S))
+                                                  self._setup_timing)
         if not self.port.openPort():
             raise ConfigError(f"{self.dynamixel_url}: could not open the servos' port")
         notes = list(getattr(self.port.transport, "warnings", []) or [])
@@ -65,16 +78,29 @@ class RobotHardware:
             raise ConfigError(f"--can {self.can_interface}:{self.can_channel}: could not open the wheel boards' "
                               f"bus ({e}); check the interface name and the device") from None
         right, left = self.cfg.can.nodes
+        # pyserial (slcan) fails a write that merely took longer than the send timeout.
+        send = {"send_timeout_s": LOCKSTEP_PATIENCE_S} if self.lockstep else {}
         self.wheels = WheelBoards(self.can_bus, self.cfg.actuators.wheel, BusSettings(right_node=right, left_node=left,
-                                                                             watchdog_s=self.watchdog_s))
+                                                                             watchdog_s=self.watchdog_s, **send))
         self.wheels.configure()
         return notes
 
     def activate(self) -> Measurement:
-        m = self.read(0.0, 0.0)
+        # No deadline yet: the first state may take longer than a cycle's wait (a reply held
+        # up for a few ms must not stop the run before it starts), so wait longer, and ask
+        # again a few times; each read is a new SYNC and a new group read.
+        wait, self.wheel_wait_s = self.wheel_wait_s, max(self.wheel_wait_s, ACTIVATE_WAIT_S)
+        try:
+            for _ in range(ACTIVATE_TRIES):
+                m = self.read(0.0, 0.0)
+                if m.ok:
+                    break
+        finally:
+            self.wheel_wait_s = wait
         if m.ok:
             self.arm.activate()
             self.wheels.enable()
+            self.port.timing = self._cycle_timing  # from here on, each cycle keeps its deadline
         return m
 
     def read(self, t: float, dt: float) -> Measurement:
@@ -110,6 +136,8 @@ class RobotHardware:
 
     def deactivate(self) -> list[str]:
         errors: list[str] = []
+        if self.port is not None:
+            self.port.timing = self._setup_timing
         if self.wheels is not None:
             for action in (lambda: self.wheels.write_torque(0.0, 0.0), self.wheels.disable):
                 try:

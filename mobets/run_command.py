@@ -90,7 +90,8 @@ class Emulator:
         line = self.proc.stdout.readline()
         if not line:
             err = self.proc.stderr.read().strip().splitlines()
-            raise ConfigError(err[-1] if err else "the emulator did not start")
+            # its own line already says "mobets: error: "; main() says it once more
+            raise ConfigError(err[-1].removeprefix("mobets: error: ") if err else "the emulator did not start")
         self.ports = json.loads(line)
 
     def stop(self) -> dict:
@@ -236,6 +237,9 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
     if "tracking" in metrics:
         print(summary_table(metrics, req.out_dir))
     print(_loop_line(metrics))
+    # A motor that could not be switched off is for the terminal too, not only the file.
+    for e in result.get("deactivate_errors", []):
+        print(f"mobets: warning: switching the motors off: {e}", file=sys.stderr)
     if result["exit"] == "safe_stop":
         print(f"mobets: safe stop: {result['exit_reason']}", file=sys.stderr)
         return EXIT_SAFE_STOP

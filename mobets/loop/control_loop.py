@@ -32,10 +32,15 @@ from mobets.reference import ReferenceSamples
 from mobets.telemetry.ring import TelemetryRing
 
 
+def ignore_signal(signum, frame) -> None:
+    """A handler that does nothing. Unlike SIG_IGN, a signal that arrived just before it
+    was installed is not reported on stderr as "ignored due to race condition"."""
+
+
 def _hold_signals() -> None:
     try:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, ignore_signal)
+        signal.signal(signal.SIGTERM, ignore_signal)
     except ValueError:  # not the main thread: the caller owns the signals
         pass
 
@@ -94,7 +99,10 @@ class ControlLoop:
             last_wheels = held_theta[:2].copy()
             self.ctl.reset(held_theta, held_theta_dot)
             schedule = Schedule(self.dt, self.spin_s)
-            last_good = time.monotonic()
+            # How long the loop has gone without a good read: wall time in real time; in
+            # lock-step, where the emulator waits for the loop, the loop's own time (the
+            # activation read is the state at the first tick's time).
+            last_good = float(ref.t[0]) if self.lockstep else time.monotonic()
             failures = 0
             last_k = -1
             clock = time.perf_counter
@@ -108,15 +116,16 @@ class ControlLoop:
                 t_read = clock()
                 m = self.hw.read(t, self.dt)
                 now = time.monotonic()
+                since = t if self.lockstep else now
                 if m.ok:
                     held_theta[:], held_theta_dot[:] = m.theta, m.theta_dot
-                    failures, last_good = 0, now
+                    failures, last_good = 0, since
                 else:
                     failures += 1
                     if failures >= self.budget.max_consecutive_failures:
                         raise SafeStop(f"{failures} consecutive failed reads at t = {t:.3f} s: {m.error}")
-                    if now - last_good > self.budget.max_stale_s:
-                        raise SafeStop(f"no good read for {1e3 * (now - last_good):.0f} ms at t = {t:.3f} s: {m.error}")
+                    if since - last_good > self.budget.max_stale_s:
+                        raise SafeStop(f"no good read for {1e3 * (since - last_good):.0f} ms at t = {t:.3f} s: {m.error}")
                 t_compute = clock()
                 # After skipped periods the observer and the discrete law must step the time
                 # that really passed, not one period.
@@ -144,14 +153,19 @@ class ControlLoop:
                 if self.lockstep:
                     k += 1
         except KeyboardInterrupt:
-            exit, reason = "interrupted", f"interrupted at t = {k * self.dt:.3f} s"
+            # the tick's own time: with an approach before the trajectory, k T is not it
+            t_stop = float(self.ref.t[min(k, len(self.ref.t) - 1)]) if len(self.ref.t) else k * self.dt
+            exit, reason = "interrupted", f"interrupted at t = {t_stop:.3f} s"
         except SafeStop as e:
             exit, reason = "safe_stop", str(e)
         except Exception as e:  # a driver's error, or a bug: either way the motors go off first
             exit, reason = "safe_stop", f"{type(e).__name__}: {e}"
         finally:
             _hold_signals()  # a second Ctrl-C must not cut the shutdown short
-            errors = self.hw.deactivate()
+            try:
+                errors = list(self.hw.deactivate())
+            except Exception as e:  # noqa: BLE001 - reported with the result, never raised past it
+                errors = [f"deactivate: {type(e).__name__}: {e}"]
         missed = schedule.missed if schedule is not None else 0
         return LoopResult(exit, reason, self.stats.n, missed, self.stats, time.process_time() - cpu0,
                           time.monotonic() - wall0, errors)

@@ -15,7 +15,7 @@ import numpy as np
 
 from mobets.config import MobetsConfig
 from mobets.control.law import make_controller
-from mobets.loop.control_loop import ControlLoop, FaultBudget
+from mobets.loop.control_loop import ControlLoop, FaultBudget, ignore_signal
 from mobets.loop.realtime import enter_realtime, leave_realtime
 from mobets.loop.rows import WIDTH
 from mobets.model import nominal_robot
@@ -41,8 +41,23 @@ class LoopSpec:
     cpu: int | None = None
 
 
+def interrupt_once(signum, frame) -> None:
+    """The loop's process stops on the first SIGINT or SIGTERM and ignores the rest.
+
+    A Ctrl-C at a terminal reaches the loop and the parent, which forwards a SIGTERM: a
+    second KeyboardInterrupt landing while the first is handled, or inside the shutdown
+    before it has put the signals aside, would cut the deactivation short and leave
+    motors with torque on. The rest go to a handler that does nothing (SIG_IGN would have
+    Python report a signal already on its way as "ignored due to race condition")."""
+    signal.signal(signal.SIGINT, ignore_signal)
+    signal.signal(signal.SIGTERM, ignore_signal)
+    raise KeyboardInterrupt
+
+
 def _child(spec: LoopSpec, conn) -> None:
-    signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM ends a run as Ctrl-C does
+    for sig in (signal.SIGINT, signal.SIGTERM):  # SIGTERM ends a run as Ctrl-C does
+        if signal.getsignal(sig) is not signal.SIG_IGN or sig == signal.SIGTERM:  # as Python does with SIGINT
+            signal.signal(sig, interrupt_once)
     from mobets.hardware import RobotHardware  # the drivers are the child's alone
 
     ring = TelemetryRing.attach(spec.ring_name, spec.ring_capacity, WIDTH)
