@@ -1,0 +1,461 @@
+"""`mobets run` end to end, as a user runs it: the console script in its own process, the
+emulator behind two ptys, the loop in a process of its own, signals from outside.
+
+The runs whose outcome cannot depend on the host's speed (lock-step, `mobets simulate`,
+the silent-servo fault in lock-step) are started together once for the module and
+checked by several tests; the real-time runs then go one at a time, so that they do not
+compete with each other for two cores, and one that the host's timing stopped safely is
+run again (see TIMING_TROUBLE). No timing value is asserted: the VM stalls.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pty
+import select
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mobets.timeseries import read_csv
+
+MOBETS = Path(sys.executable).parent / "mobets"
+CONTROLLERS = ("nftsm", "eso-nftsm")
+RATE = 250.0
+LOCKSTEP = ("--duration", "1.5", "--rate", "250")
+MOTORS = {"servo_1", "servo_2", "servo_3", "wheel_1", "wheel_2"}
+PARALLEL = 4  # lock-step and simulate runs at once (2 cores; each lock-step run is 3 processes)
+
+# Tolerances of `run --emulate --lockstep` against `simulate` on the same scenario (1.5 s at
+# 250 Hz). Measured (this machine): ee_rms_mm +0.021 % (nftsm) and +0.016 % (eso-nftsm);
+# convergence_time_s equal (0.196 s, 0.188 s); ee_rms_mm_after_convergence +1.3 % and
+# +4.7 %; torque RMS per joint within 3 %. The two differ only where the emulator is
+# hardware: the torque reaches the plant through the servos' Goal Current register (3.36 mA
+# units, ~4.9 mN m per unit at the joint) and the wheel boards' integer mA setpoints
+# (0.75 mN m at the wheel), and the emulated MX-64 adds its torque-speed line (back EMF),
+# which `simulate` does not model. The sensors have the resolution of simulate's
+# SensorModel, and their registers (counts, 0.229 rpm units, counts per velocity window)
+# convert back to the same values: the first measurement, and so the first torque, are
+# equal. From tick 1 the true states differ by micro-radians; the first measurement one
+# count apart comes about tick 9, and from there the reaching law (k4 = 215, boundary layer
+# 0.005) turns single counts into different torque sequences with the same statistics. So
+# the transient metrics agree closely, and the small after-convergence RMS (0.2-0.4 mm, a
+# few counts' worth) least; the margins below are 100x, 2 periods and 5x what was measured.
+EE_RMS_REL = 0.02
+CONVERGENCE_PERIODS = 2
+AFTER_CONVERGENCE_REL = 0.25
+
+
+def _default_sigint() -> None:
+    # A child of a background job inherits SIGINT ignored; a user's terminal gives the default.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _start(args, cwd: Path, **kw) -> subprocess.Popen:
+    return subprocess.Popen([str(MOBETS), *map(str, args)], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, preexec_fn=_default_sigint, **kw)
+
+
+def _run(args, cwd: Path, timeout: float = 180) -> subprocess.CompletedProcess:
+    return subprocess.run([str(MOBETS), *map(str, args)], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout, preexec_fn=_default_sigint)
+
+
+def _metrics(out: Path) -> dict:
+    return json.loads((out / "metrics.json").read_text())
+
+
+def _assert_no_traceback(stderr: str) -> None:
+    assert "Traceback" not in stderr, stderr
+
+
+# Real time on this VM: the emulator is Python, and at 500 Hz it keeps a core busy on its
+# own (measured: ~100 % of one core during the loop, 30 % of it physics) while sharing two
+# cores with the loop and its parent; now and then it answers 20-100 ms late. The loop
+# then does what it must on a robot: the failed reads run out their budget (10 in a row,
+# 100 ms) or the wheel boards' 50 ms watchdog trips, and it stops safely (exit 3; or 4
+# when a reply came too late, or a late reply was taken for the next one, while
+# configuring). Measured here: 1 run in 4 to 8 ends so. A real-time run that stopped for
+# such a reason is run again, twice at most, and the retries are printed (pytest -rA);
+# the last attempt must pass. Any other outcome fails at once.
+TIMING_TROUBLE = ("did not answer", "no good read for", "WATCHDOG", "Could not write to serial device",
+                  "no reply after", "the setting was refused", "the servo refused torque")
+ATTEMPTS = 3
+
+
+def _timing_trouble(returncode: int, stderr: str) -> bool:
+    return returncode in (3, 4) and any(p in stderr for p in TIMING_TROUBLE)
+
+
+def _retrying(attempt, out: Path):
+    """attempt() -> (result, returncode, stderr); again while the host's timing stopped it."""
+    for n in range(1, ATTEMPTS + 1):
+        shutil.rmtree(out, ignore_errors=True)
+        result, returncode, stderr = attempt()
+        if n == ATTEMPTS or not _timing_trouble(returncode, stderr):
+            return result
+        print(f"attempt {n} stopped on the host's timing, run again: {stderr.strip().splitlines()[-1]}")
+
+
+def _realtime_run(args, out: Path, cwd: Path) -> subprocess.CompletedProcess:
+    def attempt():
+        r = _run([*args, "--out", out], cwd=cwd)
+        return r, r.returncode, r.stderr
+
+    return _retrying(attempt, out)
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("run_e2e")
+
+
+@pytest.fixture(scope="module")
+def batch(work):
+    """name -> (returncode, stdout, stderr, out dir) of every host-speed-independent run."""
+    specs = {}
+    for c in CONTROLLERS:
+        specs[f"simulate-{c}"] = ["simulate", *LOCKSTEP, "--controller", c]
+        specs[f"lockstep-{c}"] = ["run", "--emulate", "--lockstep", *LOCKSTEP, "--controller", c]
+    specs["lockstep-eso-nftsm-again"] = ["run", "--emulate", "--lockstep", *LOCKSTEP, "--controller", "eso-nftsm"]
+    specs["silent"] = ["run", "--emulate", "--lockstep", *LOCKSTEP, "--fault", "silent:id=2,from=0.5"]
+    results, pending, running = {}, list(specs.items()), {}
+    deadline = time.monotonic() + 400
+    try:
+        while pending or running:
+            while pending and len(running) < PARALLEL:
+                name, args = pending.pop(0)
+                out = work / name
+                running[name] = (_start([*args, "--out", out], cwd=work), out)
+            for name, (proc, out) in list(running.items()):
+                if proc.poll() is not None:
+                    stdout, stderr = proc.communicate()
+                    results[name] = (proc.returncode, stdout, stderr, out)
+                    del running[name]
+            assert time.monotonic() < deadline, f"still running: {sorted(running)}"
+            time.sleep(0.1)
+    finally:
+        for proc, _ in running.values():
+            proc.kill()
+            proc.wait()
+    return results
+
+
+# -- lock-step against the in-process simulation ----------------------------------------------
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_lockstep_run_reproduces_simulate(batch, controller):
+    rc, _, err, out = batch[f"simulate-{controller}"]
+    assert rc == 0, err
+    sim = _metrics(out)
+    rc, stdout, err, out = batch[f"lockstep-{controller}"]
+    assert rc == 0, err
+    _assert_no_traceback(err)
+    run = _metrics(out)
+    assert run["mode"] == "emulate" and run["lockstep"] is True and run["controller"] == controller
+    assert run["exit"] == "completed", run["exit_reason"]
+    assert run["tracking_source"] == "emulator ground truth"
+    n = int(1.5 * RATE) + 1
+    assert run["loop"]["ticks"] == n and run["loop"]["missed"] == 0 and run["loop"]["telemetry_dropped"] == 0
+    assert run["emulator"]["torque_on_at_exit"] == []
+
+    s, r = sim["tracking"], run["tracking"]
+    assert r["ee_rms_mm"] == pytest.approx(s["ee_rms_mm"], rel=EE_RMS_REL)
+    assert s["convergence_time_s"] is not None and r["convergence_time_s"] is not None
+    assert abs(r["convergence_time_s"] - s["convergence_time_s"]) <= CONVERGENCE_PERIODS / RATE + 1e-9
+    assert r["ee_rms_mm_after_convergence"] == pytest.approx(s["ee_rms_mm_after_convergence"],
+                                                             rel=AFTER_CONVERGENCE_REL)
+
+    # Tick for tick: the same times and the same reference, and the true state starts equal.
+    ts_sim, ts_run = read_csv(batch[f"simulate-{controller}"][3] / "timeseries.csv"), read_csv(out / "timeseries.csv")
+    assert ts_sim.rows == ts_run.rows == n
+    np.testing.assert_allclose(ts_run.time, np.arange(n) / RATE, atol=1e-9)
+    np.testing.assert_allclose(ts_run["theta_d"], ts_sim["theta_d"], atol=1e-8)
+    np.testing.assert_allclose(ts_run["theta"][0], ts_sim["theta"][0], atol=1e-8)
+    np.testing.assert_allclose(ts_run["tau"][0], ts_sim["tau"][0], atol=1e-6)  # the same first measurement
+    if controller == "eso-nftsm":
+        assert np.isfinite(ts_run["f"][:-1]).all()  # the emulator's true disturbance, from its truth file
+
+
+def test_lockstep_runs_are_repeatable(batch):
+    (rc1, _, e1, out1), (rc2, _, e2, out2) = batch["lockstep-eso-nftsm"], batch["lockstep-eso-nftsm-again"]
+    assert rc1 == rc2 == 0, (e1, e2)
+    m1, m2 = _metrics(out1), _metrics(out2)
+    assert m1["tracking"] == m2["tracking"]
+    assert m1["control"] == m2["control"]
+    assert m1["eso"] == m2["eso"]
+    # and not only the summaries: every tick of the timeseries
+    t1, t2 = read_csv(out1 / "timeseries.csv"), read_csv(out2 / "timeseries.csv")
+    for name in ("theta", "theta_meas", "tau", "x3_hat", "f", "P_e"):
+        np.testing.assert_array_equal(t1[name], t2[name], err_msg=name)
+
+
+# -- a servo going silent mid-run -------------------------------------------------------------
+
+def test_a_servo_going_silent_ends_in_a_safe_stop_with_the_others_off(batch):
+    rc, stdout, err, out = batch["silent"]
+    assert rc == 3, err
+    _assert_no_traceback(err)
+    m = _metrics(out)
+    assert m["exit"] == "safe_stop"
+    assert "servo(s) 2 did not answer" in m["exit_reason"]
+    assert "\n" not in m["exit_reason"]
+    assert f"mobets: safe stop: {m['exit_reason']}" in err.splitlines()
+    # What ran is written: the ticks up to the fault, and a little after.
+    ts = read_csv(out / "timeseries.csv")
+    assert ts.rows == m["loop"]["ticks"] > 0.5 * RATE
+    assert 0.5 <= ts.time[-1] < 1.0
+    assert m["bus"]["timeouts"] > 0
+    # From the emulator's side: every motor on the bus heard the torque-off ...
+    status = json.loads((out / "emulator_status.json").read_text())
+    assert set(status["torque_on"]) == MOTORS
+    on = set(m["emulator"]["torque_on_at_exit"])
+    assert on.isdisjoint({"servo_1", "servo_3", "wheel_1", "wheel_2"})
+    # ... and the unplugged servo 2 could not: it still has torque enabled, and the run
+    # says so, in metrics.json and on the terminal, rather than claiming all motors off.
+    assert on == {"servo_2"} and status["torque_on"]["servo_2"] is True
+    (error,) = m["loop"]["deactivate_errors"]
+    assert "servo(s) 2" in error and "torque is off on servo(s) 1, 3" in error
+    assert any(line.startswith("mobets: warning: switching the motors off: ") and "servo(s) 2" in line
+               for line in err.splitlines()), err
+
+
+def test_wheel_replies_too_late_for_the_cycle_stop_the_loop_not_the_activation(batch, work):
+    # Every wheel reply 20 ms late: no cycle's wait (1.8 ms at 500 Hz) can see one, whatever
+    # the host does. Activation has no deadline: it waits for the first state. The cycle's
+    # reads then fail one after another, and the budget ends the run with the reason.
+    out = work / "late-wheels"
+
+    def attempt():
+        r = _run(["run", "--emulate", "--duration", "1", "--fault", "delay:bus=can,ms=20", "--out", out], cwd=work)
+        return r, (r.returncode if r.returncode != 3 else 0), r.stderr  # exit 3 is what is expected here
+
+    r = _retrying(attempt, out)
+    rc, err = r.returncode, r.stderr
+    assert rc == 3, err
+    _assert_no_traceback(err)
+    m = _metrics(out)
+    assert m["exit"] == "safe_stop"
+    assert not m["exit_reason"].startswith("no valid state at activation"), m["exit_reason"]
+    assert "right wheel board did not answer; left wheel board did not answer" in m["exit_reason"]
+    assert m["loop"]["ticks"] > 0
+    assert (out / "timeseries.csv").exists()
+    assert m["emulator"]["torque_on_at_exit"] == []
+
+
+# -- real time --------------------------------------------------------------------------------
+
+def _check_summary(x: dict) -> None:
+    assert set(x) == {"p50", "p99", "max"}
+    assert all(isinstance(v, float) and v >= 0 for v in x.values()), x
+
+
+def test_realtime_run_reports_the_loop_and_the_bus(batch, work):
+    out = work / "realtime"
+    r = _realtime_run(["run", "--emulate", "--duration", "1"], out, cwd=work)
+    assert r.returncode == 0, r.stderr
+    _assert_no_traceback(r.stderr)
+    m = _metrics(out)
+    assert m["mode"] == "emulate" and m["lockstep"] is False and m["rate_hz"] == 500.0
+    assert m["exit"] == "completed", m["exit_reason"]
+    loop = m["loop"]
+    assert isinstance(loop["ticks"], int) and loop["ticks"] > 0
+    assert isinstance(loop["missed"], int) and loop["missed"] >= 0
+    _check_summary(loop["lateness_us"])
+    assert set(loop["sections_us"]) == {"read", "compute", "write", "publish"}
+    for section in loop["sections_us"].values():
+        _check_summary(section)
+    assert isinstance(loop["cpu_percent"], float) and loop["cpu_percent"] >= 0
+    assert isinstance(loop["telemetry_dropped"], int) and loop["telemetry_dropped"] >= 0
+    bus = m["bus"]
+    for key in ("transactions", "retries", "timeouts", "crc_errors"):
+        assert isinstance(bus[key], int) and bus[key] >= 0, (key, bus)
+    assert bus["transactions"] > loop["ticks"]  # at least one group read per tick, and the set-up
+    ts = read_csv(out / "timeseries.csv")
+    assert ts.rows + loop["telemetry_dropped"] == loop["ticks"]
+    assert np.all(np.diff(ts.time) > 0)  # missed periods are skipped, never run twice
+    assert m["emulator"]["torque_on_at_exit"] == []
+    assert m["tracking_source"] == "emulator ground truth"
+
+
+def _drain(fd: int, sink: bytearray, timeout: float) -> bool:
+    """Read what the pty has within timeout; False once the other side has closed."""
+    ready, _, _ = select.select([fd], [], [], timeout)
+    if not ready:
+        return True
+    try:
+        chunk = os.read(fd, 4096)
+    except OSError:  # EIO: the slave side closed
+        return False
+    sink.extend(chunk)
+    return bool(chunk)
+
+
+def _interrupt_mid_run(args: list, out: Path, cwd: Path, sig: int, to_group: bool):
+    """Run with stdout on a pty (so that the progress line shows the ticks arriving), wait
+    until it shows the loop running, then signal the parent (or, as a terminal's Ctrl-C
+    does, its whole process group). Returns (signalled, returncode, terminal output,
+    stderr); signalled is False if the run ended before the signal could be sent."""
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([str(MOBETS), *map(str, args), "--out", str(out)], cwd=cwd, stdin=subprocess.DEVNULL,
+                            stdout=slave, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=_default_sigint)
+    os.close(slave)
+    screen = bytearray()
+    signalled = False
+    try:
+        deadline = time.monotonic() + 120
+        while screen.count(b" tick ") < 2:  # two progress lines: rows are being drained
+            if proc.poll() is not None:
+                while _drain(master, screen, 0.2):
+                    pass
+                return False, proc.returncode, screen.decode(errors="replace"), proc.stderr.read()
+            assert time.monotonic() < deadline, f"the loop never showed progress: {bytes(screen)!r}"
+            _drain(master, screen, 0.2)
+        assert not (out / "metrics.json").exists()  # mid-run: nothing written yet
+        signalled = True
+        if to_group:
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
+        deadline = time.monotonic() + 60
+        while proc.poll() is None and time.monotonic() < deadline:
+            _drain(master, screen, 0.2)
+        while _drain(master, screen, 0.2):
+            pass
+        stderr = proc.stderr.read()
+        proc.wait(timeout=5)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+        os.close(master)
+    return signalled, proc.returncode, screen.decode(errors="replace"), stderr
+
+
+@pytest.mark.parametrize("sig, to_group, mode", [
+    (signal.SIGINT, False, "realtime"),
+    (signal.SIGTERM, False, "realtime"),
+    (signal.SIGINT, True, "lockstep"),
+], ids=["SIGINT-realtime", "SIGTERM-realtime", "ctrl-c-to-the-group-lockstep"])
+def test_a_signal_mid_run_is_an_interrupted_exit_with_every_motor_off(batch, work, sig, to_group, mode):
+    out = work / f"signal-{sig}-{to_group}-{mode}"
+    # 250 Hz: the rate is not what this is about, and real time leaves the emulator more room
+    args = ["run", "--emulate", "--duration", "20", "--rate", "250"] + (["--lockstep"] if mode == "lockstep" else [])
+
+    def attempt():
+        res = _interrupt_mid_run(args, out, work, sig, to_group)
+        return res, res[1], res[3]  # a timing stop before the signal, or between it and the exit
+
+    signalled, rc, screen, stderr = _retrying(attempt, out) if mode == "realtime" else attempt()[0]
+    assert signalled, (rc, stderr)
+    assert rc == 130, (rc, stderr)
+    _assert_no_traceback(stderr)
+    m = _metrics(out)
+    assert m["exit"] == "interrupted"
+    assert m["exit_reason"].startswith("interrupted at t = ")
+    ts = read_csv(out / "timeseries.csv")
+    assert 0 < ts.rows == m["loop"]["ticks"] - m["loop"]["telemetry_dropped"]
+    assert ts.time[-1] < 20.0  # it stopped early
+    assert "end-effector RMS error" in screen or "loop:" in screen
+    # From the emulator's side, after the loop let go: no motor has torque.
+    assert m["emulator"]["torque_on_at_exit"] == []
+    status = json.loads((out / "emulator_status.json").read_text())
+    assert set(status["torque_on"]) == MOTORS
+    assert not any(status["torque_on"].values()), status
+
+
+# -- a robot on --port: a standalone emulator -------------------------------------------------
+
+def test_run_on_ports_of_a_standalone_emulator(batch, work):
+    out = work / "robot"
+    status_file = work / "standalone_status.json"
+
+    def attempt():
+        # a fresh emulator each time: a retried run would find the boards' latched WATCHDOG
+        emu = subprocess.Popen([str(MOBETS), "emulate", "--print-ports", "--status", str(status_file)], cwd=work,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+        try:
+            ready, _, _ = select.select([emu.stdout], [], [], 60)
+            assert ready, "the emulator printed no ports"
+            ports = json.loads(emu.stdout.readline())
+            # 250 Hz: the rate is not what this test is about, and it leaves the emulator more room
+            r = _run(["run", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--duration", "1",
+                      "--rate", "250", "--out", out], cwd=work)
+        finally:
+            emu.send_signal(signal.SIGINT)
+            try:
+                _, emu_err = emu.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                emu.kill()
+                _, emu_err = emu.communicate()
+        return (r, emu.returncode, emu_err), r.returncode, r.stderr
+
+    r, emu_rc, emu_err = _retrying(attempt, out)
+    assert r.returncode == 0, r.stderr
+    _assert_no_traceback(r.stderr)
+    m = _metrics(out)
+    assert m["mode"] == "robot" and m["exit"] == "completed"
+    assert m["scenario"] == "the robot"
+    # No ground truth on a robot: tracking is what the sensors and odometry say.
+    assert m["tracking_source"] == "measured (sensors and odometry)"
+    assert m["tracking"]["ee_rms_mm"] is not None and m["tracking"]["ee_rms_mm"] >= 0
+    assert "emulator" not in m
+    ts = read_csv(out / "timeseries.csv")
+    np.testing.assert_array_equal(ts["theta"], ts["theta_meas"])
+    # The emulator saw every motor switched off when the run ended.
+    assert emu_rc == 0, emu_err
+    assert "torque on: none" in emu_err
+    status = json.loads(status_file.read_text())
+    assert set(status["torque_on"]) == MOTORS and not any(status["torque_on"].values())
+
+
+# -- bad input --------------------------------------------------------------------------------
+
+def _one_clear_line(r: subprocess.CompletedProcess, prefix: str) -> str:
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    _assert_no_traceback(r.stderr)
+    lines = [x for x in r.stderr.splitlines() if x.startswith(prefix)]
+    assert len(lines) == 1, r.stderr
+    return lines[0]
+
+
+@pytest.mark.parametrize("args", [[], ["--emulate", "--port", "/dev/ttyUSB0", "--can", "slcan:/dev/ttyACM0"]],
+                         ids=["neither", "both"])
+def test_run_needs_exactly_one_of_emulate_and_port(work, args):
+    r = _run(["run", *args, "--duration", "1", "--out", work / "never"], cwd=work)
+    # click's usage error: the usage, a hint, and the one line that says what is wrong
+    line = _one_clear_line(r, "Error: ")
+    assert "--emulate" in line and "--port" in line
+    assert not (work / "never").exists()
+
+
+def test_run_on_a_port_that_does_not_exist(work):
+    r = _run(["run", "--port", "/dev/nonexistent", "--can", "slcan:/dev/nonexistent", "--duration", "1",
+              "--out", work / "noport"], cwd=work)
+    assert r.stderr.strip().count("\n") == 0, r.stderr  # one line, nothing else
+    line = _one_clear_line(r, "mobets: error: ")
+    assert "/dev/nonexistent" in line
+
+
+def test_run_with_a_bad_rate(work):
+    r = _run(["run", "--emulate", "--set", "loop.rate_hz=-1", "--duration", "1", "--out", work / "badrate"],
+             cwd=work)
+    assert r.stderr.strip().count("\n") == 0, r.stderr
+    line = _one_clear_line(r, "mobets: error: ")
+    assert "loop.rate_hz = -1" in line
+    assert not (work / "badrate").exists()
+
+
+def test_run_with_a_bad_fault_spec_says_so_once(work):
+    r = _run(["run", "--emulate", "--fault", "silent:id=9", "--duration", "1", "--out", work / "badfault"], cwd=work)
+    assert r.stderr.strip().count("\n") == 0, r.stderr
+    line = _one_clear_line(r, "mobets: error: ")
+    assert line == "mobets: error: --fault 'silent:id=9': no servo has id 9; the bus has 1, 2, 3"
