@@ -15,6 +15,7 @@ deadline, and the SYNC goes out at the read, after the emulator has stepped the 
 from __future__ import annotations
 
 import math
+import time
 
 import can
 import numpy as np
@@ -52,6 +53,11 @@ class RobotHardware:
         self.wheels: WheelBoards | None = None
         self.m = Measurement()
         self.pipeline_sync = not lockstep
+        # Real time: how long a wheel's state may be carried forward while its replies are
+        # late. The wheels move slowly next to this (15 rad/s at most: 0.3 rad in 20 ms).
+        self.wheel_hold_s = 0.0 if lockstep else max(0.02, 10 * period)
+        self._wheel_seen = [float("-inf"), float("-inf")]
+        self.wheel_late = 0
         self._sync_pending = False
 
     # -- lifecycle -------------------------------------------------------------------------
@@ -115,12 +121,19 @@ class RobotHardware:
         problems = []
         if arm.failed:
             problems.append(f"servo(s) {', '.join(map(str, arm.failed))} did not answer")
+        now = time.monotonic()
         for k, side in enumerate(("right", "left")):
             w = wheels.states.get(side)
-            if w is None:
+            if w is not None:
+                m.theta[k], m.theta_dot[k] = w.angle_rad, w.velocity_rad_s
+                self._wheel_seen[k] = now
+            elif now - self._wheel_seen[k] <= self.wheel_hold_s:
+                # Late, not lost: the reply to this SYNC comes after the wait. The wheel's
+                # last state, moved on at its velocity, stands in for a few periods.
+                m.theta[k] += m.theta_dot[k] * dt
+                self.wheel_late += 1
+            else:
                 problems.append(f"{side} wheel board did not answer")
-                continue
-            m.theta[k], m.theta_dot[k] = w.angle_rad, w.velocity_rad_s
         if wheels.faults:
             problems.append("wheel board fault: " + ", ".join(f"{s} {f!r}" for s, f in wheels.faults.items()))
         m.ok = not problems and bool(np.all(np.isfinite(m.theta)))
@@ -168,6 +181,7 @@ class RobotHardware:
             "retries": arm.get("retries", 0),
             "timeouts": arm.get("timeouts", 0) + int(wheels.get("timeouts", 0) or 0),
             "crc_errors": arm.get("crc_errors", 0),
+            "wheel_replies_late": self.wheel_late,
             "arm": arm,
             "wheels": {k: v for k, v in wheels.items() if isinstance(v, (int, float)) and math.isfinite(v)},
         }
