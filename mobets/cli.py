@@ -32,6 +32,27 @@ set_option = click.option("--set", "overrides", multiple=True, metavar="KEY=VALU
                           help="Override a configuration value, e.g. --set controller.boundary_layer=0 (repeatable).")
 
 
+controller_option = click.option("--controller", type=click.Choice(sorted(CONTROLLERS)), default="eso-nftsm",
+                                 show_default=True)
+
+
+def scenario_option(help: str):
+    return click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+                        help=help)
+
+
+def run_options(verb: str, rate_default: str, out_default: str):
+    """--duration, --rate and --out, as `simulate` and `run` both take them."""
+    def decorate(f):
+        f = click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+                         help=f"Output directory [default: {out_default}].")(f)
+        f = click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None,
+                         help=f"Control rate in Hz [default: {rate_default}].")(f)
+        return click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=None,
+                            help=f"Seconds to {verb} [default: the trajectory's duration].")(f)
+    return decorate
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="mobets")
 def cli() -> None:
@@ -40,15 +61,9 @@ def cli() -> None:
 
 @cli.command()
 @config_option
-@click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Uncertainty scenario of the true robot [default: the one the configuration names].")
-@click.option("--controller", type=click.Choice(sorted(CONTROLLERS)), default="eso-nftsm", show_default=True)
-@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Seconds to simulate [default: the trajectory's duration].")
-@click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Control rate in Hz [default: loop.rate_hz].")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Output directory [default: runs/<time>-simulate-<controller>].")
+@scenario_option("Uncertainty scenario of the true robot [default: the one the configuration names].")
+@controller_option
+@run_options("simulate", "loop.rate_hz", "runs/<time>-simulate-<controller>")
 @set_option
 def simulate(config_path, scenario_file, controller, duration, rate, out_dir, overrides) -> None:
     """Run the closed loop in one process, against the simulated true robot."""
@@ -68,15 +83,9 @@ def simulate(config_path, scenario_file, controller, duration, rate, out_dir, ov
               help="The servos' port on a real robot, e.g. /dev/ttyUSB0 or xbee:///dev/ttyUSB0?mode=api&remote=...")
 @click.option("--can", "can_spec", default=None, metavar="IFACE:CHANNEL",
               help="The wheel boards' CAN bus with --port, e.g. slcan:/dev/ttyACM0 or socketcan:can0.")
-@click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Uncertainty scenario of the emulated robot (with --emulate).")
-@click.option("--controller", type=click.Choice(sorted(CONTROLLERS)), default="eso-nftsm", show_default=True)
-@click.option("--duration", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Seconds to run [default: the trajectory's duration].")
-@click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None,
-              help="Control rate in Hz [default: loop.rate_hz on a serial bus; lower over XBee].")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Output directory [default: runs/<time>-<mode>-<controller>].")
+@scenario_option("Uncertainty scenario of the emulated robot (with --emulate).")
+@controller_option
+@run_options("run", "loop.rate_hz on a serial bus; lower over XBee", "runs/<time>-<mode>-<controller>")
 @click.option("--lockstep", is_flag=True, help="With --emulate: one physics period per control cycle (repeatable).")
 @click.option("--fault", "faults", multiple=True, metavar="SPEC", help="With --emulate: inject a fault (repeatable).")
 @click.option("--protocol", type=click.Choice(["1", "2"]), default=None,
@@ -113,8 +122,7 @@ def run(config_path, emulate, port, can_spec, scenario_file, controller, duratio
 
 @cli.command()
 @config_option
-@click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Uncertainty scenario of the emulated robot [default: the one the configuration names].")
+@scenario_option("Uncertainty scenario of the emulated robot [default: the one the configuration names].")
 @click.option("--protocol", type=click.Choice(["1", "2"]), default=None,
               help="Servo firmware: 2 = MX-64(2.0), 1 = stock MX-64T [default: dynamixel.protocol].")
 @click.option("--link", type=click.Choice(["serial", "xbee"]), default="serial", show_default=True,
