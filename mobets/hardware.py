@@ -6,8 +6,8 @@ replies are awaited at most `wheel_wait_s`); deactivate zeroes the torques and t
 every motor off, trying each even when another fails.
 
 In real time the wheels' SYNC for a cycle goes out right after the previous cycle's
-setpoints, so the boards' replies (about 3 ms through an SLCAN adapter, measured on the
-emulator) arrive while the loop waits for its deadline and the arm's Sync Read runs; the
+setpoints, so the boards' replies (an SLCAN adapter's USB round trip plus ~0.5 ms of CAN
+bits) arrive while the loop waits for its deadline and the arm's Sync Read runs; the
 encoders are then sampled up to one period before the tick. In lock-step there is no
 deadline, and the SYNC goes out at the read, after the emulator has stepped the physics.
 """
@@ -23,6 +23,7 @@ import numpy as np
 from drivers.dynamixel.mx64 import Mx64Arm
 from drivers.dynamixel.port import TransportPortHandler
 from drivers.dynamixel.timing import PacketTiming
+from drivers.wheels.can_io import open_can_bus
 from drivers.wheels.client import BusSettings, WheelBoards
 from mobets.config import ConfigError, MobetsConfig
 from mobets.loop.hardware import Measurement
@@ -78,8 +79,7 @@ class RobotHardware:
         self.arm = Mx64Arm(self.port, bus, self.cfg.actuators.arm)
         self.arm.configure()
         try:
-            self.can_bus = can.Bus(interface=self.can_interface, channel=self.can_channel,
-                                   bitrate=self.cfg.can.bitrate)
+            self.can_bus = open_can_bus(self.can_interface, self.can_channel, self.cfg.can.bitrate)
         except (can.CanError, OSError, ValueError, ImportError) as e:
             raise ConfigError(f"--can {self.can_interface}:{self.can_channel}: could not open the wheel boards' "
                               f"bus ({e}); check the interface name and the device") from None

@@ -1,0 +1,57 @@
+"""python-can's slcan interface, with its read and write fixed for a control loop.
+
+python-can 4.6's `SlcanBus._read` takes the line one byte at a time: a `read(1)` per byte,
+each a select() and a read() underneath, so one cycle's four reply lines (~72 bytes) cost
+~150 system calls, and `_write` drains the port (tcdrain) after every frame, which blocks
+for the adapter to take the bytes. At 500 Hz that is most of a period.
+
+`FastSlcanBus` keeps python-can's parsing, framing, bit-rate and open/close handling, and
+replaces only those two: `_read` takes whatever has arrived in one read and splits it into
+lines itself, keeping the remainder for the next call; `_write` hands the line to the
+kernel and returns, as the kernel sends it anyway. Register name: `interface="mobets-slcan"`
+(see pyproject's `can.interface` entry point); `slcan` keeps python-can's own.
+"""
+
+from __future__ import annotations
+
+import serial
+from can.interfaces.slcan import slcanBus
+from can.exceptions import error_check
+
+
+class FastSlcanBus(slcanBus):
+    """An slcan bus whose reads take whole chunks and whose writes never drain."""
+
+    def _read(self, timeout: float | None) -> str | None:
+        line = self._take_line()
+        if line is not None:
+            return line
+        expiry = serial.Timeout(timeout)
+        port = self.serialPortOrig
+        with error_check("Could not read from serial device"):
+            while True:
+                waiting = port.in_waiting
+                # Whatever is there now, in one read; else wait (up to the port's own short
+                # timeout) for the first byte of the next line.
+                chunk = port.read(waiting) if waiting else port.read(1)
+                if chunk:
+                    self._buffer.extend(chunk)
+                    line = self._take_line()
+                    if line is not None:
+                        return line
+                if expiry.expired():
+                    return None
+
+    def _take_line(self) -> str | None:
+        buf = self._buffer
+        ends = [i for i in (buf.find(self._OK), buf.find(self._ERROR)) if i >= 0]
+        if not ends:
+            return None
+        end = min(ends) + 1
+        line = buf[:end].decode()
+        del buf[:end]
+        return line
+
+    def _write(self, string: str) -> None:
+        with error_check("Could not write to serial device"):
+            self.serialPortOrig.write(string.encode() + self.LINE_TERMINATOR)

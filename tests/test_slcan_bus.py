@@ -1,0 +1,139 @@
+"""FastSlcanBus against python-can's own slcan interface, over pyserial's loop:// port.
+
+What it fixes is shown on the stock interface first: it reads a byte per call and drains
+the port after every frame. The parsing it keeps must give the same messages, however the
+bytes are chunked.
+"""
+
+from __future__ import annotations
+
+import can
+import pytest
+from can.interfaces.slcan import slcanBus
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from drivers.wheels.can_io import open_can_bus
+from drivers.wheels.slcan_bus import FastSlcanBus
+
+
+def line(arbitration_id: int, data: bytes) -> bytes:
+    return f"t{arbitration_id:03X}{len(data)}{data.hex().upper()}\r".encode()
+
+
+# One control cycle's replies from two boards: ENCODER (8 B) and DRIVE (4 B) each.
+CYCLE = [(0x181, bytes(range(8))), (0x281, bytes(range(4))), (0x182, bytes(range(8, 16))), (0x282, b"\x01\x02\x03\x04")]
+
+
+class CountingPort:
+    """Wraps the bus's serial port and counts the calls the fixes are about."""
+
+    def __init__(self, port):
+        self._port, self.reads, self.flushes = port, 0, 0
+
+    def read(self, size: int = 1) -> bytes:
+        self.reads += 1
+        return self._port.read(size)
+
+    def flush(self) -> None:
+        self.flushes += 1
+        self._port.flush()
+
+    def __getattr__(self, name):
+        return getattr(self._port, name)
+
+
+def open_loop(cls):
+    bus = cls(channel="loop://", sleep_after_open=0, bitrate=1_000_000)
+    while bus.recv(timeout=0.01) is not None:  # the open's own commands, echoed by the loop
+        pass
+    bus.serialPortOrig = CountingPort(bus.serialPortOrig)
+    return bus
+
+
+def received(bus, n: int) -> list[tuple[int, bytes]]:
+    out = []
+    for _ in range(n):
+        msg = bus.recv(timeout=1.0)
+        assert msg is not None, f"only {len(out)} of {n} frames came back"
+        out.append((msg.arbitration_id, bytes(msg.data)))
+    return out
+
+
+@pytest.mark.parametrize("cls", [slcanBus, FastSlcanBus])
+def test_a_cycle_of_replies_parses_the_same(cls):
+    bus = open_loop(cls)
+    try:
+        bus.serialPortOrig.write(b"".join(line(i, d) for i, d in CYCLE))
+        assert received(bus, len(CYCLE)) == CYCLE
+    finally:
+        bus.shutdown()
+
+
+def test_stock_slcan_reads_a_byte_per_call_and_ours_a_chunk():
+    n_bytes = sum(len(line(i, d)) for i, d in CYCLE)
+    counts = {}
+    for cls in (slcanBus, FastSlcanBus):
+        bus = open_loop(cls)
+        try:
+            bus.serialPortOrig.write(b"".join(line(i, d) for i, d in CYCLE))
+            received(bus, len(CYCLE))
+            counts[cls] = bus.serialPortOrig.reads
+        finally:
+            bus.shutdown()
+    assert counts[slcanBus] >= n_bytes  # the defect: one read() per byte
+    assert counts[FastSlcanBus] <= 2  # everything that had arrived, in one read
+
+
+def test_stock_slcan_drains_after_every_frame_and_ours_never():
+    flushes = {}
+    for cls in (slcanBus, FastSlcanBus):
+        bus = open_loop(cls)
+        try:
+            for i, d in CYCLE:
+                bus.send(can.Message(arbitration_id=i, data=d, is_extended_id=False))
+            flushes[cls] = bus.serialPortOrig.flushes
+            assert received(bus, len(CYCLE)) == CYCLE  # sent all the same (the loop echoes them)
+        finally:
+            bus.shutdown()
+    assert flushes[slcanBus] == len(CYCLE)
+    assert flushes[FastSlcanBus] == 0
+
+
+frames = st.lists(st.tuples(st.integers(0, 0x7FF), st.binary(min_size=0, max_size=8)), min_size=1, max_size=12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(frames=frames, cuts=st.lists(st.integers(1, 40), min_size=1, max_size=30), error_at=st.integers(-1, 11))
+def test_any_chunking_gives_the_frames_in_order(frames, cuts, error_at):
+    """Lines split across reads at arbitrary points (and an adapter's BEL error between
+    them) come out whole, in order; a partial line waits for its end."""
+    stream = b"".join(line(i, d) + (b"\a" if k == error_at else b"") for k, (i, d) in enumerate(frames))
+    bus = open_loop(FastSlcanBus)
+    try:
+        got: list[tuple[int, bytes]] = []
+        at, k = 0, 0
+        while at < len(stream):
+            step = cuts[k % len(cuts)]
+            bus.serialPortOrig.write(stream[at:at + step])
+            at, k = at + step, k + 1
+            while (msg := bus.recv(timeout=0)) is not None:
+                got.append((msg.arbitration_id, bytes(msg.data)))
+        while len(got) < len(frames) and (msg := bus.recv(timeout=0.2)) is not None:
+            got.append((msg.arbitration_id, bytes(msg.data)))
+        assert got == [(i, bytes(d)) for i, d in frames]
+    finally:
+        bus.shutdown()
+
+
+def test_open_can_bus_gives_slcan_our_bus_and_others_python_cans():
+    bus = open_can_bus("slcan", "loop://", 1_000_000, sleep_after_open=0)
+    try:
+        assert isinstance(bus, FastSlcanBus)
+    finally:
+        bus.shutdown()
+    bus = open_can_bus("virtual", "mobets-test", 1_000_000)
+    try:
+        assert not isinstance(bus, slcanBus)
+    finally:
+        bus.shutdown()
