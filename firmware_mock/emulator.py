@@ -70,6 +70,17 @@ class Emulator:
     def ports(self) -> dict[str, str]:
         return {name: link.path for name, link in self.links.items()}
 
+    @property
+    def error(self) -> str | None:
+        """What stopped serving, if anything has: a link's exception, or the physics."""
+        for link in self.links.values():
+            if link.error is not None:
+                return f"{type(link.error).__name__}: {link.error}"
+        physics = self.robot.physics
+        if physics is not None and not physics.alive:
+            return "the physics process ended; the robot no longer moves"
+        return None
+
     def start(self) -> Emulator:
         for link in self.links.values():
             link.start()

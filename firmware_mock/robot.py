@@ -4,9 +4,14 @@ Both buses are endpoints a PtyLink serves, each on its own thread; one lock make
 call (a host packet arriving, a timer tick) see the devices and the physics together.
 
 Two ways to advance the physics:
-- real time: a thread of its own integrates the plant up to the monotonic clock every
-  REALTIME_MAX_STEP_S, with the torques the devices currently produce; a packet is
-  answered from the latest state and never waits for the physics to catch up;
+- real time: the physics runs in a process of its own (physics_process.py), on a fixed
+  grid of the monotonic clock, a frame of REALTIME_FRAME_S at a time (in RK4 substeps of
+  `simulation.plant_max_step_s`). Each packet and timer tick here first takes in the
+  latest frame (robot time, the state, due device faults) and afterwards tells the
+  physics the torques the devices now produce. The servos' registers are refreshed when
+  a packet comes to read them. A packet is thus answered at once from a state at most a
+  frame (plus a wake-up) old. On a thread of this process the physics held the GIL ~40%
+  of the time and a Sync Read waited ~1.3 ms for its reply;
 - lock-step: the plant advances by exactly one control period once the setpoints of every
   bus for that cycle have arrived (a Goal Current or Goal Torque in a Sync Write to each
   servo, and a setpoint to each wheel board). Nothing else moves it, so a run is repeatable. A bus
@@ -29,8 +34,10 @@ import numpy as np
 
 from firmware_mock.actuators import Mount, Mx64Actuator
 from firmware_mock.dynamixel import DynamixelBus, Mx64
-from firmware_mock.plant import Plant, offset_start
+from firmware_mock.physics_process import STATE_SIZE, PhysicsProcess, PhysicsSpec
+from firmware_mock.plant import N, Plant, offset_start
 from firmware_mock.pty_link import Output
+from firmware_mock.truth import TruthFile
 from firmware_mock.wheels import BoardConfig, SlcanAdapter, WheelBoard
 from mobets.config import MobetsConfig, ScenarioConfig
 from mobets.model import nominal_robot, true_robot
@@ -38,10 +45,19 @@ from mobets.model.dynamics import ReducedDynamics
 from mobets.reference import start_of_path
 
 GOAL_ADDRESS = {2: 102, 1: 71}  # Goal Current (P2), Goal Torque (P1)
-REALTIME_MAX_STEP_S = 0.002  # a long gap between packets is integrated in steps this long
+REALTIME_FRAME_S = 0.001  # half a period at 500 Hz: how stale a reply's state may be
 LOCKSTEP_WAIT_S = 1.0  # past this a bus stops waiting for the other (a host using only one)
 
-TruthSink = Callable[[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
+
+
+def build_plant(cfg: MobetsConfig, scenario: ScenarioConfig) -> Plant:
+    """The true robot's plant at the scenario's start: offset from the path's start."""
+    nominal = nominal_robot(cfg)
+    plant = Plant(ReducedDynamics(true_robot(cfg, scenario)), ReducedDynamics(nominal), scenario,
+                  np.array(cfg.joint_torque_limits), cfg.simulation.plant_max_step_s)
+    pose_d0, theta_d0 = start_of_path(cfg, nominal)
+    plant.reset(*offset_start(pose_d0, theta_d0, np.array(cfg.initial_offset.theta_rad), nominal))
+    return plant
 
 
 class _PhysicalMx64(Mx64):
@@ -65,18 +81,15 @@ class _CycleBus(DynamixelBus):
 
 class EmulatedRobot:
     def __init__(self, cfg: MobetsConfig, scenario: ScenarioConfig, *, lockstep: bool = False,
-                 period_s: float | None = None, truth: TruthSink | None = None, protocol: int | None = None):
+                 period_s: float | None = None, truth: TruthFile | None = None, protocol: int | None = None):
         self.cfg = cfg
+        self.scenario = scenario
         self.lockstep = lockstep
         self.period_s = period_s if period_s is not None else 1.0 / cfg.loop.rate_hz
         self.truth = truth
         self.lock = threading.RLock()
         self._cycle_done = threading.Condition(self.lock)
-        nominal = nominal_robot(cfg)
-        self.plant = Plant(ReducedDynamics(true_robot(cfg, scenario)), ReducedDynamics(nominal), scenario,
-                           np.array(cfg.joint_torque_limits), cfg.simulation.plant_max_step_s)
-        pose_d0, theta_d0 = start_of_path(cfg, nominal)
-        self.plant.reset(*offset_start(pose_d0, theta_d0, np.array(cfg.initial_offset.theta_rad), nominal))
+        self.plant = build_plant(cfg, scenario)
 
         bus_cfg = cfg.dynamixel
         self.protocol = protocol if protocol is not None else bus_cfg.protocol
@@ -89,9 +102,9 @@ class EmulatedRobot:
 
         self.t = 0.0  # robot time: seconds of physics integrated so far
         self.on_step: list[Callable[[float], None]] = []  # e.g. device faults due at a time
-        self._clock_stop = threading.Event()
-        self._clock_thread: threading.Thread | None = None
-        self._clock_origin: float | None = None
+        self.physics: PhysicsProcess | None = None  # real time, once started
+        self._frame = np.empty(STATE_SIZE)
+        self._servos_sensed = True  # real time: the servos' registers hold the latest state
         self._cycle_marks = self._setpoint_marks()
         self._gave_up: set[str] = set()  # buses that waited LOCKSTEP_WAIT_S this cycle
         self.cycles = 0
@@ -120,13 +133,19 @@ class EmulatedRobot:
 
     def step(self, dt: float) -> None:
         """Integrate dt seconds of physics with the devices' torques held, then sense."""
+        self._load_torques()
+        self.plant.advance(dt, self.torque)
+        self._finish_step(dt)
+
+    def _load_torques(self) -> None:
         self.torque = self.applied_torque()
         arm, wheel = self.cfg.actuators.arm.unpowered_holding_nm, self.cfg.actuators.wheel.unpowered_holding_nm
         h = self.plant.holding
         h[0], h[1] = (0.0 if b.enabled else wheel for b in self.boards)
         for i, d in enumerate(self.servos):
             h[2 + i] = 0.0 if d.torque_enabled else arm
-        self.plant.advance(dt, self.torque)
+
+    def _finish_step(self, dt: float) -> None:
         self.t += dt
         for hook in self.on_step:
             hook(self.t)
@@ -136,39 +155,68 @@ class EmulatedRobot:
             self.truth(self.t, p.theta, p.theta_dot, p.pose, self.torque, p.total_disturbance)
 
     def sense(self) -> None:
-        theta, theta_dot = self.plant.theta, self.plant.theta_dot
+        self.sense_servos()
+        self.sense_wheels()
+
+    def sense_servos(self) -> None:
+        y = self.plant.y
         with self.dynamixel.lock:
             for i, a in enumerate(self.actuators):
-                a.sense(theta[2 + i], theta_dot[2 + i], self.torque[2 + i])
-        for k, b in enumerate(self.boards):
-            b.set_wheel_state(theta[k], theta_dot[k])
+                a.sense(y[2 + i], y[N + 2 + i], self.torque[2 + i])
+        self._servos_sensed = True
 
-    def follow_clock(self, now: float) -> None:
-        """Real time: integrate up to `now`."""
-        if self._clock_origin is None:
-            self._clock_origin = now - self.t
-        due = now - self._clock_origin - self.t
-        while due > 1e-6:
-            dt = min(due, REALTIME_MAX_STEP_S)
-            self.step(dt)
-            due -= dt
+    def refresh_servos(self) -> None:
+        """Real time: bring the servos' registers up to the latest frame, if they lag it."""
+        if not self._servos_sensed:
+            self.sense_servos()
+
+    def sense_wheels(self) -> None:
+        y = self.plant.y
+        for k, b in enumerate(self.boards):
+            b.set_wheel_state(y[k], y[N + k])
 
     def start_clock(self) -> None:
-        """Real time: follow the monotonic clock on a thread until stop_clock()."""
-        def run() -> None:
-            while not self._clock_stop.wait(REALTIME_MAX_STEP_S):
-                with self.lock:
-                    self.follow_clock(time.monotonic())
-
+        """Real time: start the physics process; robot time 0 is when it is up."""
+        truth_path = None
+        if self.truth is not None:  # the physics writes the rows from here on
+            self.truth.close()
+            truth_path = self.truth.path
         with self.lock:
-            self.follow_clock(time.monotonic())  # sets the clock's origin: robot time 0 is now
-        self._clock_thread = threading.Thread(target=run, name="emulator-physics", daemon=True)
-        self._clock_thread.start()
+            self._load_torques()
+            self.physics = PhysicsProcess(PhysicsSpec(self.cfg, self.scenario, self.plant.y.copy(),
+                                                      REALTIME_FRAME_S, truth_path))
+            self.physics.command(self.torque, self.plant.holding)
+        self.physics.start()
 
     def stop_clock(self) -> None:
-        self._clock_stop.set()
-        if self._clock_thread is not None:
-            self._clock_thread.join(timeout=2.0)
+        if self.physics is not None:
+            self.physics.stop()
+            with self.lock:
+                self.take_frame()  # the state it stopped in
+
+    def take_frame(self) -> None:
+        """Real time: take in the physics' latest frame, if there is a new one."""
+        if self.physics is None or not self.physics.read(self._frame):
+            return
+        f = self._frame
+        t = float(f[0])
+        if t == self.t:
+            return
+        p = self.plant
+        p.y = f[1:1 + 2 * N + 3].copy()
+        p.t = t
+        p.total_disturbance[:] = f[1 + 2 * N + 3:]
+        self.t = t
+        for hook in self.on_step:
+            hook(t)
+        self.sense_wheels()
+        self._servos_sensed = False
+
+    def publish_torques(self) -> None:
+        """Real time: tell the physics the torques the devices produce now."""
+        if self.physics is not None:
+            self._load_torques()
+            self.physics.command(self.torque, self.plant.holding)
 
     def _setpoint_marks(self) -> tuple[int, ...]:
         return tuple(d.goal_writes for d in self.servos) + tuple(b.setpoints_received for b in self.boards)
@@ -224,8 +272,12 @@ class _Coupled:
     def receive(self, data: bytes, now: float) -> Output:
         with self.robot.lock:
             if not self.robot.lockstep:
-                self.robot.follow_clock(now)
-                return self.inner.receive(data, now)
+                self.robot.take_frame()
+                if self.bus == "dynamixel":
+                    self.robot.refresh_servos()
+                out = self.inner.receive(data, now)
+                self.robot.publish_torques()
+                return out
             # Lock-step: byte by byte, so that a packet that came in the same chunk as this
             # bus's last setpoint of a cycle waits for the cycle as a later one would.
             out: Output = []
@@ -238,4 +290,9 @@ class _Coupled:
 
     def tick(self, now: float) -> Output:
         with self.robot.lock:
-            return self.inner.tick(now)
+            if self.robot.lockstep:
+                return self.inner.tick(now)
+            self.robot.take_frame()
+            out = self.inner.tick(now)
+            self.robot.publish_torques()
+            return out

@@ -18,10 +18,12 @@ class TruthFile:
 
     A row holds the state at its time t, and tau and f over the step that ended there."""
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, append: bool = False):
+        """append: go on with a file another writer started (and closed), header and all."""
         self.path = Path(path)
-        self._f: TextIO = self.path.open("w", buffering=1 << 16)
-        self._f.write(HEADER + "\n")
+        self._f: TextIO = self.path.open("a" if append else "w", buffering=1 << 16)
+        if not append:
+            self._f.write(HEADER + "\n")
         self.rows = 0
 
     def __call__(self, t: float, theta: np.ndarray, theta_dot: np.ndarray, pose: np.ndarray,

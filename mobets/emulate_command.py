@@ -17,8 +17,8 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, protocol: int | Non
                 print_ports: bool, status_path: Path | None = None, wire_time: bool = True) -> int:
     options = EmulatorOptions(protocol=protocol, link=link, faults=tuple(faults), lockstep=lockstep,
                               rate_hz=rate_hz, truth_path=truth_path, wire_time=wire_time)
-    # The physics thread holds the GIL for whole substeps; the default 5 ms switch interval
-    # would let it keep a waiting packet's thread out for that long.
+    # The two buses are served on two threads: with CPython's 5 ms switch interval, one
+    # busy with a packet could keep the other's waiting reply out for that long.
     sys.setswitchinterval(0.0002)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -31,10 +31,9 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, protocol: int | Non
             print(f"mobets emulate: Dynamixel (Protocol {emulator.robot.protocol}.0) on {emulator.ports['dynamixel']}, "
                   f"wheel boards (SLCAN) on {emulator.ports['can']}; Ctrl-C stops", file=sys.stderr, flush=True)
         while not stop.wait(0.2):
-            for link_ in emulator.links.values():
-                if link_.error is not None:
-                    print(f"mobets emulate: error: {type(link_.error).__name__}: {link_.error}", file=sys.stderr)
-                    return 1
+            if emulator.error is not None:
+                print(f"mobets emulate: error: {emulator.error}", file=sys.stderr)
+                return 1
     finally:
         emulator.stop()
     states = emulator.robot.torque_states()

@@ -39,6 +39,7 @@ from drivers.wheels import BusSettings, WheelBoards
 from firmware_mock.actuators import P2_CURRENT_A
 from firmware_mock.emulator import Emulator, EmulatorOptions
 from firmware_mock.links import XbeeLinkConfig
+from firmware_mock.robot import REALTIME_FRAME_S
 from firmware_mock.truth import read_truth
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -484,11 +485,13 @@ def test_truth_file_lockstep_rows_match_the_plant(two_lockstep_runs, cfg):
         assert log["wheels"][k][0] == round(truth["theta_R"][k] * per_rad), k
 
 
-def test_truth_file_realtime_one_row_per_step(cfg, scenario, tmp_path):
+def test_truth_file_realtime_one_row_per_frame(cfg, scenario, tmp_path):
+    """Real time: the physics process writes a row per frame of its clock grid, with no gap,
+    after the start row; the robot's own view after stop is the last of them."""
     path = tmp_path / "truth.csv"
-    steps: list[float] = []
+    seen: list[float] = []
     em = Emulator(cfg, scenario, EmulatorOptions(truth_path=path))
-    em.robot.on_step.append(steps.append)
+    em.robot.on_step.append(seen.append)
     em.start()
     try:
         port = PortHandler(em.ports["dynamixel"])
@@ -502,11 +505,13 @@ def test_truth_file_realtime_one_row_per_step(cfg, scenario, tmp_path):
         em.stop()
     theta = em.robot.plant.theta.copy()
     truth = read_truth(path)
-    assert len(steps) > 20
-    assert len(truth["t"]) == len(steps) + 1 == em.truth.rows  # the start, then every step
-    assert truth["t"][0] == 0.0
-    np.testing.assert_allclose(truth["t"][1:], steps, rtol=1e-8)
-    assert np.all(np.diff(truth["t"]) > 0)
+    frame = REALTIME_FRAME_S
+    n = len(truth["t"]) - 1
+    assert n > 20
+    np.testing.assert_allclose(truth["t"], np.arange(n + 1) * frame, rtol=0, atol=1e-9)  # the start, then every frame
+    assert np.all(np.diff(truth["mono"][1:]) >= 0)
+    # The devices took in frames as their traffic came: each one the truth has.
+    assert len(seen) >= 20 and set(np.round(np.array(seen) / frame)).issubset(set(range(1, n + 1)))
     assert truth["t"][-1] == pytest.approx(em.robot.t, rel=1e-8)
     final = np.array([truth[f"theta_{j}"][-1] for j in JOINT_NAMES])
     np.testing.assert_allclose(final, theta, rtol=1e-8, atol=1e-9)
