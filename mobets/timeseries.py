@@ -10,6 +10,7 @@ import numpy as np
 JOINTS = ("R", "L", "1", "2", "3")
 POSE = ("X", "Y", "Z", "phi")
 PLATFORM = ("x", "y", "phi")
+LOOP = ("lateness_s", "fresh")
 
 # name -> per-element suffixes; every run writes these columns in this order.
 FIELDS: dict[str, tuple[str, ...]] = {
@@ -26,6 +27,7 @@ FIELDS: dict[str, tuple[str, ...]] = {
     "P_d": POSE,
     "pose": PLATFORM,         # platform x_v, y_v, phi_v
     "pose_d": PLATFORM,
+    "loop": LOOP,             # the loop's tick: wake-up lateness (s), fresh read (1) or held (0); NaN in simulate
 }
 
 
