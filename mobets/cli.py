@@ -151,6 +151,21 @@ def emulate(config_path, scenario_file, protocol, link, faults, lockstep, rate, 
 
 
 @cli.command()
+@click.argument("run_dirs", nargs=-1, required=True, type=click.Path(path_type=Path), metavar="DIR...")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Where the figures (PNG), report.md and metrics.csv go.")
+def report(run_dirs, out_dir) -> None:
+    """The paper's figures for one or more runs, overlaid, and their metrics side by side."""
+    from mobets.report import ReportError, run_report
+
+    try:
+        written = run_report(list(run_dirs), out_dir)
+    except ReportError as e:
+        raise ConfigError(str(e)) from None
+    click.echo(f"mobets report: {len(written)} files in {out_dir} (open {out_dir / 'report.md'})")
+
+
+@cli.command()
 @config_option
 @set_option
 @click.option("--out", "out_file", type=click.Path(dir_okay=False, path_type=Path), default=None,

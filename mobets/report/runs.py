@@ -1,0 +1,100 @@
+"""Loading the run directories a report compares: metrics.json and timeseries.csv.
+
+Every way a directory can be unusable ends in a ReportError of one line that names the
+path and what to do, so that the command line can print it without a traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from mobets.outputs import METRICS_FILE, TIMESERIES_FILE
+from mobets.timeseries import Timeseries, read_csv
+
+_WRITTEN_BY = "is this a directory written by mobets simulate or mobets run?"
+
+
+class ReportError(Exception):
+    """A run directory (or the output directory) cannot be used; the message is one line."""
+
+
+@dataclass(frozen=True)
+class Run:
+    path: Path
+    metrics: dict
+    timeseries: Timeseries
+    label: str = ""  # set by load_runs, since it depends on the other runs
+
+    @property
+    def controller(self) -> str:
+        return str(self.metrics.get("controller", "?"))
+
+    @property
+    def mode(self) -> str:
+        mode = str(self.metrics.get("mode", "?"))
+        return f"{mode}, lock-step" if self.metrics.get("lockstep") else mode
+
+
+def _read_metrics(path: Path) -> dict:
+    try:
+        metrics = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError) as e:
+        raise ReportError(f"{path}: cannot read it ({e.__class__.__name__}: {e})") from None
+    except json.JSONDecodeError as e:
+        raise ReportError(f"{path}: not valid JSON (line {e.lineno}: {e.msg}); rerun the run that wrote it") from None
+    if not isinstance(metrics, dict) or "controller" not in metrics:
+        raise ReportError(f"{path}: not the metrics of a run (no 'controller' key); {_WRITTEN_BY}")
+    return metrics
+
+
+def _read_timeseries(path: Path) -> Timeseries:
+    try:
+        with warnings.catch_warnings():
+            # An empty file is reported below as an error of its own, not as a numpy warning.
+            warnings.simplefilter("ignore", UserWarning)
+            ts = read_csv(path)
+    except KeyError as e:
+        raise ReportError(f"{path}: column {e} missing; is it a timeseries.csv of this version of mobets?") from None
+    except (OSError, UnicodeDecodeError, ValueError, IndexError) as e:
+        reason = str(e).splitlines()[0] if str(e) else e.__class__.__name__
+        raise ReportError(f"{path}: cannot be read as a timeseries ({reason}); rerun the run that wrote it") from None
+    return ts
+
+
+def load_run(directory: Path) -> Run:
+    directory = Path(directory)
+    if not directory.exists():
+        raise ReportError(f"{directory}: no such directory; give the output directory of a run (its --out)")
+    if not directory.is_dir():
+        raise ReportError(f"{directory}: not a directory; give the directory holding {METRICS_FILE} and "
+                          f"{TIMESERIES_FILE}, not a file")
+    metrics_path = directory / METRICS_FILE
+    if not metrics_path.is_file():
+        raise ReportError(f"{directory}: no {METRICS_FILE} — {_WRITTEN_BY}")
+    metrics = _read_metrics(metrics_path)
+    ts_path = directory / TIMESERIES_FILE
+    if not ts_path.is_file():
+        # A run that stopped before its first tick writes only its metrics: say why it stopped.
+        why = f" (the run ended: {metrics.get('exit')}: {metrics.get('exit_reason')})" if "exit" in metrics else ""
+        raise ReportError(f"{directory}: no {TIMESERIES_FILE}{why} — report only runs that wrote their ticks")
+    return Run(directory, metrics, _read_timeseries(ts_path))
+
+
+def run_labels(runs: list[Run]) -> list[str]:
+    """Controller and mode; the directory too where two runs would read the same."""
+    base = [f"{r.controller.upper()} ({r.mode})" for r in runs]
+    labels = [f"{b[:-1]}, {r.path.name or r.path})" if base.count(b) > 1 else b for b, r in zip(base, runs)]
+    # Two directories of the same name (a/x, b/x), or one given twice: fall back to the path, then a count.
+    labels = [f"{b[:-1]}, {r.path})" if labels.count(lab) > 1 else lab for lab, b, r in zip(labels, base, runs)]
+    return [lab if labels[:i].count(lab) == 0 else f"{lab} #{labels[:i].count(lab) + 1}"
+            for i, lab in enumerate(labels)]
+
+
+def load_runs(directories: list[Path]) -> list[Run]:
+    if not directories:
+        raise ReportError("no run directory given; name one or more directories written by mobets simulate or run")
+    runs = [load_run(Path(d)) for d in directories]
+    return [replace(r, label=lab) for r, lab in zip(runs, run_labels(runs))]
