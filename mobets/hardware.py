@@ -25,6 +25,7 @@ from drivers.dynamixel.port import TransportPortHandler
 from drivers.dynamixel.timing import PacketTiming
 from drivers.wheels.can_io import open_can_bus
 from drivers.wheels.client import BusSettings, WheelBoards
+from drivers.wheels.frames import Fault
 from mobets.config import ConfigError, MobetsConfig
 from mobets.loop.hardware import Measurement
 
@@ -88,8 +89,25 @@ class RobotHardware:
         send = {"send_timeout_s": LOCKSTEP_PATIENCE_S} if self.lockstep else {}
         self.wheels = WheelBoards(self.can_bus, self.cfg.actuators.wheel, BusSettings(right_node=right, left_node=left,
                                                                              watchdog_s=self.watchdog_s, **send))
-        self.wheels.configure()
+        beats = self.wheels.configure()
+        notes += self._clear_stale_watchdog(beats)
         return notes
+
+    def _clear_stale_watchdog(self, beats) -> list[str]:
+        """A board whose only latched fault is its watchdog tripped when the last session
+        stopped sending (the usual end of a run): clear it and say so. Any other latched
+        fault is the robot's, for a person to look at."""
+        latched = {side: beat.faults for side, beat in beats.items() if beat.faults}
+        serious = {side: fault for side, fault in latched.items() if fault & ~Fault.WATCHDOG}
+        if serious:
+            raise ConfigError("wheel board fault latched before the run: "
+                              + ", ".join(f"{side} {fault!r}" for side, fault in serious.items())
+                              + "; check the motor and its supply, then power-cycle the board")
+        if not latched:
+            return []
+        self.wheels.clear_faults()
+        return [f"{' and '.join(sorted(latched))} wheel board(s): cleared the watchdog fault latched when the "
+                "last session stopped sending setpoints"]
 
     def activate(self) -> Measurement:
         # No deadline yet: the first state may take longer than a cycle's wait (a reply held

@@ -24,6 +24,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from drivers.wheels import BusSettings, WheelBoards
+from drivers.wheels.can_io import open_can_bus
+from drivers.wheels.frames import Fault
+from mobets.config import load_config
 from mobets.timeseries import read_csv
 
 MOBETS = Path(sys.executable).parent / "mobets"
@@ -374,6 +378,18 @@ def test_a_signal_mid_run_is_an_interrupted_exit_with_every_motor_off(batch, wor
 
 # -- a robot on --port: a standalone emulator -------------------------------------------------
 
+def _leave_watchdog_latched(can_port: str) -> None:
+    bus = open_can_bus("slcan", can_port, 1_000_000, sleep_after_open=0)
+    try:
+        boards = WheelBoards(bus, load_config().actuators.wheel, BusSettings(watchdog_s=0.02))
+        boards.configure(timeout=5.0)
+        boards.enable()
+        boards.poll(0.3)  # no setpoints: each board's watchdog trips and latches
+        assert all(f & Fault.WATCHDOG for f in boards.faults.values()) and len(boards.faults) == 2, boards.faults
+    finally:
+        bus.shutdown()
+
+
 def test_run_on_ports_of_a_standalone_emulator(batch, work):
     out = work / "robot"
     status_file = work / "standalone_status.json"
@@ -387,6 +403,7 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
             assert ready, "the emulator printed no ports"
             ports = json.loads(emu.stdout.readline())
             # 250 Hz: the rate is not what this test is about, and it leaves the emulator more room
+            _leave_watchdog_latched(ports["can"])  # as a session that died without disabling the boards
             r = _run(["run", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--duration", "1",
                       "--rate", "250", "--out", out], cwd=work)
         finally:
@@ -401,6 +418,7 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
     r, emu_rc, emu_err = _retrying(attempt, out)
     assert r.returncode == 0, r.stderr
     _assert_no_traceback(r.stderr)
+    assert "cleared the watchdog fault latched when the last session stopped" in r.stderr
     m = _metrics(out)
     assert m["mode"] == "robot" and m["exit"] == "completed"
     assert m["scenario"] == "the robot"
