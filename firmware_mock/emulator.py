@@ -53,9 +53,9 @@ class Emulator:
             self.robot.dynamixel.timing_baud = math.inf
         device_faults = DeviceFaults(faults, self.robot.dynamixel, self.robot.servos)
         if device_faults.faults:
-            self.robot.on_step.append(device_faults.apply)
-            device_faults.apply(self.robot.t)  # those due at t = 0 hold before the first step
-        clock = lambda: self.robot.t  # noqa: E731 - robot time for the fault windows
+            self.robot.on_step.append(lambda t: device_faults.apply(self.robot.fault_time()))
+            device_faults.apply(0.0)  # those due at t = 0 hold before the first step
+        clock = self.robot.fault_time  # fault windows count from the first control cycle
         endpoints = {"dynamixel": self.robot.dynamixel_endpoint(), "can": self.robot.can_endpoint()}
         self.links: dict[str, PtyLink] = {}
         for name, endpoint in endpoints.items():

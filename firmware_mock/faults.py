@@ -5,10 +5,11 @@ A fault is given as `KIND:key=value,...`, for example
     corrupt:bus=can,p=0.01                   one byte of a reply flipped
     delay:bus=dynamixel,ms=5                 replies late by 5 ms
     noise:bus=dynamixel,p=0.001              random bytes injected into replies, per byte
-    silent:id=2,from=4                       servo 2 stops answering (unplugged) from t = 4 s
+    silent:id=2,from=4                       servo 2 stops answering (unplugged) 4 s into the run
     hwerror:id=3,at=5,kind=overload          servo 3 raises a hardware error at t = 5 s
-Times are robot time in seconds (the emulator's physics clock); a window without `to`
-lasts to the end. Bus faults wrap an endpoint, as a null modem's manipulator does; device
+Times are seconds of control: robot time since the host's first control cycle (its first
+Sync Write of setpoints; an approach to the start pose counts too); a window without `to` lasts to
+the end. Bus faults wrap an endpoint, as a null modem's manipulator does; device
 faults act on the devices when robot time reaches them.
 """
 

@@ -103,6 +103,7 @@ class EmulatedRobot:
         self.t = 0.0  # robot time: seconds of physics integrated so far
         self.on_step: list[Callable[[float], None]] = []  # e.g. device faults due at a time
         self.physics: PhysicsProcess | None = None  # real time, once started
+        self.control_origin: float | None = None  # robot time of the first control cycle
         self._frame = np.empty(STATE_SIZE)
         self._servos_sensed = True  # real time: the servos' registers hold the latest state
         self._cycle_marks = self._setpoint_marks()
@@ -153,6 +154,18 @@ class EmulatedRobot:
         if self.truth is not None:
             p = self.plant
             self.truth(self.t, p.theta, p.theta_dot, p.pose, self.torque, p.total_disturbance)
+
+    def fault_time(self) -> float:
+        """The clock fault windows count on: seconds since the first control cycle (the
+        first group write of setpoints), 0 before it. In lock-step that is robot time; in
+        real time the emulator runs for seconds while the host starts and sets up, and a
+        `from=4` meant from that moment would fire during configure."""
+        return 0.0 if self.control_origin is None else self.t - self.control_origin
+
+    def note_traffic(self) -> None:
+        """After each packet: the first group write of setpoints starts the fault clock."""
+        if self.control_origin is None and any(d.goal_writes for d in self.servos):
+            self.control_origin = self.t
 
     def sense(self) -> None:
         self.sense_servos()
@@ -276,6 +289,7 @@ class _Coupled:
                 if self.bus == "dynamixel":
                     self.robot.refresh_servos()
                 out = self.inner.receive(data, now)
+                self.robot.note_traffic()
                 self.robot.publish_torques()
                 return out
             # Lock-step: byte by byte, so that a packet that came in the same chunk as this
@@ -285,6 +299,7 @@ class _Coupled:
                 if self.robot.wait_for_cycle(self.bus):
                     now = max(now, time.monotonic())  # the wait took time: replies go out from now
                 out += self.inner.receive(data[k:k + 1], now)
+                self.robot.note_traffic()
                 self.robot.after_traffic()
             return out
 

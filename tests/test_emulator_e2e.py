@@ -548,8 +548,16 @@ def test_silent_from_zero_holds_in_lockstep_before_any_cycle(cfg, scenario):
 
 
 def test_hwerror_sets_alert_and_needs_a_reboot(cfg, scenario):
+    """Real time: the fault's time counts from the first control cycle, not from the
+    emulator's start (the host takes seconds to set up)."""
     with session(cfg, scenario, faults=("hwerror:id=3,at=0.05,kind=overload",)) as (em, port, ph, _):
         wait_robot_time(em, 0.2)
+        assert ph.read1ByteTxRx(port, 3, HW_ERROR) == (0, COMM_SUCCESS, 0)  # no cycle yet: not due
+        sw = GroupSyncWrite(port, ph.raw, GOAL_CURRENT, 2)
+        for i in IDS:
+            sw.addParam(i, u16(0))
+        assert sw.txPacket() == COMM_SUCCESS  # the first control cycle: the fault clock starts
+        wait_robot_time(em, em.robot.t + 0.2)
         value, result, error = ph.read1ByteTxRx(port, 3, HW_ERROR)
         assert result == COMM_SUCCESS and error & 0x80, error
         assert value == 0x20  # Hardware Error Status: overload
