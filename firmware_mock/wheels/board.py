@@ -78,6 +78,9 @@ class WheelBoard:
         self.frames_received = 0
         self.bad_frames = 0
         self.setpoints_received = 0
+        # What the board's CAN controller lets through: broadcasts and its own commands.
+        # Other nodes' frames and every board's replies never reach its firmware.
+        self._accepted = frozenset((f.NMT, f.SYNC, f.SETPOINT + config.node, f.CONFIG + config.node))
 
     # --- the physics' side ------------------------------------------------------------------
 
@@ -143,6 +146,8 @@ class WheelBoard:
         with self._lock:
             self._advance(now)
             self.frames_received += 1
+            if frame[0] not in self._accepted:  # the CAN controller's acceptance filter
+                return self._drain()
             try:
                 msg = f.decode(*frame)
             except f.UnknownFrame:

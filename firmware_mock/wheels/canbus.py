@@ -14,6 +14,8 @@ bus-off: the emulated nodes never corrupt a frame.
 
 from __future__ import annotations
 
+import functools
+
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
@@ -98,8 +100,11 @@ def stuff_count(bits: Sequence[int]) -> int:
     return count
 
 
+@functools.lru_cache(maxsize=4096)
 def frame_bits(frame: BusFrame) -> int:
     """The frame's length on the wire in bits, intermission included."""
+    # Cached: the bit-level CRC and stuffing in Python cost ~40 us a frame, and a cycle's
+    # SYNCs, setpoints and status frames repeat their contents more often than not.
     bits = stuffable_bits(frame)
     return len(bits) + stuff_count(bits) + _TAIL_BITS
 
