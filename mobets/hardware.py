@@ -159,11 +159,13 @@ class RobotHardware:
         return m
 
     def write(self, t: float, dt: float, tau: np.ndarray) -> None:
-        self.arm.write(tau[2:])
+        # The wheels first: the emulator (or an adapter) handles their frames while the
+        # arm's Sync Write is on the wire, rather than when the next Sync Read arrives.
         self.wheels.write_torque(float(tau[0]), float(tau[1]))
         if self.pipeline_sync:
             self.wheels.sync()
             self._sync_pending = True
+        self.arm.write(tau[2:])
 
     def deactivate(self) -> list[str]:
         errors: list[str] = []
