@@ -2,7 +2,15 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
+
+# Rerun's anonymous analytics start in its own processes (a viewer, the `rerun` CLI)
+# unless CI is set; FORCE_RERUN_ANALYTICS would override even that. Every process the
+# tests start inherits this environment.
+os.environ.setdefault("CI", "1")
+os.environ.pop("FORCE_RERUN_ANALYTICS", None)
 
 from mobets.config import load_config, load_scenario, scenario_path
 from mobets.model import nominal_robot, true_robot
