@@ -36,6 +36,23 @@ controller_option = click.option("--controller", type=click.Choice(sorted(CONTRO
                                  show_default=True)
 
 
+def _viewer(ctx, param, value):
+    from mobets.telemetry.viewer import default_viewer, parse_viewer
+
+    if value is None:
+        return default_viewer()
+    try:
+        return parse_viewer(value)
+    except ValueError as e:
+        raise click.BadParameter(str(e)) from None
+
+
+viewer_option = click.option(
+    "--viewer", callback=_viewer, default=None, metavar="spawn|serve|connect[=URL]|none",
+    help="Live view in Rerun: spawn a viewer, serve one (gRPC and web), connect to a running one, or none. "
+         "Every run also records DIR/run.rrd. [default: spawn with a display, else none]")
+
+
 def scenario_option(help: str):
     return click.option("--scenario", "scenario_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
                         help=help)
@@ -64,15 +81,16 @@ def cli() -> None:
 @scenario_option("Uncertainty scenario of the true robot [default: the one the configuration names].")
 @controller_option
 @run_options("simulate", "loop.rate_hz", "runs/<time>-simulate-<controller>")
+@viewer_option
 @set_option
-def simulate(config_path, scenario_file, controller, duration, rate, out_dir, overrides) -> None:
+def simulate(config_path, scenario_file, controller, duration, rate, out_dir, viewer, overrides) -> None:
     """Run the closed loop in one process, against the simulated true robot."""
     from mobets.simulate_command import run_simulate
 
     cfg = load_config(config_path, overrides)
     scenario = load_scenario(scenario_file or scenario_path(cfg, config_path))
     signal.signal(signal.SIGTERM, _on_sigterm)
-    code = run_simulate(cfg, scenario, controller, duration, rate, out_dir, config_path or DEFAULT_CONFIG)
+    code = run_simulate(cfg, scenario, controller, duration, rate, out_dir, config_path or DEFAULT_CONFIG, viewer)
     sys.exit(code)
 
 
@@ -93,9 +111,10 @@ def simulate(config_path, scenario_file, controller, duration, rate, out_dir, ov
 @click.option("--link", type=click.Choice(["serial", "xbee"]), default="serial", show_default=True,
               help="With --emulate: the arm's link.")
 @click.option("--no-wire-time", is_flag=True, help="With --emulate: no wire-time model on the servos' bus (benchmarks).")
+@viewer_option
 @set_option
 def run(config_path, emulate, port, can_spec, scenario_file, controller, duration, rate, out_dir, lockstep, faults,
-        protocol, link, no_wire_time, overrides):
+        protocol, link, no_wire_time, viewer, overrides):
     """Run the hard-timed control loop on the emulator (--emulate) or on the robot (--port)."""
     from mobets.outputs import default_out_dir
     from mobets.run_command import RunRequest, default_rate, run as run_loop
@@ -116,7 +135,8 @@ def run(config_path, emulate, port, can_spec, scenario_file, controller, duratio
                      out_dir=out_dir or default_out_dir(mode, controller), emulate=emulate, port=port, can=can_spec,
                      lockstep=lockstep, faults=tuple(faults), protocol=int(protocol) if protocol else None, link=link,
                      config_path=config_path, scenario_path=scenario_file,
-                     scenario_name=scenario.name if scenario is not None else None, wire_time=not no_wire_time)
+                     scenario_name=scenario.name if scenario is not None else None, wire_time=not no_wire_time,
+                     viewer=viewer)
     sys.exit(run_loop(cfg, req))
 
 

@@ -26,7 +26,9 @@ from mobets.model import nominal_robot
 from mobets.model.kinematics import Kinematics
 from mobets.outputs import write_run
 from mobets.summary import summary_table
+from mobets.telemetry.live import close_telemetry, open_telemetry
 from mobets.telemetry.ring import TelemetryRing
+from mobets.telemetry.viewer import ViewerSpec
 from mobets.timeseries import Timeseries
 
 EXIT_SAFE_STOP = 3
@@ -60,6 +62,7 @@ class RunRequest:
     scenario_path: Path | None = None
     scenario_name: str | None = None
     wire_time: bool = True
+    viewer: ViewerSpec = ViewerSpec("none")
 
 
 class Emulator:
@@ -175,11 +178,16 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
     error: str | None = None
     tty = sys.stdout.isatty()
     last_progress = 0.0
+    # In this process, beside the drain: the loop's process never waits for the viewer.
+    telemetry = open_telemetry(req.out_dir, req.viewer, run_name=f"{'emulate' if req.emulate else 'robot'} "
+                               f"{req.controller}", cfg=cfg, rate_hz=req.rate_hz)
     try:
         while True:
             got = ring.pop()
             if len(got):
                 chunks.append(got)
+                if telemetry is not None:
+                    telemetry.submit_rows(got)
                 if tty and time.monotonic() - last_progress > PROGRESS_EVERY_S:
                     sys.stdout.write(_progress(got, n, req.rate_hz))
                     sys.stdout.flush()
@@ -202,6 +210,8 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
         got = ring.pop()
         if len(got):
             chunks.append(got)
+            if telemetry is not None:
+                telemetry.submit_rows(got)
         dropped = ring.dropped
     finally:
         for s, h in old.items():
@@ -211,6 +221,7 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
     if tty:
         sys.stdout.write("\n")
     if error is not None and result is None:
+        close_telemetry(telemetry)
         print(f"mobets: error: {error}", file=sys.stderr)
         # What there is to keep is the reason: no tick ran, and no motor was enabled.
         (req.out_dir / "metrics.json").write_text(json.dumps({
@@ -221,6 +232,7 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
                                       "InvalidTransportUrl"))
         return 2 if bad_input else EXIT_LOOP_ERROR
     if result is None:
+        close_telemetry(telemetry)
         print("mobets: error: the control loop's process ended without a result", file=sys.stderr)
         return EXIT_LOOP_ERROR
     rows = np.concatenate(chunks) if chunks else np.empty((0, WIDTH))
@@ -231,6 +243,9 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
         if on_path.any() else None
     metrics = _metrics(cfg, req, result, ts_path, truth, dropped, status)
     metrics["loop"]["approach_s"] = float(-rows[0, 0]) if len(rows) and rows[0, 0] < 0 else 0.0
+    if telemetry is not None and ts is not None and truth is not None:
+        telemetry.log_truth(ts)  # what the live stream could not know: the true state and f
+    metrics["telemetry"] = close_telemetry(telemetry)
     if ts is not None:
         write_run(req.out_dir, metrics, ts)
     else:

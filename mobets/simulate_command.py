@@ -10,6 +10,8 @@ from mobets.metrics import run_metrics
 from mobets.outputs import default_out_dir, write_run
 from mobets.simulate import Simulation
 from mobets.summary import summary_table
+from mobets.telemetry.live import close_telemetry, open_telemetry
+from mobets.telemetry.viewer import ViewerSpec
 
 
 def simulation_metrics(cfg: MobetsConfig, scenario: ScenarioConfig, controller: str, rate_hz: float,
@@ -37,7 +39,8 @@ def simulation_metrics(cfg: MobetsConfig, scenario: ScenarioConfig, controller: 
 
 
 def run_simulate(cfg: MobetsConfig, scenario: ScenarioConfig, controller: str, duration_s: float | None,
-                 rate_hz: float | None, out_dir: Path | None, config_path: Path) -> int:
+                 rate_hz: float | None, out_dir: Path | None, config_path: Path,
+                 viewer: ViewerSpec = ViewerSpec("none")) -> int:
     duration_s = duration_s if duration_s is not None else cfg.trajectory.duration_s
     rate_hz = rate_hz if rate_hz is not None else cfg.loop.rate_hz
     out_dir = out_dir or default_out_dir("simulate", controller)
@@ -47,6 +50,10 @@ def run_simulate(cfg: MobetsConfig, scenario: ScenarioConfig, controller: str, d
         return 130
     metrics = simulation_metrics(cfg, scenario, controller, rate_hz, duration_s, result)
     metrics["config"] = str(config_path)
+    telemetry = open_telemetry(out_dir, viewer, run_name=f"simulate {controller}", cfg=cfg, rate_hz=rate_hz)
+    if telemetry is not None:
+        telemetry.log_timeseries(result.timeseries)
+    metrics["telemetry"] = close_telemetry(telemetry)
     write_run(out_dir, metrics, result.timeseries)
     print(summary_table(metrics, out_dir))
     return 0 if result.exit == "completed" else 130
