@@ -340,6 +340,7 @@ def test_the_loops_process_takes_the_first_signal_and_quietly_ignores_the_next(m
     # and left motors on), nor be reported on stderr as "ignored due to race condition".
     import os
     import sys
+    import threading
     import time
 
     from mobets.loop.process import interrupt_once
@@ -351,8 +352,12 @@ def test_the_loops_process_takes_the_first_signal_and_quietly_ignores_the_next(m
     both = {signal.SIGINT, signal.SIGTERM}
     signal.pthread_sigmask(signal.SIG_BLOCK, both)
     try:
-        os.kill(os.getpid(), signal.SIGINT)  # both on their way before Python handles either
-        os.kill(os.getpid(), signal.SIGTERM)
+        # Both on their way before Python handles either; sent to this thread, as a
+        # process-wide kill would be taken by any other thread that does not block them
+        # (the Rerun SDK's, after a test that recorded a run).
+        me = threading.get_ident()
+        signal.pthread_kill(me, signal.SIGINT)
+        signal.pthread_kill(me, signal.SIGTERM)
         with pytest.raises(KeyboardInterrupt):
             signal.pthread_sigmask(signal.SIG_UNBLOCK, both)
             time.sleep(5)  # the first handler runs here, and raises
