@@ -41,6 +41,7 @@ from firmware_mock.emulator import Emulator, EmulatorOptions
 from firmware_mock.links import XbeeLinkConfig
 from firmware_mock.robot import REALTIME_FRAME_S
 from firmware_mock.truth import read_truth
+from sdk_patience import TRIES, Patient, drain
 
 ROOT = Path(__file__).resolve().parents[1]
 MOBETS = Path(sys.executable).parent / "mobets"
@@ -78,40 +79,12 @@ def u16(v: int) -> list[int]:
     return list((v & 0xFFFF).to_bytes(2, "little"))
 
 
-TRIES = 4
-
-
-def _drain(port) -> None:
-    time.sleep(0.05)  # a late reply lands, and is thrown away
-    port.clearPort()
-
-
-class Patient:
-    """A PacketHandler whose transactions are repeated when they time out (see above)."""
-
-    def __init__(self, ph):
-        self.raw = ph
-
-    def __getattr__(self, name):
-        method = getattr(self.raw, name)
-
-        def call(port, *args):
-            for attempt in range(TRIES):
-                out = method(port, *args)
-                result = out[1] if len(out) == 3 else out[0]  # (value, result, error) | (result, error)
-                if result != COMM_RX_TIMEOUT or attempt == TRIES - 1:
-                    return out
-                _drain(port)
-
-        return call
-
-
 def sync_read(sr, port) -> int:
     for attempt in range(TRIES):
         result = sr.txRxPacket()
         if result != COMM_RX_TIMEOUT or attempt == TRIES - 1:
             return result
-        _drain(port)
+        drain(port)
 
 
 @contextmanager

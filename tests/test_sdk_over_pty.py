@@ -19,6 +19,7 @@ from dynamixel_sdk import (COMM_RX_TIMEOUT, COMM_SUCCESS, GroupBulkRead, GroupSy
 from drivers.protocol import dxl1, dxl2
 from firmware_mock.dynamixel import DynamixelBus, HardwareError, Mx64
 from firmware_mock.pty_link import PtyLink
+from sdk_patience import Patient
 
 BAUD = 1_000_000
 OK = (COMM_SUCCESS, 0)
@@ -35,7 +36,7 @@ def serve(protocol: int):
 @pytest.fixture
 def p2():
     link, port, devices = serve(2)
-    yield port, PacketHandler(2.0), devices
+    yield port, Patient(PacketHandler(2.0)), devices
     port.closePort()
     link.stop()
     assert link.error is None
@@ -44,7 +45,7 @@ def p2():
 @pytest.fixture
 def p1():
     link, port, devices = serve(1)
-    yield port, PacketHandler(1.0), devices
+    yield port, Patient(PacketHandler(1.0)), devices
     port.closePort()
     link.stop()
     assert link.error is None
@@ -112,19 +113,19 @@ def test_p2_group_sync_read_write_and_bulk_read(p2):
     port, ph, devices = p2
     for i, d in devices.items():
         d.set_present(1000 * i, 0, 10 * i, 118 + i, 30 + i)
-    sync_read = GroupSyncRead(port, ph, 132, 4)
+    sync_read = GroupSyncRead(port, ph.raw, 132, 4)
     for i in (3, 1, 2):
         assert sync_read.addParam(i)
     assert sync_read.txRxPacket() == COMM_SUCCESS
     assert [s32(sync_read.getData(i, 132, 4)) for i in (1, 2, 3)] == [1000, 2000, 3000]
 
-    sync_write = GroupSyncWrite(port, ph, 102, 2)
+    sync_write = GroupSyncWrite(port, ph.raw, 102, 2)
     for i in (1, 2, 3):
         assert sync_write.addParam(i, list(u16(-50 * i).to_bytes(2, "little")))
     assert sync_write.txPacket() == COMM_SUCCESS
     assert [s16(ph.read2ByteTxRx(port, i, 102)[0]) for i in (1, 2, 3)] == [-50, -100, -150]
 
-    bulk = GroupBulkRead(port, ph)
+    bulk = GroupBulkRead(port, ph.raw)
     assert bulk.addParam(1, 132, 4) and bulk.addParam(2, 146, 1) and bulk.addParam(3, 126, 2)
     assert bulk.txRxPacket() == COMM_SUCCESS
     assert (bulk.getData(1, 132, 4), bulk.getData(2, 146, 1), bulk.getData(3, 126, 2)) == (1000, 32, 30)
@@ -132,7 +133,7 @@ def test_p2_group_sync_read_write_and_bulk_read(p2):
 
 def test_p2_fast_sync_read_is_refused(p2):
     port, ph, _ = p2
-    fast = GroupSyncRead(port, ph, 132, 4)
+    fast = GroupSyncRead(port, ph.raw, 132, 4)
     assert fast.addParam(1) and fast.addParam(2)
     assert fast.fastSyncRead() == COMM_RX_TIMEOUT
     assert ph.ping(port, 1) == (311, COMM_SUCCESS, 0)  # and the bus is fine afterwards
@@ -203,7 +204,7 @@ def test_p1_bulk_read_and_sync_write(p1):
     replies = [ph.readRx(port, dxl_id, length) for length, dxl_id in ((2, 1), (1, 2), (2, 3))]
     assert replies == [([100, 0], *OK), ([32], *OK), ([44, 1], *OK)]
 
-    sync_write = GroupSyncWrite(port, ph, 32, 2)  # Moving Speed
+    sync_write = GroupSyncWrite(port, ph.raw, 32, 2)  # Moving Speed
     for i in (1, 2, 3):
         assert sync_write.addParam(i, [10 * i, 0])
     assert sync_write.txPacket() == COMM_SUCCESS
