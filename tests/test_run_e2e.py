@@ -72,6 +72,18 @@ def _run(args, cwd: Path, timeout: float = 180) -> subprocess.CompletedProcess:
                           timeout=timeout, preexec_fn=_default_sigint)
 
 
+def _rrd_ticks(path: Path) -> dict[str, int]:
+    """entity -> rows on the tick timeline, read with Rerun's own reader."""
+    import rerun as rr
+
+    rows: dict[str, int] = {}
+    for chunk in rr.chunk.RrdReader(path).stream():
+        if not chunk.is_static and not chunk.is_empty and "tick" in chunk.timeline_names:
+            entity = chunk.entity_path.lstrip("/")
+            rows[entity] = rows.get(entity, 0) + chunk.to_record_batch().num_rows
+    return rows
+
+
 def _metrics(out: Path) -> dict:
     return json.loads((out / "metrics.json").read_text())
 
@@ -186,6 +198,16 @@ def test_lockstep_run_reproduces_simulate(batch, controller):
     np.testing.assert_allclose(ts_run["tau"][0], ts_sim["tau"][0], atol=1e-6)  # the same first measurement
     if controller == "eso-nftsm":
         assert np.isfinite(ts_run["f"][:-1]).all()  # the emulator's true disturbance, from its truth file
+
+    # Both left a Rerun recording: every tick live (the loop's own health among it), the
+    # emulator's truth added after the run.
+    for m, d in ((sim, batch[f"simulate-{controller}"][3]), (run, out)):
+        assert m["telemetry"]["rows_sent"] == n and m["telemetry"]["dropped_rows"] == 0
+        assert m["telemetry"]["rrd"] == str(d / "run.rrd")
+    ticks = _rrd_ticks(out / "run.rrd")
+    for entity in ("plots/theta_d/1", "plots/loop/lateness_s", "plots/tau/3", "truth/plots/P_e/X", "plots/f/2"):
+        assert ticks.get(entity) == n, (entity, ticks.get(entity))
+    assert "plots/loop/lateness_s" not in _rrd_ticks(batch[f"simulate-{controller}"][3] / "run.rrd")
 
 
 def test_lockstep_runs_are_repeatable(batch):
