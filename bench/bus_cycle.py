@@ -8,7 +8,8 @@ Velocity and Position (10 bytes at 126) from the 3 MX-64s and a Sync Write of Go
 setpoints. Measured per cycle: time (p50, p99) and the host process's CPU time.
 
 Rows:
-- our TransportPortHandler against the plain SDK PortHandler, at 1 Mbps;
+- ours (our TransportPortHandler, and FastSlcanBus for the wheels) against the plain
+  libraries (the SDK's PortHandler, python-can's slcan), at 1 Mbps;
 - both at 1 and 4 Mbps against the bytes-on-wire limit: the emulated bus times its
   replies by wire time at the baud and the servos' return delay (0 here, as configure
   sets it), so a cycle can't beat the limit; the ratio says what the rest costs.
@@ -33,6 +34,7 @@ import numpy as np
 
 from drivers.dynamixel.port import TransportPortHandler
 from drivers.dynamixel.timing import PacketTiming
+from drivers.wheels.can_io import open_can_bus
 from drivers.wheels.client import WheelBoards
 from mobets.config import load_config
 
@@ -66,7 +68,9 @@ def run(kind: str, baud: int, cycles: int) -> dict:
         for i in IDS:  # what configure does: RDT 0, current mode
             ph.write1ByteTxRx(port, i, 9, 0)
             ph.write1ByteTxRx(port, i, 11, 0)
-        bus = can.Bus(interface="slcan", channel=ports["can"], bitrate=1_000_000)
+        # ours: FastSlcanBus (drivers/wheels/slcan_bus.py); plain: python-can's own slcan
+        bus = (open_can_bus("slcan", ports["can"], 1_000_000) if kind == "ours"
+               else can.Bus(interface="slcan", channel=ports["can"], bitrate=1_000_000))
         wheels = WheelBoards(bus, load_config().actuators.wheel)
         wheels.configure(timeout=2.0)
         reader = sdk.GroupSyncRead(port, ph, 126, 10)

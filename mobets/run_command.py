@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -43,6 +44,9 @@ XBEE_RATE_HZ = 30.0  # one Sync Read and Sync Write cycle takes ~25-31 ms over Z
 def default_rate(cfg: MobetsConfig, link: str) -> float:
     """loop.rate_hz on a serial bus; over XBee what the radio link can carry."""
     return min(cfg.loop.rate_hz, XBEE_RATE_HZ) if link == "xbee" else cfg.loop.rate_hz
+
+
+PARENT_NICE = 10
 
 
 @dataclass(frozen=True)
@@ -178,6 +182,15 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
     error: str | None = None
     tty = sys.stdout.isatty()
     last_progress = 0.0
+    # This process only drains the ring (it holds RING_SECONDS) and feeds the recording;
+    # the emulator's replies are what the loop waits for. On a small machine they compete
+    # for the cores, so this process and the threads it starts from here on (the Rerun
+    # SDK's, the worker's) step back. The loop and the emulator were started before: they
+    # keep their priority.
+    try:
+        os.nice(PARENT_NICE)
+    except OSError:
+        pass
     # In this process, beside the drain: the loop's process never waits for the viewer.
     telemetry = open_telemetry(req.out_dir, req.viewer, run_name=f"{'emulate' if req.emulate else 'robot'} "
                                f"{req.controller}", cfg=cfg, rate_hz=req.rate_hz)
