@@ -11,6 +11,7 @@ from telemetry/robot_geometry.py, so the live view, the report and the model agr
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 import time
@@ -21,10 +22,13 @@ from urllib.parse import quote
 
 import numpy as np
 
-from mobets.telemetry.viewer import (GRPC_PORT, VIEWER_MODES, WEB_PORT, ViewerSpec, free_port, quiet_analytics,
-                                     reachable, viewer_executable)
+from mobets.telemetry.viewer import (GRPC_PORT, VIEWER_MODES, WEB_PORT, ViewerSpec, free_port, has_display,
+                                     quiet_analytics, reachable, viewer_executable)
 
 quiet_analytics()  # before rerun is imported, so nothing of it starts with analytics on
+# The SDK logs a lost viewer as ERROR lines of its own; mobets says it once, in its words
+# (RUST_LOG set by the user wins).
+os.environ.setdefault("RUST_LOG", "off")
 
 import rerun as rr  # noqa: E402
 import rerun.blueprint as rrb  # noqa: E402
@@ -43,6 +47,7 @@ BATCH_S = 0.1  # the worker sends at most this often: ~100 us per entity per sen
 BATCH_MAX_ROWS = 5000
 SEND_ROWS = 2000  # rows per send_columns for a whole timeseries
 FLUSH_TIMEOUT_S = 10.0
+CLOSE_TIMEOUT_S = 30.0  # all of close(): the queue's drain, the flush, the disconnect
 TRUTH_COLUMNS = ("theta", "pose", "P_e")  # what only the emulator knows truly; "f" keeps its own entity
 
 # Okabe-Ito colours (colour-blind safe, readable on the viewer's dark background). Rerun
@@ -125,6 +130,9 @@ class RerunTelemetry:
         """The viewer's sink; a viewer that cannot be had is reported, and the run goes on file-only."""
         try:
             if viewer.mode == "spawn":
+                if not has_display():
+                    raise RuntimeError("no display to open a viewer on (DISPLAY is not set); "
+                                       "use --viewer serve, or none")
                 exe = viewer_executable()
                 if exe is None:
                     raise FileNotFoundError("no rerun viewer binary (rerun_cli, or rerun on PATH)")
@@ -212,33 +220,49 @@ class RerunTelemetry:
     def _put_waiting(self, item: tuple) -> None:
         if self._closed:
             raise RuntimeError("RerunTelemetry is closed")
-        self._queue.put(item)
+        try:
+            self._queue.put(item, timeout=CLOSE_TIMEOUT_S)
+        except queue.Full:  # the worker is stuck on a viewer: the recording misses this, the run does not
+            self.errors.append(f"{item[0]}: not recorded, the worker was stuck for {CLOSE_TIMEOUT_S:.0f} s")
 
     def close(self) -> dict:
         with self._close_lock:
             if self._result is not None:
                 return self._result
             self._closed = True
-            while self._worker.is_alive():  # the stop marker goes behind everything queued: a drain
+            deadline = time.monotonic() + CLOSE_TIMEOUT_S
+            while self._worker.is_alive() and time.monotonic() < deadline:  # the stop marker goes last: a drain
                 try:
                     self._queue.put(("stop", None), timeout=0.5)
                     break
                 except queue.Full:
                     continue
-            self._worker.join()
-            try:
-                self._rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
-            except Exception as e:  # noqa: BLE001 - a viewer that is not there is not an error of the run
-                self.viewer_error = self.viewer_error or f"{type(e).__name__}: {e}"
-            try:
-                self._rec.disconnect()  # finishes run.rrd (its footer) whatever the viewer did
-            except Exception as e:  # noqa: BLE001
-                self.viewer_error = self.viewer_error or f"{type(e).__name__}: {e}"
+            self._worker.join(max(0.0, deadline - time.monotonic()))
+            # A viewer that took the connection and then stopped answering (frozen, or
+            # stopped) would hold flush and disconnect for ever: they get the time that is
+            # left, on a thread of their own, and the run goes on without them.
+            finisher = threading.Thread(target=self._finish, name="mobets-rerun-close", daemon=True)
+            finisher.start()
+            finisher.join(max(1.0, deadline - time.monotonic()))
+            if self._worker.is_alive() or finisher.is_alive():
+                self.viewer_error = self.viewer_error or (
+                    f"the viewer did not take the data within {CLOSE_TIMEOUT_S:.0f} s; gave up on it "
+                    f"({self.rrd} may lack its last rows)")
             extra = {"viewer_url": self.viewer_url, "viewer_error": self.viewer_error, "errors": list(self.errors)}
             self._result = {"rrd": str(self.rrd), "rows_sent": self.rows_sent, "dropped_chunks": self.dropped_chunks,
                             "dropped_rows": self.dropped_rows, "viewer": self.viewer.mode,
                             **{k: v for k, v in extra.items() if v}}
             return self._result
+
+    def _finish(self) -> None:
+        try:
+            self._rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        except Exception as e:  # noqa: BLE001 - a viewer that is not there is not an error of the run
+            self.viewer_error = self.viewer_error or f"{type(e).__name__}: {e}"
+        try:
+            self._rec.disconnect()  # finishes run.rrd (its footer) whatever the viewer did
+        except Exception as e:  # noqa: BLE001
+            self.viewer_error = self.viewer_error or f"{type(e).__name__}: {e}"
 
     # -- the worker: every rerun call from here on ----------------------------------------------
     def _run(self) -> None:

@@ -46,6 +46,10 @@ _FORMS = "expected spawn, serve, none, connect, connect=URL, connect URL, or a U
 
 def _check_url(url: str, text: str) -> str:
     u = urlparse(url)
+    try:
+        u.port  # noqa: B018 - parses it: a port of letters, or past 65535, is refused here
+    except ValueError:
+        raise ValueError(f"viewer {text!r}: the port must be a number from 1 to 65535; {_FORMS}") from None
     if u.scheme not in _SCHEMES or not u.hostname or u.path != "/proxy":
         raise ValueError(f"viewer {text!r}: a viewer URL has scheme {', '.join(_SCHEMES)} and path /proxy; {_FORMS}")
     return url
@@ -75,13 +79,17 @@ def viewer_executable() -> str | None:
     return shutil.which("rerun")
 
 
+def has_display(environ: MutableMapping[str, str] | None = None) -> bool:
+    env = os.environ if environ is None else environ
+    return bool(env.get("DISPLAY") or env.get("WAYLAND_DISPLAY")) or sys.platform in ("darwin", "win32")
+
+
 def default_viewer(environ: MutableMapping[str, str] | None = None) -> ViewerSpec:
     """spawn for a user at a desk (a display and a viewer binary); none otherwise, and always under CI or pytest."""
     env = os.environ if environ is None else environ
     if "CI" in env or "PYTEST_CURRENT_TEST" in env:
         return ViewerSpec("none")
-    display = bool(env.get("DISPLAY") or env.get("WAYLAND_DISPLAY")) or sys.platform in ("darwin", "win32")
-    return ViewerSpec("spawn") if display and viewer_executable() is not None else ViewerSpec("none")
+    return ViewerSpec("spawn") if has_display(env) and viewer_executable() is not None else ViewerSpec("none")
 
 
 def free_port(preferred: int) -> int:
