@@ -212,7 +212,8 @@ def main(argv: list[str] | None = None) -> None:
     except click.ClickException as e:
         e.show()
         sys.exit(EXIT_BAD_INPUT)
-    except click.exceptions.Abort:
+    except click.exceptions.Abort:  # click's name for a KeyboardInterrupt inside a command
+        click.echo("mobets: interrupted", err=True)
         sys.exit(EXIT_INTERRUPTED)
     except ConfigError as e:
         for line in str(e).splitlines():

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -25,9 +24,9 @@ from mobets.loop.rows import WIDTH, columns
 from mobets.metrics import run_metrics
 from mobets.model import nominal_robot
 from mobets.model.kinematics import Kinematics
-from mobets.outputs import write_run
+from mobets.outputs import prepare_out_dir, write_metrics, write_run
 from mobets.summary import summary_table
-from mobets.telemetry.live import close_telemetry, open_telemetry
+from mobets.telemetry.live import close_into, close_telemetry, hold_serving, open_telemetry
 from mobets.telemetry.ring import TelemetryRing
 from mobets.telemetry.viewer import ViewerSpec
 from mobets.timeseries import Timeseries
@@ -46,7 +45,7 @@ def default_rate(cfg: MobetsConfig, link: str) -> float:
     return min(cfg.loop.rate_hz, XBEE_RATE_HZ) if link == "xbee" else cfg.loop.rate_hz
 
 
-PARENT_NICE = 10
+TELEMETRY_NICE = 10
 
 
 @dataclass(frozen=True)
@@ -161,7 +160,7 @@ def _timeseries(rows: np.ndarray, truth: dict | None, lockstep: bool, kin: Kinem
 
 
 def run(cfg: MobetsConfig, req: RunRequest) -> int:
-    req.out_dir.mkdir(parents=True, exist_ok=True)
+    prepare_out_dir(req.out_dir)
     emulator = Emulator(req, req.config_path, req.out_dir) if req.emulate else None
     if emulator is not None:
         dxl_url, (can_if, can_ch) = emulator.ports["dynamixel"], ("slcan", emulator.ports["can"])
@@ -174,6 +173,11 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
     ring = TelemetryRing.create(max(256, int(RING_SECONDS * req.rate_hz)), WIDTH)
     spec = LoopSpec(cfg, req.controller, req.duration_s, req.rate_hz, dxl_url, can_if, can_ch, req.lockstep,
                     ring.name, ring.capacity)
+    # Before the loop, so that opening a viewer (seconds, for a spawn) never holds up the
+    # ring's drain. Its threads step back (nice): they feed a recording, while the loop
+    # waits on the emulator's replies, and on a small machine they share the cores.
+    telemetry = open_telemetry(req.out_dir, req.viewer, run_name=f"{'emulate' if req.emulate else 'robot'} "
+                               f"{req.controller}", cfg=cfg, rate_hz=req.rate_hz, nice=TELEMETRY_NICE)
     flag: dict = {}
     proc, conn = start_loop(spec)
     old = {s: signal.signal(s, _interrupt_forwarder(proc, flag)) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -182,18 +186,6 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
     error: str | None = None
     tty = sys.stdout.isatty()
     last_progress = 0.0
-    # This process only drains the ring (it holds RING_SECONDS) and feeds the recording;
-    # the emulator's replies are what the loop waits for. On a small machine they compete
-    # for the cores, so this process and the threads it starts from here on (the Rerun
-    # SDK's, the worker's) step back. The loop and the emulator were started before: they
-    # keep their priority.
-    try:
-        os.nice(PARENT_NICE)
-    except OSError:
-        pass
-    # In this process, beside the drain: the loop's process never waits for the viewer.
-    telemetry = open_telemetry(req.out_dir, req.viewer, run_name=f"{'emulate' if req.emulate else 'robot'} "
-                               f"{req.controller}", cfg=cfg, rate_hz=req.rate_hz)
     try:
         while True:
             got = ring.pop()
@@ -256,23 +248,38 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
         if on_path.any() else None
     metrics = _metrics(cfg, req, result, ts_path, truth, dropped, status)
     metrics["loop"]["approach_s"] = float(-rows[0, 0]) if len(rows) and rows[0, 0] < 0 else 0.0
-    if telemetry is not None and ts is not None and truth is not None:
-        telemetry.log_truth(ts)  # what the live stream could not know: the true state and f
-    metrics["telemetry"] = close_telemetry(telemetry)
+    # The run's files first: nothing the viewer does afterwards can lose them.
     if ts is not None:
         write_run(req.out_dir, metrics, ts)
     else:
-        (req.out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+        write_metrics(req.out_dir, metrics)
     if "tracking" in metrics:
         print(summary_table(metrics, req.out_dir))
     print(_loop_line(metrics))
     # A motor that could not be switched off is for the terminal too, not only the file.
     for e in result.get("deactivate_errors", []):
         print(f"mobets: warning: switching the motors off: {e}", file=sys.stderr)
+    previous = signal.signal(signal.SIGTERM, _interrupt)  # the loop's forwarding is over
+    try:
+        if telemetry is not None and ts is not None and truth is not None:
+            telemetry.log_truth(ts)  # what the live stream could not know: the true state and f
+        hold_serving(telemetry)
+    except KeyboardInterrupt:
+        pass  # the run is written; only the recording's last part is at stake, and close() is next
+    finally:
+        try:
+            close_into(telemetry, metrics, lambda m: write_metrics(req.out_dir, m))
+        except KeyboardInterrupt:
+            pass  # a second Ctrl-C while a viewer held up the close: the files are whole
+        signal.signal(signal.SIGTERM, previous)
     if result["exit"] == "safe_stop":
         print(f"mobets: safe stop: {result['exit_reason']}", file=sys.stderr)
         return EXIT_SAFE_STOP
     return 130 if result["exit"] == "interrupted" else 0
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 def _read_truth(emulator: Emulator) -> dict | None:

@@ -7,10 +7,10 @@ from pathlib import Path
 
 from mobets.config import MobetsConfig, ScenarioConfig
 from mobets.metrics import run_metrics
-from mobets.outputs import default_out_dir, write_run
+from mobets.outputs import default_out_dir, prepare_out_dir, write_metrics, write_run
 from mobets.simulate import Simulation
 from mobets.summary import summary_table
-from mobets.telemetry.live import close_telemetry, open_telemetry
+from mobets.telemetry.live import close_into, hold_serving, open_telemetry
 from mobets.telemetry.viewer import ViewerSpec
 
 
@@ -44,16 +44,22 @@ def run_simulate(cfg: MobetsConfig, scenario: ScenarioConfig, controller: str, d
     duration_s = duration_s if duration_s is not None else cfg.trajectory.duration_s
     rate_hz = rate_hz if rate_hz is not None else cfg.loop.rate_hz
     out_dir = out_dir or default_out_dir("simulate", controller)
+    prepare_out_dir(out_dir)
     result = Simulation(cfg, scenario, controller, duration_s, rate_hz).run()
     if result.timeseries.rows == 0:
         print("mobets: interrupted before the first tick; nothing to write", file=sys.stderr)
         return 130
     metrics = simulation_metrics(cfg, scenario, controller, rate_hz, duration_s, result)
     metrics["config"] = str(config_path)
-    telemetry = open_telemetry(out_dir, viewer, run_name=f"simulate {controller}", cfg=cfg, rate_hz=rate_hz)
-    if telemetry is not None:
-        telemetry.log_timeseries(result.timeseries)
-    metrics["telemetry"] = close_telemetry(telemetry)
-    write_run(out_dir, metrics, result.timeseries)
+    write_run(out_dir, metrics, result.timeseries)  # first: the viewer must not be able to lose the run
     print(summary_table(metrics, out_dir))
+    # The simulation runs faster than real time in this process: its recording (and any
+    # viewer) gets the whole run once it is done.
+    telemetry = open_telemetry(out_dir, viewer, run_name=f"simulate {controller}", cfg=cfg, rate_hz=rate_hz)
+    try:
+        if telemetry is not None:
+            telemetry.log_timeseries(result.timeseries)
+            hold_serving(telemetry)
+    finally:
+        close_into(telemetry, metrics, lambda m: write_metrics(out_dir, m))
     return 0 if result.exit == "completed" else 130

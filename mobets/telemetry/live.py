@@ -6,26 +6,52 @@ still records run.rrd, but `mobets --help` stays quick.
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
+import threading
+import time
 from pathlib import Path
 
 from mobets.config import MobetsConfig
 from mobets.telemetry.viewer import ViewerSpec
 
 
-def open_telemetry(out_dir: Path, viewer: ViewerSpec, *, run_name: str, cfg: MobetsConfig, rate_hz: float):
+def open_telemetry(out_dir: Path, viewer: ViewerSpec, *, run_name: str, cfg: MobetsConfig, rate_hz: float,
+                   nice: int = 0):
     """A RerunTelemetry, or None (with one warning line) if the recording cannot be had:
-    the run matters more than its recording."""
-    try:
-        from mobets.telemetry.rerun_sink import RerunTelemetry
+    the run matters more than its recording.
 
-        telemetry = RerunTelemetry(out_dir, viewer, run_name=run_name, cfg=cfg, rate_hz=rate_hz)
-    except Exception as e:  # noqa: BLE001 - the run goes on without its recording
+    nice: built on a thread of its own that lowers its priority first (on Linux, nice is
+    per thread), so that the threads the Rerun SDK and the worker start inherit it and
+    the caller keeps its own."""
+    made: dict = {}
+
+    def build() -> None:
+        if nice:
+            try:
+                os.nice(nice)
+            except OSError:
+                pass
+        try:
+            from mobets.telemetry.rerun_sink import RerunTelemetry
+
+            made["telemetry"] = RerunTelemetry(out_dir, viewer, run_name=run_name, cfg=cfg, rate_hz=rate_hz)
+        except Exception as e:  # noqa: BLE001 - the run goes on without its recording
+            made["error"] = e
+
+    builder = threading.Thread(target=build, name="mobets-telemetry-open")
+    builder.start()
+    builder.join()
+    if "error" in made:
+        e = made["error"]
         print(f"mobets: warning: no Rerun recording for this run ({type(e).__name__}: {e})", file=sys.stderr)
         return None
+    telemetry = made["telemetry"]
     if telemetry.viewer_error:
         print(f"mobets: warning: no live view ({telemetry.viewer_error}); recording to {telemetry.rrd}",
               file=sys.stderr)
+        telemetry._warned = True  # once is enough
     elif telemetry.viewer_url and viewer.mode == "serve":
         where = telemetry.web_viewer_url or telemetry.viewer_url
         print(f"mobets: live view at {where} (rerun --connect {telemetry.viewer_url})", file=sys.stderr)
@@ -33,11 +59,47 @@ def open_telemetry(out_dir: Path, viewer: ViewerSpec, *, run_name: str, cfg: Mob
 
 
 def close_telemetry(telemetry) -> dict | None:
-    """Flush and close; the summary for metrics.json (None without telemetry)."""
+    """Flush and close; the summary for metrics.json (None without telemetry). Call it
+    after the run's files are written: a viewer can hold it up to CLOSE_TIMEOUT_S."""
     if telemetry is None:
         return None
     result = telemetry.close()
     if result.get("dropped_chunks"):
         print(f"mobets: warning: the live view fell behind and dropped {result['dropped_rows']} rows "
               f"(run.rrd lacks them too; timeseries.csv has every row)", file=sys.stderr)
+    if result.get("viewer_error") and not getattr(telemetry, "_warned", False):
+        print(f"mobets: warning: live view: {result['viewer_error']}", file=sys.stderr)
     return result
+
+
+def close_into(telemetry, metrics: dict, write) -> None:
+    """Close the telemetry and rewrite the run's metrics with its summary. A Ctrl-C while a
+    viewer holds up the close still leaves metrics.json whole (and is passed on)."""
+    try:
+        metrics["telemetry"] = close_telemetry(telemetry)
+    except KeyboardInterrupt:
+        metrics["telemetry"] = {"rrd": str(telemetry.rrd), "closed": "interrupted while closing"}
+        raise
+    finally:
+        write(metrics)
+
+
+def hold_serving(telemetry) -> None:
+    """With --viewer serve the stream lives in this process: keep serving after the run
+    until Ctrl-C (or SIGTERM), so that a viewer can still connect and look."""
+    if telemetry is None or telemetry.viewer.mode != "serve" or telemetry.viewer_error:
+        return
+    where = telemetry.web_viewer_url or telemetry.viewer_url
+    print(f"mobets: the run is done; still serving it at {where} (Ctrl-C to stop)", file=sys.stderr)
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        while True:
+            time.sleep(1.0)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
