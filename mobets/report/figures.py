@@ -170,8 +170,9 @@ def time_figure(spec: layout.Figure, data: Sequence[RunData], style: FigureStyle
         for ax, panel in zip(axes, spec.panels):
             for k, v in _draw_panel(ax, panel, data, ref, several, style).items():
                 entries.setdefault(k, v)
-            if spans and ax.lines:
-                ax.set_xlim(min(a for a, _ in spans), max(b for _, b in spans))
+            lo, hi = (min(a for a, _ in spans), max(b for _, b in spans)) if spans else (0.0, 0.0)
+            if ax.lines and hi > lo:  # a run of one tick has no span to set
+                ax.set_xlim(lo, hi)
         fig.suptitle(spec.title, fontsize=style.font_size + 3, fontweight="bold")
         _legend(fig, entries, style)
     return fig

@@ -11,6 +11,8 @@ import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
+
 from mobets.outputs import METRICS_FILE, TIMESERIES_FILE
 from mobets.timeseries import Timeseries, read_csv
 
@@ -52,8 +54,17 @@ def _read_metrics(path: Path) -> dict:
 
 def _read_timeseries(path: Path) -> Timeseries:
     try:
+        with path.open() as f:
+            lines = sum(1 for line, _ in zip(f, range(2)) if line.strip())
+    except (OSError, UnicodeDecodeError) as e:
+        raise ReportError(f"{path}: cannot be read ({e}); rerun the run that wrote it") from None
+    if lines == 0:
+        raise ReportError(f"{path}: is empty; rerun the run that wrote it")
+    if lines == 1:
+        raise ReportError(f"{path}: has a header and no ticks; report only runs that wrote their ticks")
+    try:
         with warnings.catch_warnings():
-            # An empty file is reported below as an error of its own, not as a numpy warning.
+            # An empty file is an error of its own (no ticks, below), not a numpy warning.
             warnings.simplefilter("ignore", UserWarning)
             ts = read_csv(path)
     except KeyError as e:
@@ -61,6 +72,11 @@ def _read_timeseries(path: Path) -> Timeseries:
     except (OSError, UnicodeDecodeError, ValueError, IndexError) as e:
         reason = str(e).splitlines()[0] if str(e) else e.__class__.__name__
         raise ReportError(f"{path}: cannot be read as a timeseries ({reason}); rerun the run that wrote it") from None
+    if ts.rows == 0:
+        raise ReportError(f"{path}: has no ticks; report only runs that wrote their ticks")
+    if not np.all(np.isfinite(ts.time)):
+        raise ReportError(f"{path}: its time column holds a value that is not a number; the file is damaged, "
+                          "rerun the run that wrote it")
     return ts
 
 
