@@ -49,8 +49,9 @@ def _viewer(ctx, param, value):
 
 viewer_option = click.option(
     "--viewer", callback=_viewer, default=None, metavar="spawn|serve|connect[=URL]|none",
-    help="Live view in Rerun: spawn a viewer, serve one (gRPC and web), connect to a running one, or none. "
-         "Every run also records DIR/run.rrd. [default: spawn with a display, else none]")
+    help="Live view in Rerun: spawn a viewer, serve one (gRPC and web; kept up after the run until Ctrl-C), "
+         "connect to a running one (connect=rerun+http://HOST:9876/proxy; plain connect: this machine), or none. "
+         "Every run also records run.rrd in its --out directory. [default: spawn with a display, else none]")
 
 
 def scenario_option(help: str):
@@ -76,7 +77,7 @@ def cli() -> None:
     """mobets: ESO-NFTSM control of the Mob-ETS mobile manipulator."""
 
 
-@cli.command()
+@cli.command(short_help="Simulate the closed loop in one process.")
 @config_option
 @scenario_option("Uncertainty scenario of the true robot [default: the one the configuration names].")
 @controller_option
@@ -94,7 +95,7 @@ def simulate(config_path, scenario_file, controller, duration, rate, out_dir, vi
     sys.exit(code)
 
 
-@cli.command()
+@cli.command(short_help="Run the hard-timed control loop (emulator or robot).")
 @config_option
 @click.option("--emulate", is_flag=True, help="Run against the emulator (started and stopped here).")
 @click.option("--port", default=None, metavar="DEV|URL",
@@ -104,7 +105,8 @@ def simulate(config_path, scenario_file, controller, duration, rate, out_dir, vi
 @scenario_option("Uncertainty scenario of the emulated robot (with --emulate).")
 @controller_option
 @run_options("run", "loop.rate_hz on a serial bus; lower over XBee", "runs/<time>-<mode>-<controller>")
-@click.option("--lockstep", is_flag=True, help="With --emulate: one physics period per control cycle (repeatable).")
+@click.option("--lockstep", is_flag=True,
+              help="With --emulate: one physics period per control cycle, so that a run is reproducible.")
 @click.option("--fault", "faults", multiple=True, metavar="SPEC", help="With --emulate: inject a fault (repeatable).")
 @click.option("--protocol", type=click.Choice(["1", "2"]), default=None,
               help="Servo firmware: 2 = MX-64(2.0), 1 = stock MX-64T [default: dynamixel.protocol].")
@@ -140,7 +142,7 @@ def run(config_path, emulate, port, can_spec, scenario_file, controller, duratio
     sys.exit(run_loop(cfg, req))
 
 
-@cli.command()
+@cli.command(short_help="Emulate the robot's devices on two ptys.")
 @config_option
 @scenario_option("Uncertainty scenario of the emulated robot [default: the one the configuration names].")
 @click.option("--protocol", type=click.Choice(["1", "2"]), default=None,
@@ -170,12 +172,14 @@ def emulate(config_path, scenario_file, protocol, link, faults, lockstep, rate, 
                          truth_path, print_ports, status_path, wire_time=not no_wire_time))
 
 
-@cli.command()
+@cli.command(short_help="The paper's figures and a metrics table for one or more runs.")
 @click.argument("run_dirs", nargs=-1, required=True, type=click.Path(path_type=Path), metavar="DIR...")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Where the figures (PNG), report.md and metrics.csv go.")
 def report(run_dirs, out_dir) -> None:
-    """The paper's figures for one or more runs, overlaid, and their metrics side by side."""
+    """The paper's figures for runs, overlaid, and their metrics side by side.
+
+    Each DIR is a run's output directory (the --out of mobets simulate or mobets run)."""
     from mobets.report import ReportError, run_report
 
     try:
@@ -185,7 +189,7 @@ def report(run_dirs, out_dir) -> None:
     click.echo(f"mobets report: {len(written)} files in {out_dir} (open {out_dir / 'report.md'})")
 
 
-@cli.command()
+@cli.command(short_help="Print the robot's URDF.")
 @config_option
 @set_option
 @click.option("--out", "out_file", type=click.Path(dir_okay=False, path_type=Path), default=None,
