@@ -225,6 +225,25 @@ def test_deactivate_disables_the_others_when_one_servo_is_silent(make_rig, proto
 
 
 @PROTOCOLS
+def test_deactivate_broadcasts_torque_off_when_no_servo_confirms(make_rig, protocol):
+    """Their replies lost (a broken return line, a bus garbled by a late status): no servo
+    can confirm its torque off, and the broadcast, which needs no reply, still takes."""
+    rig = make_rig(protocol, retries=1)
+    rig.arm.configure()
+    rig.arm.activate()
+    assert all(d.torque_enabled for d in rig.devices.values())
+    rig.dropper.drop_next = 10**6
+
+    with pytest.raises(ServoErrors) as err:
+        rig.arm.deactivate()
+
+    assert sorted(err.value.errors) == [1, 2, 3]
+    assert "no servo confirmed torque off" in str(err.value) and "broadcast torque off" in str(err.value)
+    assert not any(d.torque_enabled for d in rig.devices.values())
+    assert rig.arm.state is Lifecycle.INACTIVE
+
+
+@PROTOCOLS
 def test_close_switches_torque_off_and_ends_the_lifecycle(make_rig, protocol):
     rig = make_rig(protocol)
     rig.arm.configure()

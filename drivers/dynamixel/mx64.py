@@ -44,6 +44,7 @@ from mobets.config import ArmActuatorConfig, DynamixelBusConfig
 # bad cycle can overrun.
 DEFAULT_RETRY_BUDGET_S = 0.010
 REBOOT_POLL_S = 0.02
+BROADCAST_TRIES = 2  # deactivate's last resort, sent twice: it gets no reply to say it was heard
 P1_SIGN_MAGNITUDE_MAX = units.SIGN_MAGNITUDE_MAX
 
 __all__ = ["ArmState", "Lifecycle", "Mx64Arm", "ServoInfo"]
@@ -115,22 +116,33 @@ class Mx64Arm:
         raises one ServoErrors at the end naming the servos that could not be reached."""
         if self.state in (Lifecycle.UNCONFIGURED, Lifecycle.FINALIZED):
             return
-        errors: dict[int, DynamixelError] = {}
-        goal_error: DynamixelError | None = None
+        errors: dict[int, Exception] = {}
+        goal_error: Exception | None = None
+        # Any failure, not only the bus's: an OSError from the port or a bug in a codec
+        # must not skip the servos after it.
         try:
             self.tx.sync_write("deactivate", self._goal, {sid: 0 for sid in self.ids})
-        except DynamixelError as e:
+        except Exception as e:  # noqa: BLE001
             goal_error = e
         for sid in self.ids:
             try:
                 # A servo that shut down reports it in every status; torque off still took.
                 self.tx.write(sid, "Torque Enable", 0, "deactivate", allow_alert=True)
-            except DynamixelError as e:
+            except Exception as e:  # noqa: BLE001
                 errors[sid] = e
+        if errors:
+            # Last resort: one broadcast torque off. It needs no reply, so a servo whose
+            # statuses are lost, late or garbled still switches off if it hears it.
+            for _ in range(BROADCAST_TRIES):
+                try:
+                    self.tx.broadcast_write("Torque Enable", 0)
+                except Exception:  # noqa: BLE001 - the errors above say what failed
+                    pass
         self.state = Lifecycle.INACTIVE
         if errors:
             off = [str(s) for s in self.ids if s not in errors]
             note = f"torque is off on servo(s) {', '.join(off)}" if off else "no servo confirmed torque off"
+            note += f"; a broadcast torque off was sent {BROADCAST_TRIES} times to the others"
             if goal_error is not None:
                 note += f"; zeroing the goals failed too: {goal_error}"
             raise ServoErrors("deactivate", errors, note)

@@ -132,6 +132,13 @@ class Transactions:
             lambda: (None, *self.ph.writeTxRx(self.port, servo_id, reg.address, reg.size, data)), retries)
         self.check(operation, servo_id, error, allow_alert=allow_alert)
 
+    def broadcast_write(self, name: str, value: int) -> bool:
+        """One write to every servo at once (ID 254): no status comes back, so nothing can
+        time out or be mistaken for another reply. True if the bytes went out."""
+        reg = self.table[name]
+        return self.ph.writeTxOnly(self.port, BROADCAST_ID, reg.address, reg.size,
+                                   list(encode_bytes(reg, value))) == COMM_SUCCESS
+
     def reboot(self, servo_id: int) -> int:
         """P2 Reboot; the status goes out before the servo restarts. Returns its error byte."""
         _, error = self._retrying("reboot", servo_id,
