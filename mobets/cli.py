@@ -138,7 +138,7 @@ def run(config_path, emulate, port, can_spec, scenario_file, controller, duratio
                      lockstep=lockstep, faults=tuple(faults), protocol=int(protocol) if protocol else None, link=link,
                      config_path=config_path, scenario_path=scenario_file,
                      scenario_name=scenario.name if scenario is not None else None, wire_time=not no_wire_time,
-                     viewer=viewer)
+                     viewer=viewer, overrides=tuple(overrides))
     sys.exit(run_loop(cfg, req))
 
 

@@ -66,6 +66,7 @@ class RunRequest:
     scenario_name: str | None = None
     wire_time: bool = True
     viewer: ViewerSpec = ViewerSpec("none")
+    overrides: tuple[str, ...] = ()  # --set KEY=VALUE: the emulated robot must get them too
 
 
 class Emulator:
@@ -89,6 +90,8 @@ class Emulator:
             args += ["--protocol", str(req.protocol)]
         for f in req.faults:
             args += ["--fault", f]
+        for o in req.overrides:
+            args += ["--set", o]
         # Its own session: a Ctrl-C at the terminal must reach the loop first, and the
         # emulator only when the loop has turned every motor off.
         self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

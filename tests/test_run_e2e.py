@@ -210,6 +210,17 @@ def test_lockstep_run_reproduces_simulate(batch, controller):
     assert "plots/loop/lateness_s" not in _rrd_ticks(batch[f"simulate-{controller}"][3] / "run.rrd")
 
 
+def test_set_overrides_reach_the_emulated_robot(work):
+    """--set changes the robot on both sides of the wire: here where the emulated robot
+    starts, which only the emulator knows (its truth), against the file's offset."""
+    out = work / "set-offset"
+    r = _run(["run", "--emulate", "--lockstep", "--duration", "0.1", "--rate", "250",
+              "--set", "initial_offset.theta_rad=[0.1, -0.1, 0.02, -0.02, 0.02]", "--out", out], cwd=work)
+    assert r.returncode == 0, r.stderr
+    ts = read_csv(out / "timeseries.csv")
+    np.testing.assert_allclose(ts["theta"][0] - ts["theta_d"][0], [0.1, -0.1, 0.02, -0.02, 0.02], atol=1e-9)
+
+
 def test_lockstep_runs_are_repeatable(batch):
     (rc1, _, e1, out1), (rc2, _, e2, out2) = batch["lockstep-eso-nftsm"], batch["lockstep-eso-nftsm-again"]
     assert rc1 == rc2 == 0, (e1, e2)
