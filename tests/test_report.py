@@ -332,3 +332,23 @@ def test_runs_of_one_controller_are_told_apart_by_their_directory(plotted):
 def test_the_table_and_the_loader_do_not_import_matplotlib():
     code = "import sys, mobets.report, mobets.report.table; assert 'matplotlib' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_error_panels_zoom_in_after_the_transient_and_tracking_panels_do_not(plotted):
+    from mobets.report.figures import FigureStyle, time_figure
+
+    _, data = plotted
+    style = FigureStyle(steady_after_s=0.2)  # the runs here last 0.5 s
+    errors = time_figure(spec("fig05_cartesian_errors"), data, style)
+    for ax in errors.axes:
+        if ax in [c for a in errors.axes for c in a.child_axes]:
+            continue
+        (inset,) = ax.child_axes
+        assert len(inset.lines) == len(data)  # every run, in its colour
+        assert [line.get_color() for line in inset.lines] == [line.get_color() for line in ax.lines]
+        for line in inset.lines:
+            assert line.get_xdata().min() >= 0.2
+    tracking = time_figure(spec("fig04_cartesian_tracking"), data, style)
+    assert all(not ax.child_axes for ax in tracking.axes)
+    short = time_figure(spec("fig05_cartesian_errors"), data, FigureStyle(steady_after_s=1.0))
+    assert all(not ax.child_axes for ax in short.axes)  # too short a run to have a steady part

@@ -37,6 +37,7 @@ class FigureStyle:
     max_points: int = 20_000  # per line; longer series are decimated for plotting
     t_min_s: float | None = 0.0  # ticks before this (mobets run's approach, t < 0) are left out; None keeps all
     font_size: float = 9.0
+    steady_after_s: float = 1.0  # error panels zoom in on t >= this (the transient is ~0.3 s here)
 
 
 @dataclass(frozen=True)
@@ -140,7 +141,26 @@ def _draw_panel(ax, panel: layout.Panel, data: Sequence[RunData], ref: RunData, 
         _no_data(ax)
     else:
         ax.grid(True, lw=0.4, alpha=0.5)
+        if all(s.style == "error" for s in panel.series):
+            _steady_inset(ax, panel, data, style)
     return entries
+
+
+def _steady_inset(ax, panel: layout.Panel, data: Sequence[RunData], style: FigureStyle) -> None:
+    """The error after the transient, zoomed: the start's offset sets the panel's scale, and
+    the steady error the paper compares would be a flat line under it."""
+    after = style.steady_after_s
+    pieces = [(run, run.time >= after) for run in data]
+    if not any(m.sum() > 1 for _, m in pieces) or max(run.time[-1] for run in data if len(run.time)) < 2 * after:
+        return
+    inset = ax.inset_axes([0.40, 0.45, 0.57, 0.48])
+    for series in panel.series:
+        for run, m in pieces:
+            if m.sum() > 1 and run.has(series):
+                inset.plot(run.time[m], run.values(series)[m], **_line_style(series.style, run))
+    inset.set_title(f"after {after:g} s", fontsize=style.font_size - 2, pad=2)
+    inset.tick_params(labelsize=style.font_size - 3)
+    inset.grid(True, lw=0.3, alpha=0.5)
 
 
 def _legend(fig: MplFigure, entries: dict[str, object], style: FigureStyle) -> None:
