@@ -13,157 +13,37 @@ threads share the GIL with the SDK's busy wait, and on a loaded machine a reply 
 that. Where a timeout is not what a test is about, `Patient` repeats a transaction that
 timed out (after draining any late reply), a few times at most; a device that does not
 answer still fails. Where it is (silent, drop), the SDK's own handler is used, once.
+The faults, and torque off as the devices see it, are in test_emulator_faults.py; the
+session and helpers both use, in emulator_session.py.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import select
 import signal
 import subprocess
-import sys
 import time
-from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 import can
 import numpy as np
 import pytest
-from dynamixel_sdk import (COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupSyncRead, GroupSyncWrite,
-                           PacketHandler, PortHandler)
+from dynamixel_sdk import (COMM_RX_TIMEOUT, COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler,
+                           PortHandler)
 
 from drivers.protocol import dxl2
-from drivers.wheels import BusSettings, WheelBoards
+from drivers.wheels import WheelBoards
 from firmware_mock.actuators import P2_CURRENT_A
 from firmware_mock.emulator import Emulator, EmulatorOptions
 from firmware_mock.links import XbeeLinkConfig
 from firmware_mock.robot import REALTIME_FRAME_S
 from firmware_mock.truth import read_truth
-from sdk_patience import TRIES, Patient, drain
+from sdk_patience import Patient
 
-ROOT = Path(__file__).resolve().parents[1]
-MOBETS = Path(sys.executable).parent / "mobets"
-BAUD = 1_000_000
-IDS = (1, 2, 3)
-COUNT_RAD = 2 * math.pi / 4096
-ZERO = 2048
-OK = (COMM_SUCCESS, 0)
-
-# Present Current(126) 2 + Present Velocity(128) 4 + Present Position(132) 4
-STATE_ADDR, STATE_LEN = 126, 10
-GOAL_CURRENT, TORQUE_ENABLE, OPERATING_MODE, HW_ERROR = 102, 64, 11, 70
-# A generous watchdog: a loaded test machine must not trip the boards between two cycles.
-# A generous send timeout: pyserial raises "Write timeout" when a write merely *took* longer
-# than it, and here the emulator's physics shares the GIL with the host.
-SETTINGS = BusSettings(watchdog_s=0.5, send_timeout_s=0.5)
-JOINT_NAMES = ("R", "L", "1", "2", "3")
-
-
-# -- helpers ---------------------------------------------------------------------------------
-
-def s16(v: int) -> int:
-    return v - 0x10000 if v & 0x8000 else v
-
-
-def s32(v: int) -> int:
-    return v - (1 << 32) if v & 0x8000_0000 else v
-
-
-def counts(angle: float) -> int:
-    return ZERO + round(angle / COUNT_RAD)
-
-
-def u16(v: int) -> list[int]:
-    return list((v & 0xFFFF).to_bytes(2, "little"))
-
-
-def sync_read(sr, port) -> int:
-    for attempt in range(TRIES):
-        result = sr.txRxPacket()
-        if result != COMM_RX_TIMEOUT or attempt == TRIES - 1:
-            return result
-        drain(port)
-
-
-@contextmanager
-def session(cfg, scenario, *, can_bus: bool = False, protocol: int = 2, **options):
-    """An in-process emulator with the SDK (and optionally slcan) opened on its ptys."""
-    em = Emulator(cfg, scenario, EmulatorOptions(protocol=protocol, **options)).start()
-    with ExitStack() as stack:
-        stack.callback(em.stop)
-        port = PortHandler(em.ports["dynamixel"])
-        assert port.openPort() and port.setBaudRate(BAUD)
-        stack.callback(port.closePort)
-        bus = None
-        if can_bus:
-            bus = can.Bus(interface="slcan", channel=em.ports["can"], bitrate=1_000_000, sleep_after_open=0)
-            stack.callback(bus.shutdown)
-        yield em, port, Patient(PacketHandler(float(protocol))), bus
-    for name, link in em.links.items():
-        assert link.error is None, f"{name} link failed: {link.error!r}"
-
-
-def wait_for(predicate, timeout: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.002)
-    return True
-
-
-def wait_robot_time(em, t: float, timeout: float = 3.0) -> None:
-    assert wait_for(lambda: em.robot.t >= t, timeout), f"robot time stuck at {em.robot.t}"
-
-
-def read_positions(port, ph) -> list[int]:
-    out = []
-    for i in IDS:
-        value, result, error = ph.read4ByteTxRx(port, i, 132)
-        assert (result, error) == OK
-        out.append(s32(value))
-    return out
-
-
-def current_mode_torque_on(port, ph, goals: dict[int, int]) -> None:
-    """Operating Mode 0 (EEPROM, before Torque Enable), the Goal Currents, then torque on."""
-    for i in IDS:
-        assert ph.write1ByteTxRx(port, i, OPERATING_MODE, 0) == OK
-        if i in goals:  # in lock-step a Goal Current write is a setpoint of the cycle
-            assert ph.write2ByteTxRx(port, i, GOAL_CURRENT, goals[i] & 0xFFFF) == OK
-        assert ph.write1ByteTxRx(port, i, TORQUE_ENABLE, 1) == OK
-
-
-def spawn(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([str(MOBETS), "emulate", *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-
-
-def read_ports_line(proc: subprocess.Popen, timeout: float = 20.0) -> dict[str, str]:
-    ready, _, _ = select.select([proc.stdout], [], [], timeout)
-    assert ready, "mobets emulate printed no ports line"
-    line = proc.stdout.readline()
-    if not line:
-        proc.wait(timeout=10)
-        raise AssertionError(f"mobets emulate exited {proc.returncode}: {proc.stderr.read()}")
-    ports = json.loads(line)
-    assert set(ports) == {"dynamixel", "can"}
-    for path in ports.values():
-        assert path.startswith("/dev/pts/") and os.path.exists(path)
-    return ports
-
-
-def stop_process(proc: subprocess.Popen, sig: int) -> tuple[str, str]:
-    proc.send_signal(sig)
-    try:
-        rest, err = proc.communicate(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.communicate()
-        raise AssertionError(f"mobets emulate ignored signal {sig}")
-    return rest, err
+from emulator_session import (BAUD, GOAL_CURRENT, IDS, JOINT_NAMES, MOBETS, OK, OPERATING_MODE, ROOT,
+                              SETTINGS, STATE_ADDR, STATE_LEN, TORQUE_ENABLE, ZERO, counts,
+                              current_mode_torque_on, read_ports_line, read_positions, s16, s32, session,
+                              spawn, stop_process, sync_read, u16, wait_for)
 
 
 # -- 1. the command, its ports and its signals -------------------------------------------------
@@ -490,121 +370,7 @@ def test_truth_file_realtime_one_row_per_frame(cfg, scenario, tmp_path):
     np.testing.assert_allclose(final, theta, rtol=1e-8, atol=1e-9)
 
 
-# -- 5. faults ------------------------------------------------------------------------------------
-
-def test_silent_servo_does_not_answer(cfg, scenario):
-    with session(cfg, scenario, faults=("silent:id=2,from=0",)) as (_, port, ph, _b):
-        assert ph.ping(port, 1) == (311, COMM_SUCCESS, 0)
-        assert ph.raw.ping(port, 2)[1] == COMM_RX_TIMEOUT
-        assert ph.ping(port, 3) == (311, COMM_SUCCESS, 0)
-        assert ph.raw.read4ByteTxRx(port, 2, 132)[1] == COMM_RX_TIMEOUT
-
-
-def test_silent_from_zero_holds_in_lockstep_before_any_cycle(cfg, scenario):
-    """Robot time is 0 until the first cycle; a fault due at 0 must hold already."""
-    with session(cfg, scenario, can_bus=True, lockstep=True, rate_hz=10.0,
-                 faults=("silent:id=2,from=0,to=0.1",)) as (em, port, ph, bus):
-        assert ph.ping(port, 1)[1] == COMM_SUCCESS
-        assert ph.raw.ping(port, 2)[1] == COMM_RX_TIMEOUT
-        assert em.robot.t == 0.0
-        wb = WheelBoards(bus, cfg.actuators.wheel, SETTINGS)
-        sw = GroupSyncWrite(port, ph.raw, GOAL_CURRENT, 2)
-        for i in IDS:
-            sw.addParam(i, u16(0))
-        # Servo 2 is unplugged, so its goal cannot arrive: the cycle must not wait for it,
-        # or robot time would never reach the end of the fault's window.
-        assert sw.txPacket() == COMM_SUCCESS
-        wb.write_torque(0.0, 0.0)
-        assert wait_for(lambda: em.robot.cycles == 1), em.robot.cycles
-        assert em.robot.t == pytest.approx(0.1)
-        assert ph.ping(port, 2) == (311, COMM_SUCCESS, 0)  # plugged back in at t = 0.1
-
-
-def test_hwerror_sets_alert_and_needs_a_reboot(cfg, scenario):
-    """Real time: the fault's time counts from the first control cycle, not from the
-    emulator's start (the host takes seconds to set up)."""
-    with session(cfg, scenario, faults=("hwerror:id=3,at=0.05,kind=overload",)) as (em, port, ph, _):
-        wait_robot_time(em, 0.2)
-        assert ph.read1ByteTxRx(port, 3, HW_ERROR) == (0, COMM_SUCCESS, 0)  # no cycle yet: not due
-        sw = GroupSyncWrite(port, ph.raw, GOAL_CURRENT, 2)
-        for i in IDS:
-            sw.addParam(i, u16(0))
-        assert sw.txPacket() == COMM_SUCCESS  # the first control cycle: the fault clock starts
-        wait_robot_time(em, em.robot.t + 0.2)
-        value, result, error = ph.read1ByteTxRx(port, 3, HW_ERROR)
-        assert result == COMM_SUCCESS and error & 0x80, error
-        assert value == 0x20  # Hardware Error Status: overload
-        assert ph.read1ByteTxRx(port, 1, HW_ERROR) == (0, COMM_SUCCESS, 0)
-        result, error = ph.write1ByteTxRx(port, 3, TORQUE_ENABLE, 1)
-        assert result == COMM_SUCCESS and error & 0x7F == dxl2.ErrorNumber.RESULT_FAIL and error & 0x80
-        assert ph.read1ByteTxRx(port, 3, TORQUE_ENABLE)[0] == 0
-        assert not em.robot.servos[2].torque_enabled
-        result, _ = ph.reboot(port, 3)
-        assert result == COMM_SUCCESS
-        assert ph.read1ByteTxRx(port, 3, HW_ERROR) == (0, COMM_SUCCESS, 0)
-        assert ph.write1ByteTxRx(port, 3, TORQUE_ENABLE, 1) == OK
-        assert em.robot.servos[2].torque_enabled
-
-
-def test_hwerror_at_its_robot_time_in_lockstep(cfg, scenario):
-    """At 10 Hz one cycle is 0.1 s: before it servo 3 is healthy, after it shut down."""
-    with session(cfg, scenario, can_bus=True, lockstep=True, rate_hz=10.0,
-                 faults=("hwerror:id=3,at=0.05,kind=overload",)) as (em, port, ph, bus):
-        current_mode_torque_on(port, ph, {})
-        assert ph.read1ByteTxRx(port, 3, HW_ERROR) == (0, COMM_SUCCESS, 0)
-        wb = WheelBoards(bus, cfg.actuators.wheel, SETTINGS)
-        sw = GroupSyncWrite(port, ph.raw, GOAL_CURRENT, 2)
-        for i in IDS:
-            sw.addParam(i, u16(0))
-        assert sw.txPacket() == COMM_SUCCESS
-        wb.write_torque(0.0, 0.0)
-        assert wait_for(lambda: em.robot.cycles == 1)
-        value, result, error = ph.read1ByteTxRx(port, 3, HW_ERROR)
-        assert (value, result) == (0x20, COMM_SUCCESS) and error & 0x80
-        assert ph.read1ByteTxRx(port, 3, TORQUE_ENABLE)[0] == 0  # shut down
-        assert ph.read1ByteTxRx(port, 1, TORQUE_ENABLE) == (1, COMM_SUCCESS, 0)
-
-
-def test_p1_hwerror_window_ends_and_torque_limit_can_be_restored(cfg, scenario):
-    """P1: the condition cuts Torque Limit(34) to 0 and every status carries its bit; once
-    it is gone (`to`), the host may write Torque Limit again (Mx64's docstring)."""
-    with session(cfg, scenario, can_bus=True, lockstep=True, rate_hz=10.0, protocol=1,
-                 faults=("hwerror:id=3,at=0,to=0.1,kind=overload",)) as (em, port, ph, bus):
-        assert ph.write1ByteTxRx(port, 3, 70, 1) == (COMM_SUCCESS, 0x20)  # Torque Ctrl Mode Enable
-        assert ph.write1ByteTxRx(port, 3, 24, 1) == (COMM_SUCCESS, 0x20)  # Torque Enable
-        assert ph.read2ByteTxRx(port, 3, 34) == (0, COMM_SUCCESS, 0x20)
-        assert ph.read2ByteTxRx(port, 1, 34) == (1023, COMM_SUCCESS, 0)
-        assert not em.robot.servos[2].torque_enabled
-        wb = WheelBoards(bus, cfg.actuators.wheel, SETTINGS)
-        sw = GroupSyncWrite(port, ph.raw, 71, 2)  # Goal Torque
-        for i in IDS:
-            sw.addParam(i, u16(0))
-        assert sw.txPacket() == COMM_SUCCESS
-        wb.write_torque(0.0, 0.0)
-        assert wait_for(lambda: em.robot.cycles == 1)
-        assert ph.read2ByteTxRx(port, 3, 34) == (0, COMM_SUCCESS, 0)  # gone, not restored by itself
-        assert ph.write2ByteTxRx(port, 3, 34, 1023) == OK
-        assert ph.read2ByteTxRx(port, 3, 34) == (1023, COMM_SUCCESS, 0)
-        assert em.robot.servos[2].torque_enabled
-
-
-def test_drop_all_dynamixel_replies(cfg, scenario):
-    with session(cfg, scenario, faults=("drop:bus=dynamixel,p=1",)) as (_, port, ph, _b):
-        for i in IDS:
-            assert ph.raw.ping(port, i)[1] == COMM_RX_TIMEOUT
-            assert ph.raw.read4ByteTxRx(port, i, 132)[1] == COMM_RX_TIMEOUT
-
-
-def test_corrupt_all_dynamixel_replies(cfg, scenario):
-    with session(cfg, scenario, faults=("corrupt:bus=dynamixel,p=1",)) as (_, port, ph, _b):
-        results = [ph.raw.read4ByteTxRx(port, i, 132)[1] for _ in range(4) for i in IDS]
-    assert COMM_SUCCESS not in results, results
-    # one flipped bit: a bad CRC mostly; a flipped header or ID leaves the SDK waiting
-    assert COMM_RX_CORRUPT in results, results
-    assert set(results) <= {COMM_RX_CORRUPT, COMM_RX_TIMEOUT}, results
-
-
-# -- 6. the XBee link model -----------------------------------------------------------------------
+# -- 5. the XBee link model -----------------------------------------------------------------------
 
 def test_xbee_link_ping_works(cfg, scenario):
     with session(cfg, scenario, link="xbee") as (_, port, ph, _b):
@@ -635,27 +401,3 @@ def test_xbee_reply_is_later_by_latency_and_air_time(cfg, scenario, lockstep):
     air = 8 * (len(ping) + len(status)) / xcfg.throughput_bps
     # each relative to its own request time: the serial reply is wire time and return delay
     assert (xbee[0][0] - now_x) - (serial[0][0] - now_s) >= 2 * xcfg.latency_s + air - 1e-9
-
-
-# -- 7. torque off, as the devices see it ---------------------------------------------------------
-
-def test_host_disable_leaves_no_motor_with_torque(cfg, scenario):
-    with session(cfg, scenario, can_bus=True) as (em, port, ph, bus):
-        current_mode_torque_on(port, ph, {2: 300})
-        wb = WheelBoards(bus, cfg.actuators.wheel, SETTINGS)
-        wb.configure(timeout=2.0)
-        wb.enable()
-        wb.write_torque(0.1, 0.1)
-        wb.sync()
-        assert wb.read(0.5).complete  # the boards have taken everything before the SYNC
-        assert all(em.robot.torque_states().values()), em.robot.torque_states()
-        for i in IDS:
-            assert ph.write1ByteTxRx(port, i, TORQUE_ENABLE, 0) == OK
-        wb.disable()
-        wb.sync()
-        assert wb.read(0.5).complete
-        states = em.robot.torque_states()
-        assert set(states) == {"servo_1", "servo_2", "servo_3", "wheel_1", "wheel_2"}
-        assert not any(states.values()), states
-        time.sleep(0.02)
-        assert not any(em.robot.applied_torque()), em.robot.applied_torque()
