@@ -51,7 +51,6 @@ def open_telemetry(out_dir: Path, viewer: ViewerSpec, *, run_name: str, cfg: Mob
     if telemetry.viewer_error:
         print(f"mobets: warning: no live view ({telemetry.viewer_error}); recording to {telemetry.rrd}",
               file=sys.stderr)
-        telemetry._warned = True  # once is enough
     elif telemetry.viewer_url and viewer.mode == "serve":
         where = telemetry.web_viewer_url or telemetry.viewer_url
         print(f"mobets: live view at {where} (rerun --connect {telemetry.viewer_url})", file=sys.stderr)
@@ -63,11 +62,12 @@ def close_telemetry(telemetry) -> dict | None:
     after the run's files are written: a viewer can hold it up to CLOSE_TIMEOUT_S."""
     if telemetry is None:
         return None
+    known = telemetry.viewer_error  # said when it was opened: once is enough
     result = telemetry.close()
     if result.get("dropped_chunks"):
         print(f"mobets: warning: the live view fell behind and dropped {result['dropped_rows']} rows "
               f"(run.rrd lacks them too; timeseries.csv has every row)", file=sys.stderr)
-    if result.get("viewer_error") and not getattr(telemetry, "_warned", False):
+    if result.get("viewer_error") and result["viewer_error"] != known:
         print(f"mobets: warning: live view: {result['viewer_error']}", file=sys.stderr)
     return result
 
