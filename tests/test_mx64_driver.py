@@ -557,3 +557,23 @@ def test_p1_current_register_round_trip(raw):
 @given(st.integers(-1023, 1023))
 def test_p1_load_round_trip(load):
     assert units.fraction_to_load(units.load_to_fraction(load)) == load
+
+
+@PROTOCOLS
+def test_deactivate_after_an_interrupted_transaction_disables_every_servo(make_rig, protocol):
+    """A Ctrl-C between the SDK's txPacket and rxPacket leaves the port marked busy and a
+    status on its way. The torque off must still reach, and be confirmed by, every servo."""
+    rig = make_rig(protocol)
+    rig.arm.configure()
+    rig.arm.activate()
+    ph, port = rig.arm.tx.ph, rig.arm.port
+    # What the interrupt leaves behind: a read of Present Position sent, its reply unread.
+    address = table_for(protocol)["Present Position"].address
+    read = ph.readTx(port, 1, address, 4 if protocol == 2 else 2)
+    assert read == 0 and port.is_using
+
+    rig.arm.deactivate()  # raises if any servo did not confirm
+
+    assert not any(d.torque_enabled for d in rig.devices.values())
+    assert all(goal_raw(d) == 0 for d in rig.devices.values())
+    assert rig.arm.state is Lifecycle.INACTIVE

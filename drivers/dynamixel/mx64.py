@@ -118,6 +118,11 @@ class Mx64Arm:
             return
         errors: dict[int, Exception] = {}
         goal_error: Exception | None = None
+        try:
+            # We may be here because a signal cut a transaction short.
+            self.port.abandon_transaction()
+        except Exception:  # noqa: BLE001 - a dead link fails the writes below, each named
+            pass
         # Any failure, not only the bus's: an OSError from the port or a bug in a codec
         # must not skip the servos after it.
         try:

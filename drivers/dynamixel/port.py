@@ -31,6 +31,8 @@ SDK_BAUDS = frozenset({9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000
                        1000000, 1152000, 2000000, 2500000, 3000000, 3500000, 4000000})
 DYNAMIXEL_BAUDS = frozenset({200000, 250000, 400000, 2250000, 4500000})
 RX_CHUNK = 4096
+# The quiet that ends an abandoned transaction: a status of this size would be under way.
+MAX_STATUS_BYTES = 64
 
 
 class TransportPortHandler(PortHandler):
@@ -75,6 +77,27 @@ class TransportPortHandler(PortHandler):
     def clearPort(self) -> None:
         self.transport.reset_input_buffer()
         self._framer.reset()
+
+    def abandon_transaction(self, max_wait_s: float = 0.5) -> int:
+        """End a transaction that an interrupt cut short, so that the next one is heard.
+
+        A KeyboardInterrupt between the SDK's txPacket and rxPacket leaves is_using set
+        (every later call, the torque off included, returns COMM_PORT_BUSY) and the reply
+        still on its way (it would pass for the answer to the next instruction). So: the
+        flag down, then the line read and dropped until it has been quiet for one status's
+        timeout, at most max_wait_s. Returns the bytes dropped."""
+        self.is_using = False
+        dropped = self._framer.pending
+        self._framer.reset()
+        quiet_s = self.timing.timeout_s(self.baudrate, self.transport.latency_s, 0, MAX_STATUS_BYTES)
+        give_up = time.monotonic() + max_wait_s
+        while time.monotonic() < give_up:
+            chunk = self.transport.read(RX_CHUNK, min(quiet_s, max(0.0, give_up - time.monotonic())))
+            if not chunk:
+                break
+            dropped += len(chunk)
+        self.transport.reset_input_buffer()
+        return dropped
 
     def getBytesAvailable(self) -> int:
         return self._framer.pending + self.transport.in_waiting
