@@ -89,9 +89,11 @@ class Emulator:
         return self
 
     def stop(self) -> None:
-        self.robot.stop_clock()
+        # The links first: the packets they still hold (the host's last torque off) are
+        # acted on while the robot is still whole.
         for link in self.links.values():
             link.stop()
+        self.robot.stop_clock()
         if self.truth is not None:
             self.truth.close()
 

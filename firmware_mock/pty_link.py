@@ -74,9 +74,24 @@ class PtyLink:
                         data = b""
                     if data:
                         self._schedule(self.endpoint.receive(data, time.monotonic()))
+            self._drain()
         except BaseException as e:  # surfaced to whoever owns the link
             self.error = e
             raise
+
+    def _drain(self) -> None:
+        """Hand the device what the client wrote before the stop: a real servo acts on
+        every byte that reached its wire, and a host that took a stale reply for the
+        answer to its last torque off must not see that packet vanish with the emulator.
+        Replies are dropped: the host that is stopping us no longer waits for them."""
+        while select.select([self.master], [], [], 0)[0]:
+            try:
+                data = os.read(self.master, 4096)
+            except OSError:
+                return
+            if not data:
+                return
+            self.endpoint.receive(data, time.monotonic())
 
     def start(self) -> PtyLink:
         self._thread = threading.Thread(target=self.serve, name=f"pty-link {self.path}", daemon=True)

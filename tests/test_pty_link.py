@@ -1,0 +1,59 @@
+"""The pty link: what a client wrote before the emulator stops still reaches the device."""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+from firmware_mock.pty_link import PtyLink
+
+
+class GatedDevice:
+    """Holds on to its first packet until released, the way a busy device thread would,
+    so that the next packet is still in the pty when the stop comes."""
+
+    def __init__(self) -> None:
+        self.received: list[bytes] = []
+        self.first_arrived = threading.Event()
+        self.release = threading.Event()
+
+    def receive(self, data: bytes, now: float):
+        self.received.append(data)
+        if len(self.received) == 1:
+            self.first_arrived.set()
+            self.release.wait(5.0)
+        return [(now, b"ok")]
+
+    def tick(self, now: float):
+        return []
+
+
+def test_bytes_written_before_stop_reach_the_device():
+    device = GatedDevice()
+    link = PtyLink(device).start()
+    fd = os.open(link.path, os.O_RDWR | os.O_NOCTTY)
+    try:
+        os.write(fd, b"first")
+        assert device.first_arrived.wait(5.0)
+        os.write(fd, b"torque off")  # waits in the pty while the device is busy
+        stopper = threading.Thread(target=link.stop)
+        stopper.start()
+        time.sleep(0.05)  # the stop is requested while the first packet is in hand
+        device.release.set()
+        stopper.join(5.0)
+        assert not stopper.is_alive()
+        assert b"".join(device.received[1:]) == b"torque off"
+    finally:
+        device.release.set()
+        os.close(fd)
+
+
+def test_stop_with_nothing_pending_ends_the_thread():
+    device = GatedDevice()
+    device.release.set()
+    link = PtyLink(device).start()
+    link.stop()
+    assert device.received == []
+    assert link.error is None
+    assert not link._thread.is_alive()
