@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from firmware_mock.plant import N, Plant
+from firmware_mock.plant import N
 from mobets.config import MobetsConfig, ScenarioConfig
 
 STATE_SIZE = 1 + (2 * N + 3) + N  # t, y = [theta, theta_dot, pose], f

@@ -17,7 +17,7 @@ import pytest
 from loop_helpers import PlantHardware, SpyController
 from mobets.control.law import make_controller
 from mobets.loop.control_loop import ControlLoop, FaultBudget
-from mobets.loop.rows import SLICES, WIDTH, columns
+from mobets.loop.rows import WIDTH, columns
 from mobets.model.dynamics import ReducedDynamics
 from mobets.simulate import Simulation
 from mobets.telemetry.ring import TelemetryRing

@@ -108,7 +108,7 @@ def simulate(f, duration=8.0, substeps=20):
         z = eso_step(z, np.array([x1]), np.array([bu]), H, PAPER)
         for j in range(substeps):  # midpoint rule; its error is far below the observer's
             tj = t + j * hh
-            x1m, x2m = x1 + hh / 2 * x2, x2 + hh / 2 * (f(tj) + bu)
+            x2m = x2 + hh / 2 * (f(tj) + bu)
             x1, x2 = x1 + hh * x2m, x2 + hh * (f(tj + hh / 2) + bu)
         rows[k] = (t + H, z[0, 0] - x1, z[1, 0] - x2, z[2, 0] - f(t + H), f(t + H))
     return rows
