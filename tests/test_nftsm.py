@@ -225,10 +225,15 @@ def test_implicit_decay_solves_its_equation(e, b, alpha):
     np.testing.assert_array_equal(x[~nz], 0.0)
 
 
-def test_implicit_decay_without_decay_is_identity():
-    # A tiny b leaves e almost untouched; a huge one drives x to (e / b)^(1/alpha).
+def test_implicit_decay_limits_of_a_tiny_and_a_huge_gain():
+    # A tiny b moves e by b sig^alpha(e) to first order (the rest is O(b^2)): 1e-13 for
+    # e = 1e-3, a relative 1e-10, so comparing with e itself at that tolerance would be a
+    # coin toss on the last bits. A huge b drives x to (e / b)^(1/alpha).
     e = np.array([0.5, -2.0, 1e-3])
-    np.testing.assert_allclose(implicit_decay(e, np.full(3, 1e-12), 1.0 / 3.0), e, rtol=1e-10)
+    b, alpha = 1e-12, 1.0 / 3.0
+    first_order = e - b * np.sign(e) * np.abs(e) ** alpha
+    np.testing.assert_allclose(implicit_decay(e, np.full(3, b), alpha), first_order, rtol=1e-12)
+    assert np.all(np.abs(implicit_decay(e, np.full(3, b), alpha)) < np.abs(e))
     big = implicit_decay(e, np.full(3, 1e6), 1.0 / 3.0)
     np.testing.assert_allclose(big, np.sign(e) * (np.abs(e) / 1e6) ** 3, rtol=1e-5)
 
