@@ -185,3 +185,31 @@ def test_a_report_of_a_one_tick_run_draws_without_warnings(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "Warning" not in r.stderr, r.stderr
     assert (tmp_path / "rep" / "fig04_cartesian_tracking.png").is_file()
+
+
+def test_a_close_that_gives_up_on_the_viewer_frees_the_exit(tmp_path, cfg, monkeypatch):
+    """Rerun's exit hook flushes without a bound: after close() has given up on a viewer,
+    the process must not then hang at exit waiting for that viewer (seen in CI: the
+    disconnect to a frozen viewer never returned, nor did the interpreter)."""
+    released: list[int] = []
+    monkeypatch.setattr(rerun_sink.rr, "unregister_shutdown", lambda: released.append(1))
+    monkeypatch.setattr(rerun_sink, "CLOSE_TIMEOUT_S", 1.0)
+    sink = rerun_sink.RerunTelemetry(tmp_path, ViewerSpec("none"), run_name="stuck", cfg=cfg,
+                                     rate_hz=cfg.loop.rate_hz)
+    hung = threading.Event()
+    monkeypatch.setattr(sink, "_finish", lambda: hung.wait(60))  # a disconnect that never returns
+    try:
+        out = sink.close()
+    finally:
+        hung.set()
+    assert released == [1]
+    assert "did not take the data" in out["viewer_error"]
+
+
+def test_a_close_that_finishes_keeps_rerun_exit_hook(tmp_path, cfg, monkeypatch):
+    released: list[int] = []
+    monkeypatch.setattr(rerun_sink.rr, "unregister_shutdown", lambda: released.append(1))
+    sink = rerun_sink.RerunTelemetry(tmp_path, ViewerSpec("none"), run_name="fine", cfg=cfg,
+                                     rate_hz=cfg.loop.rate_hz)
+    out = sink.close()
+    assert released == [] and "viewer_error" not in out

@@ -231,19 +231,25 @@ class RerunTelemetry:
                 return self._result
             self._closed = True
             deadline = time.monotonic() + CLOSE_TIMEOUT_S
-            while self._worker.is_alive() and time.monotonic() < deadline:  # the stop marker goes last: a drain
-                try:
-                    self._queue.put(("stop", None), timeout=0.5)
-                    break
-                except queue.Full:
-                    continue
-            self._worker.join(max(0.0, deadline - time.monotonic()))
-            # A viewer that took the connection and then stopped answering (frozen, or
-            # stopped) would hold flush and disconnect for ever: they get the time that is
-            # left, on a thread of their own, and the run goes on without them.
             finisher = threading.Thread(target=self._finish, name="mobets-rerun-close", daemon=True)
-            finisher.start()
-            finisher.join(max(1.0, deadline - time.monotonic()))
+            try:
+                while self._worker.is_alive() and time.monotonic() < deadline:  # the stop marker goes last
+                    try:
+                        self._queue.put(("stop", None), timeout=0.5)
+                        break
+                    except queue.Full:
+                        continue
+                self._worker.join(max(0.0, deadline - time.monotonic()))
+                # A viewer that took the connection and then stopped answering (frozen, or
+                # stopped) would hold flush and disconnect for ever: they get the time that
+                # is left, on a thread of their own, and the run goes on without them.
+                finisher.start()
+                finisher.join(max(1.0, deadline - time.monotonic()))
+            finally:
+                if self._worker.is_alive() or finisher.is_alive():  # given up on, or a Ctrl-C
+                    # Rerun's own exit hook flushes every stream without a bound: the
+                    # process would hang at exit on the viewer it just gave up on.
+                    rr.unregister_shutdown()
             if self._worker.is_alive() or finisher.is_alive():
                 self.viewer_error = self.viewer_error or (
                     f"the viewer did not take the data within {CLOSE_TIMEOUT_S:.0f} s; gave up on it "
