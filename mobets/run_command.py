@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from mobets.config import ConfigError, MobetsConfig
+from mobets.loop.monitor import LoopMonitor
 from mobets.loop.process import LoopSpec, start_loop
 from mobets.loop.rows import WIDTH, columns
 from mobets.metrics import run_metrics
@@ -121,13 +122,6 @@ def _interrupt_forwarder(loop_proc, flag: dict):
     return handler
 
 
-def _progress(rows: np.ndarray, total: int, rate: float) -> str:
-    c = columns(rows[-1:])
-    t = float(c["t"][0, 0])
-    err = 1e3 * float(np.abs(c["e1"][0]).max())
-    return f"\r  t {t:6.2f} s  tick {int(round(t * rate)):6d}/{total - 1}  |e1| max {err:7.2f} mrad   "
-
-
 def _truth_rows(truth: dict[str, np.ndarray], rows: dict[str, np.ndarray]) -> np.ndarray:
     """Index of the truth row that holds the true state at each tick's read: the last
     physics step before the read returned (both stamped with the system-wide monotonic
@@ -188,6 +182,7 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
     result: dict | None = None
     error: str | None = None
     tty = sys.stdout.isatty()
+    monitor = LoopMonitor(req.rate_hz, n)
     last_progress = 0.0
     try:
         while True:
@@ -196,10 +191,18 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
                 chunks.append(got)
                 if telemetry is not None:
                     telemetry.submit_rows(got)
-                if tty and time.monotonic() - last_progress > PROGRESS_EVERY_S:
-                    sys.stdout.write(_progress(got, n, req.rate_hz))
+                monitor.feed(got)
+                now = time.monotonic()
+                warning = monitor.warning(now)
+                if warning is not None:
+                    if tty:  # over the progress line, which the next update redraws
+                        sys.stdout.write("\r\x1b[K")
+                        sys.stdout.flush()
+                    print(warning, file=sys.stderr, flush=True)
+                if tty and now - last_progress > PROGRESS_EVERY_S:
+                    sys.stdout.write(monitor.progress_line())
                     sys.stdout.flush()
-                    last_progress = time.monotonic()
+                    last_progress = now
             while conn.poll():
                 try:
                     kind, payload = conn.recv()
