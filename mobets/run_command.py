@@ -141,7 +141,7 @@ def _timeseries(rows: np.ndarray, truth: dict | None, lockstep: bool, kin: Kinem
     cols["theta_d"][:], cols["e1"][:], cols["e2"][:], cols["s"][:] = c["theta_d"], c["e1"], c["e2"], c["s"]
     cols["tau"][:], cols["x3_hat"][:] = c["tau"], c["x3_hat"]
     cols["P_d"][:], cols["pose_d"][:] = c["P_d"], c["pose_d"]
-    cols["loop"][:, 0], cols["loop"][:, 1] = c["lateness"][:, 0], c["fresh"][:, 0]
+    cols["loop"][:] = np.column_stack([c["lateness"][:, 0], c["fresh"][:, 0], c["skipped"][:, 0]])
     if truth is not None:
         k = _truth_rows(truth, c)
         theta = np.column_stack([truth[f"theta_{j}"] for j in ("R", "L", "1", "2", "3")])[k]

@@ -10,7 +10,7 @@ import numpy as np
 JOINTS = ("R", "L", "1", "2", "3")
 POSE = ("X", "Y", "Z", "phi")
 PLATFORM = ("x", "y", "phi")
-LOOP = ("lateness_s", "fresh")
+LOOP = ("lateness_s", "fresh", "skipped")
 
 # name -> per-element suffixes; every run writes these columns in this order.
 FIELDS: dict[str, tuple[str, ...]] = {
@@ -27,8 +27,11 @@ FIELDS: dict[str, tuple[str, ...]] = {
     "P_d": POSE,
     "pose": PLATFORM,         # platform x_v, y_v, phi_v
     "pose_d": PLATFORM,
-    "loop": LOOP,             # the loop's tick: wake-up lateness (s), fresh read (1) or held (0); NaN in simulate
+    "loop": LOOP,             # the loop's tick: wake-up lateness (s), fresh read (1) or held (0),
+                              # periods skipped just before it (missed deadlines); NaN in simulate
 }
+# Columns that runs written before them lack; read back as NaN ("not known").
+ADDED_LATER = frozenset({"loop_skipped"})
 
 
 @dataclass
@@ -66,5 +69,7 @@ def read_csv(path: Path) -> Timeseries:
     index = {name: i for i, name in enumerate(header)}
     ts = Timeseries(data[:, index["t"]].copy(), {}, rows=len(data))
     for k, v in FIELDS.items():
-        ts.columns[k] = np.column_stack([data[:, index[f"{k}_{s}"]] for s in v])
+        ts.columns[k] = np.column_stack([
+            data[:, index[name]] if name in index or name not in ADDED_LATER else np.full(len(data), np.nan)
+            for name in (f"{k}_{s}" for s in v)])
     return ts

@@ -53,6 +53,7 @@ class PlantHardware:
         self.fail_sleep_s = 0.0  # a failing read takes this long (a timeout, in wall time)
         self.fail_error = fail_error
         self.raise_on_read: dict[int, BaseException] = {}  # read call index -> raised there
+        self.slow_reads: dict[int, float] = {}  # read call index -> a good read that takes this long (s)
         self.raise_on_write: dict[int, BaseException] = {}
         self.raise_on_activate: BaseException | None = None
         self.deactivate_refuses: tuple[str, ...] = ()  # motors whose disable "fails" (but they still go off)
@@ -85,6 +86,8 @@ class PlantHardware:
         if i in self.raise_on_read:
             raise self.raise_on_read[i]
         self.true_theta.append(self.plant.theta.copy())
+        if i in self.slow_reads:
+            time.sleep(self.slow_reads[i])
         if self.fail_reads_from is not None and self.fail_reads_from <= i < self.fail_reads_from + self.fail_reads_count:
             if self.fail_sleep_s:
                 time.sleep(self.fail_sleep_s)

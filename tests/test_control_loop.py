@@ -194,6 +194,23 @@ def test_too_long_without_a_good_read_ends_in_a_safe_stop(rig, lockstep):
     assert 0 < r.hw.calls["read"] - 40 < 100  # it did not wait for the consecutive budget
 
 
+def test_each_row_says_how_many_periods_were_skipped_before_it(rig):
+    """Real time: reads that overrun by whole periods make the schedule skip them, and the
+    rows carry each skip, so the live view and the parent's warnings can show them."""
+    r = rig(150, lockstep=False)
+    r.hw.slow_reads = {30: 3.5 * DT, 80: 1.5 * DT}
+    res = r.run()
+    assert res.exit == "completed", res.exit_reason
+    c = columns(r.rows)
+    skipped = c["skipped"][:, 0]
+    ticks = np.rint(c["t"][:, 0] * RATE).astype(int)
+    # the rows' own times agree: a row that follows a gap says how wide the gap was
+    np.testing.assert_array_equal(skipped[1:], np.diff(ticks) - 1)
+    assert skipped[0] == 0
+    assert skipped.sum() == res.missed >= 4  # 3 after the first slow read and 1 after the second, at least
+    assert skipped[31] >= 3  # the row after the 3.5-period read
+
+
 def test_activation_without_a_valid_state_is_a_safe_stop(rig):
     r = rig(20)
     hw = r.hw

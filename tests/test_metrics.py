@@ -203,3 +203,29 @@ def test_csv_single_row(tmp_path):
     back = read_csv(path)
     assert back.rows == 1
     np.testing.assert_allclose(back["P_e"], ts["P_e"], rtol=1e-8)
+
+
+def _drop_column(path, name: str) -> None:
+    lines = path.read_text().splitlines()
+    at = lines[0].split(",").index(name)
+    path.write_text("\n".join(",".join(c for i, c in enumerate(line.split(",")) if i != at) for line in lines) + "\n")
+
+
+def test_csv_of_a_run_from_before_the_skipped_column_reads_it_as_unknown(tmp_path):
+    ts = synthetic([0.3, 0.4, 0.5])
+    ts.columns["loop"][:3] = [[1e-4, 1, 0], [2e-4, 1, 2], [3e-4, 0, 0]]
+    path = tmp_path / "old.csv"
+    ts.write_csv(path)
+    _drop_column(path, "loop_skipped")
+    back = read_csv(path)
+    assert np.isnan(back["loop"][:, 2]).all()
+    np.testing.assert_allclose(back["loop"][:, :2], ts["loop"][:, :2], rtol=1e-8)
+
+
+def test_csv_without_a_column_every_run_has_is_refused(tmp_path):
+    ts = synthetic([0.3, 0.4])
+    path = tmp_path / "damaged.csv"
+    ts.write_csv(path)
+    _drop_column(path, "theta_2")
+    with pytest.raises(KeyError, match="theta_2"):
+        read_csv(path)

@@ -129,7 +129,8 @@ class ControlLoop:
                 t_compute = clock()
                 # After skipped periods the observer and the discrete law must step the time
                 # that really passed, not one period.
-                dt_tick = self.dt * (k - last_k) if last_k >= 0 else self.dt
+                skipped = k - last_k - 1 if last_k >= 0 else 0
+                dt_tick = self.dt * (skipped + 1)
                 last_k = k
                 out = self.ctl.step(held_theta, held_theta_dot, ref.theta[k], ref.theta_dot[k], ref.theta_ddot[k],
                                     dt_tick, fresh=m.ok)
@@ -139,7 +140,7 @@ class ControlLoop:
                 t_write = clock()
                 self.hw.write(t, self.dt, out.tau)
                 t_publish = clock()
-                row[0], row[1], row[2], row[3] = t, now, lateness, 1.0 if m.ok else 0.0
+                row[0], row[1], row[2], row[3], row[4] = t, now, lateness, 1.0 if m.ok else 0.0, skipped
                 row[S["theta_meas"]] = held_theta
                 row[S["theta_dot_meas"]] = held_theta_dot
                 row[S["theta_d"]] = ref.theta[k]

@@ -2,8 +2,8 @@
 about missed deadlines and held reads.
 
 It reads the telemetry rows in the parent process, so the loop itself never formats or
-prints anything: a missed period shows as a gap in the ticks' times, a held read as a row
-with fresh = 0.
+prints anything: each row says how many periods were skipped before it, and whether its
+read was fresh or the last good state was held.
 """
 
 from __future__ import annotations
@@ -37,12 +37,9 @@ class LoopMonitor:
     def feed(self, rows: np.ndarray) -> None:
         if not len(rows):
             return
-        tick = np.rint(rows[:, SLICES["t"]][:, 0] * self.rate_hz).astype(np.int64)
         if self._window_from is None:
             self._window_from = float(rows[0, SLICES["t"]][0])
-        previous = np.concatenate(([self._last_tick], tick[:-1])) if self._last_tick is not None else tick[:-1]
-        steps = tick[1:] if self._last_tick is None else tick
-        skipped = int(np.maximum(steps - previous - 1, 0).sum())
+        skipped = int(rows[:, SLICES["skipped"]].sum())
         held = int((rows[:, SLICES["fresh"]][:, 0] == 0).sum())
         self.ticks += len(rows)
         self.missed += skipped
@@ -50,8 +47,8 @@ class LoopMonitor:
         self._pending_missed += skipped
         self._pending_held += held
         self._pending_late = max(self._pending_late, float(rows[:, SLICES["lateness"]].max()))
-        self._last_tick = int(tick[-1])
         self.t = float(rows[-1, SLICES["t"]][0])
+        self._last_tick = int(round(self.t * self.rate_hz))
         self.e1_max = float(np.abs(rows[-1, SLICES["e1"]]).max())
         mono = float(rows[-1, SLICES["mono"]][0])
         self._recent.append((mono, self.ticks))

@@ -10,6 +10,7 @@ FIELDS: dict[str, int] = {
     "mono": 1,         # time.monotonic() when the read returned: aligns with the emulator's truth
     "lateness": 1,     # wake-up past the deadline, s
     "fresh": 1,        # 1 if this tick's read succeeded, 0 if the last good state was held
+    "skipped": 1,      # periods skipped just before this tick: its missed deadlines
     "theta_meas": 5,
     "theta_dot_meas": 5,
     "theta_d": 5,

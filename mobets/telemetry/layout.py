@@ -102,7 +102,8 @@ FIGURES: tuple[Figure, ...] = (
     ), columns=2),
     Figure("extra_loop_health", "Control loop health", (
         Panel("deadline lateness", "us", (Series("lateness", "loop", 0, 1e6),)),
-        Panel("fresh reads", "1 = fresh, 0 = held", (Series("fresh", "loop", 1),)),
+        Panel("missed deadlines", "periods skipped", (Series("skipped", "loop", 2),)),
+        Panel("bus: fresh reads", "1 = fresh, 0 = failed, held", (Series("fresh", "loop", 1),)),
     )),
 )
 
