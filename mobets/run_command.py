@@ -223,6 +223,13 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
             chunks.append(got)
             if telemetry is not None:
                 telemetry.submit_rows(got)
+            monitor.feed(got)
+        last_word = monitor.warning(math.inf)  # what the throttle still held back
+        if last_word is not None:
+            if tty:
+                sys.stdout.write("\r\x1b[K")
+                sys.stdout.flush()
+            print(last_word, file=sys.stderr, flush=True)
         dropped = ring.dropped
     finally:
         for s, h in old.items():

@@ -206,8 +206,9 @@ def test_each_row_says_how_many_periods_were_skipped_before_it(rig):
     ticks = np.rint(c["t"][:, 0] * RATE).astype(int)
     # the rows' own times agree: a row that follows a gap says how wide the gap was
     np.testing.assert_array_equal(skipped[1:], np.diff(ticks) - 1)
-    assert skipped[0] == 0
-    assert skipped.sum() == res.missed >= 4  # 3 after the first slow read and 1 after the second, at least
+    assert skipped[0] >= 0  # a late first tick says what it skipped too
+    # Periods skipped after the last tick (its overrun ran past the end) are in no row.
+    assert 4 <= skipped.sum() <= res.missed  # 3 after the first slow read and 1 after the second, at least
     assert skipped[31] >= 3  # the row after the 3.5-period read
 
 

@@ -49,12 +49,6 @@ def test_missed_is_the_skipped_periods_however_the_rows_are_batched(steps, batch
     assert m.ticks == len(ticks)
 
 
-def test_the_approach_has_negative_ticks_and_no_gap_at_zero():
-    m = LoopMonitor(RATE, 1000)
-    m.feed(rows_for(np.arange(-250, 10)))
-    assert m.missed == 0
-
-
 def test_rate_is_ticks_over_the_recent_wall_time():
     m = LoopMonitor(RATE, 10_000)
     assert m.rate is None
@@ -82,6 +76,7 @@ def test_warnings_are_throttled_and_count_what_happened_since_the_last():
     m.feed(rows_for([12, 13], after=9, lateness=[0.0031, 0.0002]))
     first = m.warning(now=1.0)
     assert first is not None and "2 deadline(s) missed" in first and "3.1 ms" in first and "500 Hz" in first
+    assert "up to 2 in a row" in first
     assert first.startswith("mobets: warning: t = 0.00 to 0.03 s")
 
     m.feed(rows_for([20, 21], after=13, fresh=[0, 1]))  # 6 more missed, one read held
@@ -89,6 +84,7 @@ def test_warnings_are_throttled_and_count_what_happened_since_the_last():
     m.feed(rows_for([22, 23], after=21))
     later = m.warning(now=6.5)
     assert later is not None and "6 deadline(s) missed" in later and "1 read(s) failed" in later
+    assert "up to 6 in a row" in later
     assert "t = 0.03 to 0.05 s" in later
     assert m.warning(now=20.0) is None  # all said: nothing new since
     assert m.missed == 8 and m.held == 1

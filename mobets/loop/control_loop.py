@@ -129,8 +129,8 @@ class ControlLoop:
                 t_compute = clock()
                 # After skipped periods the observer and the discrete law must step the time
                 # that really passed, not one period.
-                skipped = k - last_k - 1 if last_k >= 0 else 0
-                dt_tick = self.dt * (skipped + 1)
+                skipped = k - last_k - 1  # before the first tick too: a late start skips periods
+                dt_tick = self.dt * (skipped + 1) if last_k >= 0 else self.dt
                 last_k = k
                 out = self.ctl.step(held_theta, held_theta_dot, ref.theta[k], ref.theta_dot[k], ref.theta_ddot[k],
                                     dt_tick, fresh=m.ok)

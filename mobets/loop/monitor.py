@@ -31,6 +31,7 @@ class LoopMonitor:
         self._pending_missed = 0  # since the last warning
         self._pending_held = 0
         self._pending_late = 0.0
+        self._pending_longest = 0  # the most periods skipped in a row
         self._next_warning = -np.inf
         self._window_from: float | None = None  # the tick time the next warning counts from
 
@@ -39,7 +40,9 @@ class LoopMonitor:
             return
         if self._window_from is None:
             self._window_from = float(rows[0, SLICES["t"]][0])
-        skipped = int(rows[:, SLICES["skipped"]].sum())
+        per_tick = rows[:, SLICES["skipped"]]
+        skipped = int(per_tick.sum())
+        self._pending_longest = max(self._pending_longest, int(per_tick.max()))
         held = int((rows[:, SLICES["fresh"]][:, 0] == 0).sum())
         self.ticks += len(rows)
         self.missed += skipped
@@ -76,13 +79,13 @@ class LoopMonitor:
             return None
         parts = []
         if self._pending_missed:
-            parts.append(f"{self._pending_missed} deadline(s) missed (worst lateness "
-                         f"{1e3 * self._pending_late:.1f} ms): this machine does not keep up with "
-                         f"{self.rate_hz:g} Hz; try a lower --rate")
+            parts.append(f"{self._pending_missed} deadline(s) missed (up to {self._pending_longest} in a row; "
+                         f"worst wake-up lateness {1e3 * self._pending_late:.1f} ms): this machine does not "
+                         f"keep up with {self.rate_hz:g} Hz; try a lower --rate")
         if self._pending_held:
             parts.append(f"{self._pending_held} read(s) failed and the last good state was held")
         line = (f"mobets: warning: t = {self._window_from:.2f} to {self.t:.2f} s: " + "; ".join(parts))
-        self._pending_missed = self._pending_held = 0
+        self._pending_missed = self._pending_held = self._pending_longest = 0
         self._pending_late = 0.0
         self._next_warning = now + self.warn_every_s
         self._window_from = self.t
