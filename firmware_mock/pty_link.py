@@ -22,6 +22,7 @@ import tty
 from typing import Protocol
 
 Output = list[tuple[float, bytes]]
+DRAIN_LIMIT_S = 0.5  # what stop() gives the bytes already written (its join waits 2 s)
 
 
 class Endpoint(Protocol):
@@ -83,8 +84,10 @@ class PtyLink:
         """Hand the device what the client wrote before the stop: a real servo acts on
         every byte that reached its wire, and a host that took a stale reply for the
         answer to its last torque off must not see that packet vanish with the emulator.
-        Replies are dropped: the host that is stopping us no longer waits for them."""
-        while select.select([self.master], [], [], 0)[0]:
+        Replies are dropped: the host that is stopping us no longer waits for them. Bounded:
+        a client that keeps writing must not keep the emulator from stopping."""
+        give_up = time.monotonic() + DRAIN_LIMIT_S
+        while time.monotonic() < give_up and select.select([self.master], [], [], 0)[0]:
             try:
                 data = os.read(self.master, 4096)
             except OSError:

@@ -248,7 +248,9 @@ class RerunTelemetry:
             finally:
                 if self._worker.is_alive() or finisher.is_alive():  # given up on, or a Ctrl-C
                     # Rerun's own exit hook flushes every stream without a bound: the
-                    # process would hang at exit on the viewer it just gave up on.
+                    # process would hang at exit on the viewer it just gave up on. The hook
+                    # is process-wide and not put back: a command has one sink, and it
+                    # is about to exit.
                     rr.unregister_shutdown()
             if self._worker.is_alive() or finisher.is_alive():
                 self.viewer_error = self.viewer_error or (
