@@ -33,6 +33,7 @@ class EmulatorOptions:
     truth_path: Path | None = None
     xbee: XbeeLinkConfig = XbeeLinkConfig()
     wire_time: bool = True  # False: the servos' replies leave at once (no wire time at the baud)
+    fifo_priority: int | None = None  # SCHED_FIFO for the pty servers (real time), if permitted
 
 
 class Emulator:
@@ -64,7 +65,7 @@ class Emulator:
                 endpoint = FaultyLink(endpoint, bus_faults, clock)
             if options.link == "xbee" and name == "dynamixel":  # the paper's arm ran over Zigbee
                 endpoint = XbeeLink(endpoint, options.xbee)
-            self.links[name] = PtyLink(endpoint)
+            self.links[name] = PtyLink(endpoint, fifo_priority=options.fifo_priority)
 
     @property
     def ports(self) -> dict[str, str]:
@@ -80,6 +81,10 @@ class Emulator:
         if physics is not None and not physics.alive:
             return "the physics process ended; the robot no longer moves"
         return None
+
+    def scheduling_notes(self) -> set[str]:
+        """What the OS refused the pty servers (SCHED_FIFO), once their threads have asked."""
+        return {link.scheduling_note for link in self.links.values() if link.scheduling_note}
 
     def start(self) -> Emulator:
         for link in self.links.values():

@@ -32,9 +32,11 @@ class Endpoint(Protocol):
 
 
 class PtyLink:
-    def __init__(self, endpoint: Endpoint, tick_interval: float = 0.005):
+    def __init__(self, endpoint: Endpoint, tick_interval: float = 0.005, fifo_priority: int | None = None):
         self.endpoint = endpoint
         self.tick_interval = tick_interval
+        self.fifo_priority = fifo_priority  # SCHED_FIFO for the serving thread, if permitted
+        self.scheduling_note: str | None = None  # why it was refused
         self.master, self._slave = os.openpty()
         tty.setraw(self._slave)
         tty.setraw(self.master)
@@ -58,6 +60,8 @@ class PtyLink:
 
     def serve(self) -> None:
         """Serve until stop(); run it on a thread of its own (see start)."""
+        if self.fifo_priority is not None:
+            self._enter_fifo(self.fifo_priority)
         next_tick = time.monotonic()
         try:
             while not self._stop.is_set():
@@ -79,6 +83,16 @@ class PtyLink:
         except BaseException as e:  # surfaced to whoever owns the link
             self.error = e
             raise
+
+    def _enter_fifo(self, priority: int) -> None:
+        """A servo answers in hardware time; the thread that plays it should not queue
+        behind the physics and the host's own helpers for a core. Linux applies this to
+        the calling thread alone."""
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        except (PermissionError, OSError, AttributeError) as e:
+            self.scheduling_note = (f"SCHED_FIFO not permitted for the pty server "
+                                    f"({getattr(e, 'strerror', None) or e}); replies may wait for a core")
 
     def _drain(self) -> None:
         """Hand the device what the client wrote before the stop: a real servo acts on

@@ -12,11 +12,15 @@ from firmware_mock.emulator import Emulator, EmulatorOptions
 from mobets.config import MobetsConfig, ScenarioConfig
 
 
+SERVER_FIFO_PRIORITY = 40  # below the control loop's 50: the host's deadline comes first
+
+
 def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, protocol: int | None, link: str,
                 faults: tuple[str, ...], lockstep: bool, rate_hz: float | None, truth_path: Path | None,
                 print_ports: bool, status_path: Path | None = None, wire_time: bool = True) -> int:
+    fifo = None if lockstep else SERVER_FIFO_PRIORITY  # lock-step waits for the loop anyway
     options = EmulatorOptions(protocol=protocol, link=link, faults=tuple(faults), lockstep=lockstep,
-                              rate_hz=rate_hz, truth_path=truth_path, wire_time=wire_time)
+                              rate_hz=rate_hz, truth_path=truth_path, wire_time=wire_time, fifo_priority=fifo)
     # The two buses are served on two threads: with CPython's 5 ms switch interval, one
     # busy with a packet could keep the other's waiting reply out for that long.
     sys.setswitchinterval(0.0002)
@@ -30,7 +34,11 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, protocol: int | Non
         else:
             print(f"mobets emulate: Dynamixel (Protocol {emulator.robot.protocol}.0) on {emulator.ports['dynamixel']}, "
                   f"wheel boards (SLCAN) on {emulator.ports['can']}; Ctrl-C stops", file=sys.stderr, flush=True)
+        said: set[str] = set()
         while not stop.wait(0.2):
+            for note in emulator.scheduling_notes() - said:
+                print(f"mobets emulate: {note}", file=sys.stderr, flush=True)
+                said.add(note)
             if emulator.error is not None:
                 print(f"mobets emulate: error: {emulator.error}", file=sys.stderr)
                 return 1

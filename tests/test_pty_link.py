@@ -57,3 +57,42 @@ def test_stop_with_nothing_pending_ends_the_thread():
     assert device.received == []
     assert link.error is None
     assert not link._thread.is_alive()
+
+
+def test_a_fifo_link_runs_its_server_thread_alone_at_that_priority():
+    """SCHED_FIFO for the thread that plays the device, or one line saying why not; never
+    for the thread that started it (the emulator's physics process is spawned from there
+    and must stay an ordinary process)."""
+    before = os.sched_getscheduler(0)
+    device = GatedDevice()
+    device.release.set()
+    link = PtyLink(device, fifo_priority=10).start()
+    fd = os.open(link.path, os.O_RDWR | os.O_NOCTTY)
+    try:
+        os.write(fd, b"ping")
+        assert device.first_arrived.wait(5.0)  # the thread is serving: it has asked by now
+        policy = os.sched_getscheduler(link._thread.native_id)
+        if link.scheduling_note is None:
+            assert policy == os.SCHED_FIFO
+            assert os.sched_getparam(link._thread.native_id).sched_priority == 10
+        else:
+            assert "SCHED_FIFO not permitted" in link.scheduling_note and policy != os.SCHED_FIFO
+        assert os.sched_getscheduler(0) == before
+    finally:
+        os.close(fd)
+        link.stop()
+
+
+def test_a_link_without_a_priority_leaves_its_thread_alone():
+    device = GatedDevice()
+    device.release.set()
+    link = PtyLink(device).start()
+    fd = os.open(link.path, os.O_RDWR | os.O_NOCTTY)
+    try:
+        os.write(fd, b"ping")
+        assert device.first_arrived.wait(5.0)
+        assert os.sched_getscheduler(link._thread.native_id) == os.sched_getscheduler(0)
+        assert link.scheduling_note is None
+    finally:
+        os.close(fd)
+        link.stop()
