@@ -21,7 +21,7 @@ import numpy as np
 from mobets.config import ConfigError, MobetsConfig
 from mobets.loop.monitor import LoopMonitor
 from mobets.loop.process import LoopSpec, start_loop
-from mobets.loop.rows import WIDTH, columns
+from mobets.loop.rows import WIDTH, columns, loop_health
 from mobets.metrics import run_metrics
 from mobets.model import nominal_robot
 from mobets.model.kinematics import Kinematics
@@ -122,6 +122,15 @@ def _interrupt_forwarder(loop_proc, flag: dict):
     return handler
 
 
+def _warn(line: str | None, tty: bool) -> None:
+    if line is None:
+        return
+    if tty:  # over the progress line, which its next update redraws
+        sys.stdout.write("\r\x1b[K")
+        sys.stdout.flush()
+    print(line, file=sys.stderr, flush=True)
+
+
 def _truth_rows(truth: dict[str, np.ndarray], rows: dict[str, np.ndarray]) -> np.ndarray:
     """Index of the truth row that holds the true state at each tick's read: the last
     physics step before the read returned (both stamped with the system-wide monotonic
@@ -141,7 +150,7 @@ def _timeseries(rows: np.ndarray, truth: dict | None, lockstep: bool, kin: Kinem
     cols["theta_d"][:], cols["e1"][:], cols["e2"][:], cols["s"][:] = c["theta_d"], c["e1"], c["e2"], c["s"]
     cols["tau"][:], cols["x3_hat"][:] = c["tau"], c["x3_hat"]
     cols["P_d"][:], cols["pose_d"][:] = c["P_d"], c["pose_d"]
-    cols["loop"][:] = np.column_stack([c["lateness"][:, 0], c["fresh"][:, 0], c["skipped"][:, 0]])
+    cols["loop"][:] = loop_health(c)
     if truth is not None:
         k = _truth_rows(truth, c)
         theta = np.column_stack([truth[f"theta_{j}"] for j in ("R", "L", "1", "2", "3")])[k]
@@ -193,12 +202,7 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
                     telemetry.submit_rows(got)
                 monitor.feed(got)
                 now = time.monotonic()
-                warning = monitor.warning(now)
-                if warning is not None:
-                    if tty:  # over the progress line, which the next update redraws
-                        sys.stdout.write("\r\x1b[K")
-                        sys.stdout.flush()
-                    print(warning, file=sys.stderr, flush=True)
+                _warn(monitor.warning(now), tty)
                 if tty and now - last_progress > PROGRESS_EVERY_S:
                     sys.stdout.write(monitor.progress_line())
                     sys.stdout.flush()
@@ -224,12 +228,7 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
             if telemetry is not None:
                 telemetry.submit_rows(got)
             monitor.feed(got)
-        last_word = monitor.warning(math.inf)  # what the throttle still held back
-        if last_word is not None:
-            if tty:
-                sys.stdout.write("\r\x1b[K")
-                sys.stdout.flush()
-            print(last_word, file=sys.stderr, flush=True)
+        _warn(monitor.warning(math.inf), tty)  # what the throttle still held back
         dropped = ring.dropped
     finally:
         for s, h in old.items():

@@ -26,7 +26,6 @@ class LoopMonitor:
         self.held = 0
         self.t = 0.0
         self.e1_max = 0.0  # the latest tick's largest joint error, rad
-        self._last_tick: int | None = None
         self._recent: deque[tuple[float, int]] = deque()  # (monotonic, ticks so far)
         self._pending_missed = 0  # since the last warning
         self._pending_held = 0
@@ -51,7 +50,6 @@ class LoopMonitor:
         self._pending_held += held
         self._pending_late = max(self._pending_late, float(rows[:, SLICES["lateness"]].max()))
         self.t = float(rows[-1, SLICES["t"]][0])
-        self._last_tick = int(round(self.t * self.rate_hz))
         self.e1_max = float(np.abs(rows[-1, SLICES["e1"]]).max())
         mono = float(rows[-1, SLICES["mono"]][0])
         self._recent.append((mono, self.ticks))
@@ -69,7 +67,7 @@ class LoopMonitor:
     def progress_line(self) -> str:
         rate = self.rate
         shown = f"{rate:6.1f} Hz" if rate is not None else "    -- Hz"
-        return (f"\r  t {self.t:6.2f} s  tick {self._last_tick or 0:6d}/{self.total_ticks - 1}  {shown}  "
+        return (f"\r  t {self.t:6.2f} s  tick {round(self.t * self.rate_hz):6d}/{self.total_ticks - 1}  {shown}  "
                 f"|e1| max {1e3 * self.e1_max:7.2f} mrad  missed {self.missed}   ")
 
     def warning(self, now: float) -> str | None:

@@ -33,3 +33,8 @@ for _name, _w in FIELDS.items():
 
 def columns(rows: np.ndarray) -> dict[str, np.ndarray]:
     return {name: rows[:, s] for name, s in SLICES.items()}
+
+
+def loop_health(c: dict[str, np.ndarray]) -> np.ndarray:
+    """The timeseries' `loop` column (mobets/timeseries.py LOOP) from columns(rows)."""
+    return np.column_stack([c["lateness"][:, 0], c["fresh"][:, 0], c["skipped"][:, 0]])

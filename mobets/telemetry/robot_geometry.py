@@ -140,5 +140,5 @@ def live_timeseries(rows: np.ndarray, kin: Kinematics) -> Timeseries:
     cols = {k: c[k] for k in names}
     cols["theta"], cols["pose"] = c["theta_meas"], c["pose_odom"]
     cols["P_e"] = ee_poses(kin, c["pose_odom"], c["theta_meas"])
-    cols["loop"] = np.column_stack([c["lateness"][:, 0], c["fresh"][:, 0], c["skipped"][:, 0]])
+    cols["loop"] = ring.loop_health(c)
     return Timeseries(c["t"][:, 0].copy(), cols, rows=len(rows))
