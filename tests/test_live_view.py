@@ -187,29 +187,33 @@ def test_a_report_of_a_one_tick_run_draws_without_warnings(tmp_path):
     assert (tmp_path / "rep" / "fig04_cartesian_tracking.png").is_file()
 
 
-def test_a_close_that_gives_up_on_the_viewer_frees_the_exit(tmp_path, cfg, monkeypatch):
-    """Rerun's exit hook flushes without a bound: after close() has given up on a viewer,
-    the process must not then hang at exit waiting for that viewer (seen in CI: the
-    disconnect to a frozen viewer never returned, nor did the interpreter)."""
-    released: list[int] = []
-    monkeypatch.setattr(rerun_sink.rr, "unregister_shutdown", lambda: released.append(1))
-    monkeypatch.setattr(rerun_sink, "CLOSE_TIMEOUT_S", 1.0)
-    sink = rerun_sink.RerunTelemetry(tmp_path, ViewerSpec("none"), run_name="stuck", cfg=cfg,
-                                     rate_hz=cfg.loop.rate_hz)
-    hung = threading.Event()
-    monkeypatch.setattr(sink, "_finish", lambda: hung.wait(60))  # a disconnect that never returns
-    try:
-        out = sink.close()
-    finally:
-        hung.set()
-    assert released == [1]
-    assert "did not take the data" in out["viewer_error"]
+_EXIT_WITHOUT_CLOSE = """
+import sys, time
+from pathlib import Path
+from mobets.config import load_config, load_scenario, scenario_path
+from mobets.simulate import Simulation
+from mobets.telemetry import rerun_sink
+from mobets.telemetry.viewer import ViewerSpec
+
+cfg = load_config()
+ts = Simulation(cfg, load_scenario(scenario_path(cfg)), "nftsm", 0.5, 500.0).run().timeseries
+sink = rerun_sink.RerunTelemetry(Path(sys.argv[1]), ViewerSpec("connect", sys.argv[2]), run_name="exit",
+                                 cfg=cfg, rate_hz=500.0)
+sink.log_timeseries(ts)
+for _ in range(300):  # until the worker has handed the rows to Rerun's stream
+    if sink.rows_sent:
+        break
+    time.sleep(0.1)
+print("sent", sink.rows_sent, flush=True)
+sys.exit(130)  # a Ctrl-C before close(): the exit is all that is left
+"""
 
 
-def test_a_close_that_finishes_keeps_rerun_exit_hook(tmp_path, cfg, monkeypatch):
-    released: list[int] = []
-    monkeypatch.setattr(rerun_sink.rr, "unregister_shutdown", lambda: released.append(1))
-    sink = rerun_sink.RerunTelemetry(tmp_path, ViewerSpec("none"), run_name="fine", cfg=cfg,
-                                     rate_hz=cfg.loop.rate_hz)
-    out = sink.close()
-    assert released == [] and "viewer_error" not in out
+def test_the_process_exits_though_a_frozen_viewer_holds_unsent_data(tmp_path, frozen):
+    """Rerun's own exit hook flushes every stream without a bound. With a viewer that took
+    the connection and froze, a process that left before close() (a Ctrl-C while the sink
+    logged) never exited: seen in CI. The exit must be bounded whatever the way out."""
+    proc = subprocess.run([sys.executable, "-c", _EXIT_WITHOUT_CLOSE, str(tmp_path), frozen.url], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)  # liveness: without the fix, for ever
+    assert proc.returncode == 130, proc.stderr
+    assert proc.stdout.startswith("sent ") and int(proc.stdout.split()[1]) > 0, proc.stdout

@@ -11,6 +11,7 @@ from telemetry/robot_geometry.py, so the live view, the report and the model agr
 
 from __future__ import annotations
 
+import atexit
 import os
 import queue
 import threading
@@ -32,6 +33,22 @@ os.environ.setdefault("RUST_LOG", "off")
 
 import rerun as rr  # noqa: E402
 import rerun.blueprint as rrb  # noqa: E402
+
+EXIT_SHUTDOWN_S = 5.0  # what Rerun's flush of every stream gets at interpreter exit
+
+
+def _bounded_rerun_shutdown() -> None:
+    """Rerun's own exit hook flushes every stream without a bound: a viewer that took the
+    connection and froze held the process at exit for ever, whichever way out it took
+    (a Ctrl-C while the sink opened, logged or closed). Ours gives it EXIT_SHUTDOWN_S on a
+    daemon thread; close() has flushed and finished run.rrd by then on every normal path."""
+    shutdown = threading.Thread(target=rr.rerun_shutdown, name="mobets-rerun-exit", daemon=True)
+    shutdown.start()
+    shutdown.join(EXIT_SHUTDOWN_S)
+
+
+rr.unregister_shutdown()
+atexit.register(_bounded_rerun_shutdown)
 
 from mobets.config import MobetsConfig  # noqa: E402
 from mobets.loop.rows import WIDTH as RING_WIDTH  # noqa: E402
@@ -231,27 +248,19 @@ class RerunTelemetry:
                 return self._result
             self._closed = True
             deadline = time.monotonic() + CLOSE_TIMEOUT_S
+            while self._worker.is_alive() and time.monotonic() < deadline:  # the stop marker goes last: a drain
+                try:
+                    self._queue.put(("stop", None), timeout=0.5)
+                    break
+                except queue.Full:
+                    continue
+            self._worker.join(max(0.0, deadline - time.monotonic()))
+            # A viewer that took the connection and then stopped answering (frozen, or
+            # stopped) would hold flush and disconnect for ever: they get the time that is
+            # left, on a thread of their own, and the run goes on without them.
             finisher = threading.Thread(target=self._finish, name="mobets-rerun-close", daemon=True)
-            try:
-                while self._worker.is_alive() and time.monotonic() < deadline:  # the stop marker goes last
-                    try:
-                        self._queue.put(("stop", None), timeout=0.5)
-                        break
-                    except queue.Full:
-                        continue
-                self._worker.join(max(0.0, deadline - time.monotonic()))
-                # A viewer that took the connection and then stopped answering (frozen, or
-                # stopped) would hold flush and disconnect for ever: they get the time that
-                # is left, on a thread of their own, and the run goes on without them.
-                finisher.start()
-                finisher.join(max(1.0, deadline - time.monotonic()))
-            finally:
-                if self._worker.is_alive() or finisher.is_alive():  # given up on, or a Ctrl-C
-                    # Rerun's own exit hook flushes every stream without a bound: the
-                    # process would hang at exit on the viewer it just gave up on. The hook
-                    # is process-wide and not put back: a command has one sink, and it
-                    # is about to exit.
-                    rr.unregister_shutdown()
+            finisher.start()
+            finisher.join(max(1.0, deadline - time.monotonic()))
             if self._worker.is_alive() or finisher.is_alive():
                 self.viewer_error = self.viewer_error or (
                     f"the viewer did not take the data within {CLOSE_TIMEOUT_S:.0f} s; gave up on it "
