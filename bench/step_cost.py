@@ -17,7 +17,7 @@ import numpy as np
 from mobets.config import load_config, load_scenario, scenario_path
 from mobets.control.eso import EsoParams, eso_step
 from mobets.control.law import make_controller
-from mobets.model import nominal_robot, true_robot
+from mobets.model import nominal_robot
 from mobets.model.dynamics import ReducedDynamics
 from mobets.model.kinematics import Kinematics
 from firmware_mock.plant import Plant
@@ -69,8 +69,7 @@ def main() -> None:
             ctl.reset(theta, theta_dot)
             rows.append((f"controller step: {name} ({disc})", lambda ctl=ctl: ctl.step(theta, theta_dot, *ref, 0.002)))
     scenario = load_scenario(scenario_path(cfg))
-    plant = Plant(ReducedDynamics(true_robot(cfg, scenario)), ReducedDynamics(robot), scenario,
-                  np.array(cfg.joint_torque_limits), cfg.simulation.plant_max_step_s)
+    plant = Plant.from_config(cfg, scenario)
     plant.reset(theta, np.zeros(5), pose)
     tau = np.zeros(5)
     rows.append(("plant: one 2 ms period (4 RK4 substeps)", lambda: plant.advance(0.002, tau)))

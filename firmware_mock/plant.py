@@ -4,7 +4,8 @@ It is the physics behind the emulated devices and behind `mobets simulate`. Torq
 held over each advance (a zero-order hold, as a motor driver holds its setpoint) and the
 state is integrated with classical RK4 in equal substeps no longer than max_step, so the
 plant can be advanced by any dt: one control period in lock-step, or whatever time the
-monotonic clock says has passed.
+monotonic clock says has passed. The integration is compiled (integrator.py): the robot
+has to keep the wall clock on two shared cores beside the loop that controls it.
 
 Besides the state it reports the true total disturbance f of eq. (11),
 f = theta_dd - D(theta) tau_bar with D = M_bar_k^-1 the nominal inertia, averaged over the
@@ -17,8 +18,10 @@ import math
 
 import numpy as np
 
-from mobets.config import ScenarioConfig, SineDisturbance, StepDisturbance
-from mobets.model.dynamics import ReducedDynamics
+from firmware_mock import integrator
+from mobets.config import MobetsConfig, ScenarioConfig, SineDisturbance, StepDisturbance
+from mobets.model import nominal_robot, true_robot
+from mobets.model.compiled import kernel_model
 from mobets.model.multibody import MobileManipulator, integrate_platform
 
 N = 5
@@ -53,74 +56,92 @@ class Friction:
 
 
 class Plant:
-    def __init__(self, true_dynamics: ReducedDynamics, nominal_dynamics: ReducedDynamics, scenario: ScenarioConfig,
+    """The true robot, integrated by the compiled RK4 of integrator.py.
+
+    ExternalTorque and Friction above are the definitions the compiled equations follow
+    (and what the tests hold them to); the plant hands their data to the kernel."""
+
+    def __init__(self, true_robot: MobileManipulator, nominal_robot: MobileManipulator, scenario: ScenarioConfig,
                  torque_limits: np.ndarray, max_step: float):
-        self.dyn = true_dynamics
-        self.nominal = nominal_dynamics
-        self.robot = true_dynamics.robot
+        self.robot = true_robot
         self.external = ExternalTorque(scenario.disturbance)
         fr = scenario.friction
         self.friction = Friction(fr.coulomb_nm, fr.viscous_nms_per_rad, fr.velocity_scale_rad_s)
         self.torque_limits = np.asarray(torque_limits, dtype=float)
         self.max_step = max_step
         self.t = 0.0
-        self.y = np.zeros(2 * N + 3)  # [theta, theta_dot, x_v, y_v, phi_v]
-        self.total_disturbance = np.zeros(N)
-        self.applied_torque = np.zeros(N)
+        self._y = np.zeros(integrator.STATE)  # [theta, theta_dot, x_v, y_v, phi_v]
+        self._io = np.zeros(integrator.IO_SIZE)
+        self.applied_torque = self._io[integrator.APPLIED]
+        self.total_disturbance = self._io[integrator.DISTURBANCE]
         # Extra Coulomb friction per joint, set by whoever models the motors: an unpowered
         # gearbox resists being back-driven. Smoothed over a wider band than the joint
         # friction, so that it stays within what RK4 at the substep can integrate.
-        self.holding = np.zeros(N)
-        self.holding_velocity_scale = 0.1
+        self.holding = self._io[integrator.HOLDING]
+        self._true, self._nominal = kernel_model(true_robot), kernel_model(nominal_robot)
+        ws = integrator.Workspace(self._true, true_robot.model.nv)
+        self._params = integrator.parameters(fr.coulomb_nm, fr.viscous_nms_per_rad, fr.velocity_scale_rad_s,
+                                             0.1, self.torque_limits, true_robot)
+        # the kernel's arrays, in its order, looked up once: a frame's call is then ~3 µs
+        self._arrays = (self._true, self._nominal, ws.joints, ws.dense, ws.stages, ws.small, ws.matrices,
+                        self._params, integrator.external_terms(scenario.disturbance), self._y, self._io)
+        self._tau = self._io[integrator.TAU]
+        self._warm_up()
+
+    @property
+    def holding_velocity_scale(self) -> float:
+        return float(self._params["holding_velocity_scale"][0])
+
+    @holding_velocity_scale.setter
+    def holding_velocity_scale(self, value: float) -> None:
+        self._params["holding_velocity_scale"] = value
+
+    @classmethod
+    def from_config(cls, cfg: MobetsConfig, scenario: ScenarioConfig, max_step: float | None = None) -> Plant:
+        """The scenario's true robot against the configuration's nominal one."""
+        return cls(true_robot(cfg, scenario), nominal_robot(cfg), scenario, np.array(cfg.joint_torque_limits),
+                   cfg.simulation.plant_max_step_s if max_step is None else max_step)
 
     def reset(self, theta: np.ndarray, theta_dot: np.ndarray, pose: np.ndarray, t: float = 0.0) -> None:
         self.t = t
-        self.y[:N], self.y[N:2 * N], self.y[2 * N:] = theta, theta_dot, pose
+        self._y[:N], self._y[N:2 * N], self._y[2 * N:] = theta, theta_dot, pose
         self.total_disturbance[:] = 0.0
 
     @property
+    def y(self) -> np.ndarray:
+        """The state, updated in place by every advance."""
+        return self._y
+
+    @y.setter
+    def y(self, value: np.ndarray) -> None:
+        self._y[:] = value
+
+    @property
     def theta(self) -> np.ndarray:
-        return self.y[:N]
+        return self._y[:N]
 
     @property
     def theta_dot(self) -> np.ndarray:
-        return self.y[N:2 * N]
+        return self._y[N:2 * N]
 
     @property
     def pose(self) -> np.ndarray:
-        return self.y[2 * N:]
+        return self._y[2 * N:]
 
-    def _derivative(self, t: float, y: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        theta, theta_dot = y[:N], y[N:2 * N]
-        generalized = tau + self.external(t) - self.friction(theta_dot)
-        if self.holding.any():
-            generalized -= self.holding * np.tanh(theta_dot / self.holding_velocity_scale)
-        dy = np.empty_like(y)
-        dy[:N] = theta_dot
-        dy[N:2 * N] = self.dyn.forward(theta, theta_dot, generalized)
-        dy[2 * N:] = self.robot.platform_rates(y[2 * N + 2], theta_dot)
-        return dy
+    def _warm_up(self) -> None:
+        """Load the compiled integrator (from numba's cache, or compile it) when the plant
+        is built: a first call costs ~0.3 s (a compilation, a minute), and neither a
+        real-time frame nor a run's first tick should pay it."""
+        saved = self._y.copy(), self._io.copy(), self.t
+        self.advance(self.max_step, np.zeros(N))
+        self._y[:], self._io[:], self.t = saved
 
     def advance(self, dt: float, tau: np.ndarray) -> None:
         """Integrate dt seconds with tau held, clipped at the actuators' limits."""
         if dt <= 0.0:
             return
-        tau = np.clip(tau, -self.torque_limits, self.torque_limits)
-        self.applied_torque[:] = tau
-        n = max(1, math.ceil(dt / self.max_step - 1e-9))
-        h = dt / n
-        f_sum = np.zeros(N)
-        y, t = self.y, self.t
-        for _ in range(n):
-            k1 = self._derivative(t, y, tau)
-            f_sum += k1[N:2 * N] - np.linalg.solve(self.nominal.mass_matrix(y[:N]), tau)
-            k2 = self._derivative(t + h / 2, y + h / 2 * k1, tau)
-            k3 = self._derivative(t + h / 2, y + h / 2 * k2, tau)
-            k4 = self._derivative(t + h, y + h * k3, tau)
-            y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-            t += h
-        self.y, self.t = y, t
-        self.total_disturbance[:] = f_sum / n
+        self._tau[:] = tau
+        self.t = integrator.advance(*self._arrays, self.t, dt, self.max_step)
 
 
 def offset_start(pose_d0: np.ndarray, theta_d0: np.ndarray, offset: np.ndarray,

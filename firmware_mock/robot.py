@@ -40,8 +40,7 @@ from firmware_mock.pty_link import Output
 from firmware_mock.truth import TruthFile
 from firmware_mock.wheels import BoardConfig, SlcanAdapter, WheelBoard
 from mobets.config import MobetsConfig, ScenarioConfig
-from mobets.model import nominal_robot, true_robot
-from mobets.model.dynamics import ReducedDynamics
+from mobets.model import nominal_robot
 from mobets.reference import start_of_path
 
 GOAL_ADDRESS = {2: 102, 1: 71}  # Goal Current (P2), Goal Torque (P1)
@@ -53,8 +52,7 @@ LOCKSTEP_WAIT_S = 1.0  # past this a bus stops waiting for the other (a host usi
 def build_plant(cfg: MobetsConfig, scenario: ScenarioConfig) -> Plant:
     """The true robot's plant at the scenario's start: offset from the path's start."""
     nominal = nominal_robot(cfg)
-    plant = Plant(ReducedDynamics(true_robot(cfg, scenario)), ReducedDynamics(nominal), scenario,
-                  np.array(cfg.joint_torque_limits), cfg.simulation.plant_max_step_s)
+    plant = Plant.from_config(cfg, scenario)
     pose_d0, theta_d0 = start_of_path(cfg, nominal)
     plant.reset(*offset_start(pose_d0, theta_d0, np.array(cfg.initial_offset.theta_rad), nominal))
     return plant

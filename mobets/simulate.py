@@ -17,7 +17,7 @@ from firmware_mock.plant import Plant, offset_start
 from firmware_mock.sensors import SensorModel
 from mobets.config import MobetsConfig, ScenarioConfig
 from mobets.control.law import make_controller
-from mobets.model import nominal_robot, true_robot
+from mobets.model import nominal_robot
 from mobets.model.dynamics import ReducedDynamics
 from mobets.model.kinematics import Kinematics
 from mobets.reference import Reference, build_reference
@@ -42,8 +42,7 @@ class Simulation:
         self.nominal = nominal_robot(cfg)
         self.reference = reference or build_reference(cfg, self.nominal, horizon_s=duration_s)
         self.controller = make_controller(controller, cfg, ReducedDynamics(self.nominal))
-        self.plant = Plant(ReducedDynamics(true_robot(cfg, scenario)), ReducedDynamics(self.nominal), scenario,
-                           np.array(cfg.joint_torque_limits), cfg.simulation.plant_max_step_s)
+        self.plant = Plant.from_config(cfg, scenario)
         self.sensors = SensorModel.from_config(cfg)
         self.kinematics = Kinematics(self.nominal)  # the true robot has the same geometry
 

@@ -25,8 +25,7 @@ from firmware_mock.plant import Plant, offset_start
 from firmware_mock.sensors import SensorModel
 from mobets.config import MobetsConfig, ScenarioConfig
 from mobets.loop.hardware import Measurement
-from mobets.model import nominal_robot, true_robot
-from mobets.model.dynamics import ReducedDynamics
+from mobets.model import nominal_robot
 from mobets.reference import start_of_path
 from mobets.telemetry.ring import TelemetryRing
 
@@ -36,8 +35,7 @@ MOTORS = ("wheel_R", "wheel_L", "servo_1", "servo_2", "servo_3")
 class PlantHardware:
     def __init__(self, cfg: MobetsConfig, scenario: ScenarioConfig, *, fail_error: str = "servo(s) 2 did not answer"):
         nominal = nominal_robot(cfg)
-        self.plant = Plant(ReducedDynamics(true_robot(cfg, scenario)), ReducedDynamics(nominal), scenario,
-                           np.array(cfg.joint_torque_limits), cfg.simulation.plant_max_step_s)
+        self.plant = Plant.from_config(cfg, scenario)
         self.sensors = SensorModel.from_config(cfg)
         pose_d0, theta_d0 = start_of_path(cfg, nominal)
         self.plant.reset(*offset_start(pose_d0, theta_d0, np.array(cfg.initial_offset.theta_rad), nominal))

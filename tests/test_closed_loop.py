@@ -116,7 +116,7 @@ def test_nominal_plant_reports_nominal_disturbance(cfg, robot, nominal_scenario,
 def test_plant_disturbance_is_true_acceleration_minus_nominal_response(cfg, robot, true_model, scenario):
     # With one substep per advance the average is a single exact sample of eq. (11):
     # f = theta_dd - M_k^-1 tau, theta_dd from the true robot with friction and disturbance.
-    plant = Plant(ReducedDynamics(true_model), ReducedDynamics(robot), scenario, np.array(cfg.joint_torque_limits), 0.01)
+    plant = Plant(true_model, robot, scenario, np.array(cfg.joint_torque_limits), 0.01)
     theta, theta_dot = ARM_POSTURE.copy(), np.array([0.5, -0.2, 0.3, -0.1, 0.2])
     plant.reset(theta, theta_dot, np.zeros(3), t=0.1)
     tau = np.array([0.3, -0.2, 0.5, 1.5, -0.4])
@@ -135,7 +135,7 @@ def test_plant_disturbance_is_true_acceleration_minus_nominal_response(cfg, robo
 
 
 def make_plant(cfg, robot, true_model, scenario, theta_dot, max_step=None):
-    p = Plant(ReducedDynamics(true_model), ReducedDynamics(robot), scenario, np.array(cfg.joint_torque_limits),
+    p = Plant(true_model, robot, scenario, np.array(cfg.joint_torque_limits),
               max_step or cfg.simulation.plant_max_step_s)
     p.reset(ARM_POSTURE, theta_dot, np.array([1.5, 0.0, 0.0]), t=0.0)
     return p
@@ -271,7 +271,7 @@ def test_friction_dissipates_power_in_the_plant(cfg, robot, nominal_scenario):
     dt = 1e-4
     ends = []
     for sc in (nominal_scenario, rubbing):
-        p = Plant(true, ReducedDynamics(robot), sc, np.array(cfg.joint_torque_limits), cfg.simulation.plant_max_step_s)
+        p = Plant(true.robot, robot, sc, np.array(cfg.joint_torque_limits), cfg.simulation.plant_max_step_s)
         p.reset(ARM_POSTURE, theta_dot, np.zeros(3))
         p.advance(dt, TAU)
         ends.append(p.theta_dot.copy())

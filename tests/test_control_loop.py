@@ -198,7 +198,7 @@ def test_each_row_says_how_many_periods_were_skipped_before_it(rig):
     """Real time: reads that overrun by whole periods make the schedule skip them, and the
     rows carry each skip, so the live view and the parent's warnings can show them."""
     r = rig(150, lockstep=False)
-    r.hw.slow_reads = {30: 3.5 * DT, 80: 1.5 * DT}
+    r.hw.slow_reads = {30: 3.5 * DT, 80: 2.5 * DT}
     res = r.run()
     assert res.exit == "completed", res.exit_reason
     c = columns(r.rows)
@@ -208,8 +208,10 @@ def test_each_row_says_how_many_periods_were_skipped_before_it(rig):
     np.testing.assert_array_equal(skipped[1:], np.diff(ticks) - 1)
     assert skipped[0] >= 0  # a late first tick says what it skipped too
     # Periods skipped after the last tick (its overrun ran past the end) are in no row.
-    assert 4 <= skipped.sum() <= res.missed  # 3 after the first slow read and 1 after the second, at least
-    assert skipped[31] >= 3  # the row after the 3.5-period read
+    # A read n.5 periods long ends past n deadlines: n - 1 of them are skipped whole and the
+    # n-th tick runs late, so at least 2 after the first slow read and 1 after the second.
+    assert 3 <= skipped.sum() <= res.missed
+    assert skipped[31] >= 2  # the row after the 3.5-period read
 
 
 def test_activation_without_a_valid_state_is_a_safe_stop(rig):
