@@ -15,7 +15,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from firmware_mock.faults import DeviceFaults, FaultSpecError, FaultyLink, parse_fault
+from firmware_mock.faults import BUS_KINDS, DeviceFaults, FaultSpecError, FaultyLink, parse_fault
 from firmware_mock.links import XbeeLink, XbeeLinkConfig
 from firmware_mock.pty_link import PtyLink
 from firmware_mock.robot import EmulatedRobot
@@ -34,6 +34,7 @@ class EmulatorOptions:
     xbee: XbeeLinkConfig = XbeeLinkConfig()
     wire_time: bool = True  # False: the servos' replies leave at once (no wire time at the baud)
     fifo_priority: int | None = None  # SCHED_FIFO for the pty servers (real time), if permitted
+    physics_fifo_priority: int | None = None  # and for the physics' frame loop
 
 
 class Emulator:
@@ -52,6 +53,11 @@ class Emulator:
                                    truth=self.truth, protocol=options.protocol)
         if not options.wire_time:
             self.robot.dynamixel.timing_baud = math.inf
+        stalls = [f for f in faults if f.kind == "stall"]
+        if stalls and (options.lockstep or len(stalls) > 1):
+            raise FaultSpecError("--fault stall: one stall, and in real time only (lock-step has no clock to fall behind)")
+        if stalls:
+            self.robot.stall = (stalls[0].start, stalls[0].ms / 1000.0)
         device_faults = DeviceFaults(faults, self.robot.dynamixel, self.robot.servos)
         if device_faults.faults:
             self.robot.on_step.append(lambda t: device_faults.apply(self.robot.fault_time()))
@@ -60,7 +66,7 @@ class Emulator:
         endpoints = {"dynamixel": self.robot.dynamixel_endpoint(), "can": self.robot.can_endpoint()}
         self.links: dict[str, PtyLink] = {}
         for name, endpoint in endpoints.items():
-            bus_faults = [f for f in faults if f.kind not in ("silent", "hwerror") and f.bus == name]
+            bus_faults = [f for f in faults if f.kind in BUS_KINDS and f.bus == name]
             if bus_faults:
                 endpoint = FaultyLink(endpoint, bus_faults, clock)
             if options.link == "xbee" and name == "dynamixel":  # the paper's arm ran over Zigbee
@@ -82,6 +88,13 @@ class Emulator:
             return "the physics process ended; the robot no longer moves"
         return None
 
+    def clock_handles(self) -> dict:
+        """Real time: where a host finds the physics' lag (its ClockBlock) and its process."""
+        physics = self.robot.physics
+        if physics is None or physics.clock is None:
+            return {}
+        return {"clock": physics.clock.name, "physics_pid": physics.pid}
+
     def scheduling_notes(self) -> set[str]:
         """What the OS refused the pty servers (SCHED_FIFO), once their threads have asked."""
         return {link.scheduling_note for link in self.links.values() if link.scheduling_note}
@@ -90,7 +103,7 @@ class Emulator:
         for link in self.links.values():
             link.start()
         if not self.options.lockstep:
-            self.robot.start_clock()
+            self.robot.start_clock(self.options.physics_fifo_priority)
         return self
 
     def stop(self) -> None:

@@ -7,6 +7,8 @@ A fault is given as `KIND:key=value,...`, for example
     noise:bus=dynamixel,p=0.001              random bytes injected into replies, per byte
     silent:id=2,from=4                       servo 2 stops answering (unplugged) 4 s into the run
     hwerror:id=3,at=5,kind=overload          servo 3 raises a hardware error at t = 5 s
+    stall:at=2,ms=50                         the emulator's physics stops for 50 ms at t = 2 s
+                                             (a starved emulator; real time only)
 Times are seconds of control: robot time since the host's first control cycle (its first
 Sync Write of setpoints; an approach to the start pose counts too); a window without `to` lasts to
 the end. Bus faults wrap an endpoint, as a null modem's manipulator does; device
@@ -25,6 +27,7 @@ from mobets.config import ConfigError
 
 BUS_KINDS = ("drop", "corrupt", "delay", "noise")
 DEVICE_KINDS = ("silent", "hwerror")
+PHYSICS_KINDS = ("stall",)
 BUSES = ("dynamixel", "can")
 HW_KINDS = {"overload": HardwareError.OVERLOAD, "overheat": HardwareError.OVERHEATING,
             "voltage": HardwareError.INPUT_VOLTAGE}
@@ -52,8 +55,9 @@ class Fault:
 def parse_fault(spec: str) -> Fault:
     kind, _, rest = spec.partition(":")
     kind = kind.strip()
-    if kind not in BUS_KINDS + DEVICE_KINDS:
-        raise FaultSpecError(f"--fault {spec!r}: unknown kind '{kind}'; use one of {', '.join(BUS_KINDS + DEVICE_KINDS)}")
+    kinds = BUS_KINDS + DEVICE_KINDS + PHYSICS_KINDS
+    if kind not in kinds:
+        raise FaultSpecError(f"--fault {spec!r}: unknown kind '{kind}'; use one of {', '.join(kinds)}")
     args: dict[str, str] = {}
     for item in filter(None, (x.strip() for x in rest.split(","))):
         key, eq, value = item.partition("=")
@@ -81,6 +85,8 @@ def parse_fault(spec: str) -> Fault:
         raise FaultSpecError(f"--fault {spec!r}: p is a probability in [0, 1]")
     if kind in DEVICE_KINDS and fault.id is None:
         raise FaultSpecError(f"--fault {spec!r}: {kind} needs the servo's id=N")
+    if kind == "stall" and fault.ms <= 0:
+        raise FaultSpecError(f"--fault {spec!r}: stall needs ms=N, how long the physics stops")
     if kind == "hwerror" and fault.hw not in HW_KINDS:
         raise FaultSpecError(f"--fault {spec!r}: kind must be one of {', '.join(HW_KINDS)}")
     return fault

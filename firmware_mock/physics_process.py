@@ -14,26 +14,35 @@ retries until it reads the same even count before and after):
 
 The physics advances in frames of `frame_s` on the grid origin + k frame_s, with the
 command it reads at each frame's start; a frame it wakes up late for is caught up in
-whole frames. It writes the ground truth itself, one row per frame.
+whole frames. Each frame's lag behind the wall clock goes to a ClockBlock (clock.py). It
+writes the ground truth itself, one binary row per frame (a CSV row costs ~30 µs of
+formatting, more than the frame's physics); the rows become CSV when it stops. The frame
+loop runs SCHED_FIFO where permitted: the robot it plays never waits for a core.
 """
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
+import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from firmware_mock.plant import N
+from firmware_mock.clock import PID, ClockBlock, LagMeter
+from firmware_mock.plant import N, Plant
+from firmware_mock.truth import RawTruth, append_raw_rows
 from mobets.config import MobetsConfig, ScenarioConfig
 
 STATE_SIZE = 1 + (2 * N + 3) + N  # t, y = [theta, theta_dot, pose], f
-COMMAND_SIZE = 2 * N  # torque, holding
-NICE = 5
+# torque, holding, and a stall: at robot time STALL_AT the process stops for STALL_S (a
+# starved process, on purpose: the `stall` fault)
+COMMAND_SIZE = 2 * N + 2
+STALL_AT, STALL_S = 2 * N, 2 * N + 1
 STARTED, STOP = 0, 1  # the flags' slots
-START_TIMEOUT_S = 60.0  # the child imports pinocchio and builds two models
+START_TIMEOUT_S = 60.0  # the child imports pinocchio, builds two models and loads the compiled plant
 
 
 class Seqlock:
@@ -82,50 +91,95 @@ class PhysicsSpec:
     y0: np.ndarray
     frame_s: float
     truth_path: Path | None  # appended to: the start row is already there
+    clock_name: str | None = None  # the ClockBlock the lag goes to
+    fifo_priority: int | None = None  # SCHED_FIFO for the frame loop, if permitted
 
 
-def _serve(spec: PhysicsSpec, command: Seqlock, state: Seqlock, flags) -> None:
-    from firmware_mock.robot import build_plant  # the child's own models
-    from firmware_mock.truth import TruthFile
-
-    import os
-    os.nice(NICE)
-    plant = build_plant(spec.cfg, spec.scenario)
-    plant.y = np.array(spec.y0, dtype=float)
-    truth = TruthFile(spec.truth_path, append=True) if spec.truth_path is not None else None
-    cmd, scratch = np.zeros(COMMAND_SIZE), np.zeros(COMMAND_SIZE)
-    out = np.empty(STATE_SIZE)
-    h = spec.frame_s
+def _enter_fifo(priority: int | None) -> None:
+    """A robot's physics never waits for a core. At ~3 % of one it can take SCHED_FIFO
+    without starving anything; if the system refuses, the lag says what that cost."""
+    if priority is None:
+        return
     try:
-        origin = time.monotonic()  # robot time 0
-        flags[STARTED] = 1
-        k = 0
-        while not flags[STOP]:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError):
+        os.nice(5)  # ordinary, then: at least behind the pty servers
+
+
+class _FrameLoop:
+    """The child's state: the plant, the command it holds, the frame it publishes."""
+
+    def __init__(self, spec: PhysicsSpec, command: Seqlock, state: Seqlock, flags, truth):
+        self.plant = Plant.from_config(spec.cfg, spec.scenario)
+        self.plant.y = np.array(spec.y0, dtype=float)
+        self.command, self.state, self.flags, self.truth = command, state, flags, truth
+        self.h = spec.frame_s
+        self.cmd, self.scratch = np.zeros(COMMAND_SIZE), np.zeros(COMMAND_SIZE)
+        self.cmd[STALL_AT] = math.inf
+        self.out = np.empty(STATE_SIZE)
+        self.stalled = False
+
+    def step(self, k: int) -> float:
+        """Frame k: integrate it with the command as it stands, publish the state at its end."""
+        if self.command.written() and self.command.read(self.scratch):
+            self.cmd[:] = self.scratch  # else the devices' side died mid-write: keep the last
+        plant, cmd, out = self.plant, self.cmd, self.out
+        if not self.stalled and k * self.h >= cmd[STALL_AT]:
+            self.stalled = True
+            time.sleep(cmd[STALL_S])
+        plant.holding[:] = cmd[N:2 * N]
+        plant.advance(self.h, cmd[:N])
+        t = (k + 1) * self.h
+        out[0], out[1:1 + 2 * N + 3], out[1 + 2 * N + 3:] = t, plant.y, plant.total_disturbance
+        self.state.write(out)
+        if self.truth is not None:
+            self.truth(t, plant.y, plant.applied_torque, plant.total_disturbance)
+        return t
+
+    def run(self, meter: LagMeter, origin: float) -> None:
+        """Frames on the grid origin + k h until told to stop; late ones caught up whole."""
+        h, k = self.h, 0
+        while not self.flags[STOP]:
             due = int((time.monotonic() - origin) / h) - k
             if due <= 0:
                 time.sleep(max(0.0, origin + (k + 1) * h - time.monotonic()))
                 continue
             for _ in range(due):
-                if command.written() and command.read(scratch):
-                    cmd[:] = scratch  # else the devices' side died mid-write: keep the last
-                plant.holding[:] = cmd[N:]
-                plant.advance(h, cmd[:N])
+                t = self.step(k)
                 k += 1
-                t = k * h
-                out[0], out[1:1 + 2 * N + 3], out[1 + 2 * N + 3:] = t, plant.y, plant.total_disturbance
-                state.write(out)
-                if truth is not None:
-                    truth(t, plant.theta, plant.theta_dot, plant.pose, plant.applied_torque, plant.total_disturbance)
+                meter.frame(time.monotonic(), t)
+
+
+def _serve(spec: PhysicsSpec, command: Seqlock, state: Seqlock, flags) -> None:
+    truth = RawTruth(spec.truth_path) if spec.truth_path is not None else None
+    block = ClockBlock.attach(spec.clock_name, foreign=False) if spec.clock_name is not None else None
+    try:
+        frames = _FrameLoop(spec, command, state, flags, truth)
+        _enter_fifo(spec.fifo_priority)
+        if block is not None:
+            block[PID] = os.getpid()
+        origin = time.monotonic()  # robot time 0
+        meter = LagMeter(block, origin)
+        flags[STARTED] = 1
+        try:
+            frames.run(meter, origin)
+        finally:
+            meter.finish()
     finally:
         if truth is not None:
             truth.close()
+        if block is not None:
+            block.close()
 
 
 class PhysicsProcess:
-    """The parent's handle: start(), command(), read(), stop()."""
+    """The parent's handle: start(), command(), read(), stop(), and the lag figures."""
 
     def __init__(self, spec: PhysicsSpec):
         ctx = mp.get_context("spawn")  # a clean interpreter: no inherited threads or locks
+        self.clock = ClockBlock.create()
+        self.truth_path = spec.truth_path
+        spec = replace(spec, clock_name=self.clock.name)
         self.command_block = Seqlock(ctx, COMMAND_SIZE)
         self.state_block = Seqlock(ctx, STATE_SIZE)
         # Plain shared flags, not multiprocessing Events: a child killed inside Event.wait
@@ -134,6 +188,8 @@ class PhysicsProcess:
         self._proc = ctx.Process(target=_serve, args=(spec, self.command_block, self.state_block, self._flags),
                                  name="emulator-physics", daemon=True)
         self._command = np.zeros(COMMAND_SIZE)
+        self._command[STALL_AT] = math.inf
+        self.lag: dict | None = None  # the lag figures, once stopped
 
     def start(self) -> PhysicsProcess:
         self._proc.start()
@@ -149,10 +205,19 @@ class PhysicsProcess:
     def alive(self) -> bool:
         return self._proc.is_alive()
 
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid
+
     def command(self, torque: np.ndarray, holding: np.ndarray) -> None:
         c = self._command
-        c[:N], c[N:] = torque, holding
+        c[:N], c[N:2 * N] = torque, holding
         self.command_block.write(c)
+
+    def stall(self, at_robot_time: float, seconds: float) -> None:
+        """Have the process stop for `seconds` once robot time reaches `at_robot_time`."""
+        self._command[STALL_AT], self._command[STALL_S] = at_robot_time, seconds
+        self.command_block.write(self._command)
 
     def read(self, out: np.ndarray) -> bool:
         """The latest state into `out` (STATE_SIZE); False before the first frame, or if
@@ -165,3 +230,9 @@ class PhysicsProcess:
         if self._proc.is_alive():
             self._proc.kill()
             self._proc.join(1.0)
+        if self.clock is not None:
+            self.lag = self.clock.figures()
+            self.clock.close()
+            self.clock = None
+        if self.truth_path is not None:
+            append_raw_rows(self.truth_path)

@@ -101,6 +101,7 @@ class EmulatedRobot:
         self.t = 0.0  # robot time: seconds of physics integrated so far
         self.on_step: list[Callable[[float], None]] = []  # e.g. device faults due at a time
         self.physics: PhysicsProcess | None = None  # real time, once started
+        self.stall: tuple[float, float] | None = None  # (at, seconds): the physics stops, on purpose
         self.control_origin: float | None = None  # robot time of the first control cycle
         self._frame = np.empty(STATE_SIZE)
         self._servos_sensed = True  # real time: the servos' registers hold the latest state
@@ -111,7 +112,7 @@ class EmulatedRobot:
         self.sense()
         if truth is not None:  # the start, so that row k is the state after k periods
             p = self.plant
-            truth(0.0, p.theta, p.theta_dot, p.pose, self.torque, np.full(5, np.nan))
+            truth(0.0, p.y, self.torque, np.full(5, np.nan))
 
     # -- the two endpoints a PtyLink serves ------------------------------------------------
     def dynamixel_endpoint(self) -> _Coupled:
@@ -151,7 +152,7 @@ class EmulatedRobot:
         self.sense()
         if self.truth is not None:
             p = self.plant
-            self.truth(self.t, p.theta, p.theta_dot, p.pose, self.torque, p.total_disturbance)
+            self.truth(self.t, p.y, self.torque, p.total_disturbance)
 
     def fault_time(self) -> float:
         """The clock fault windows count on: seconds since the first control cycle (the
@@ -164,6 +165,9 @@ class EmulatedRobot:
         """After each packet: the first group write of setpoints starts the fault clock."""
         if self.control_origin is None and any(d.goal_writes for d in self.servos):
             self.control_origin = self.t
+            if self.stall is not None and self.physics is not None:
+                at, seconds = self.stall
+                self.physics.stall(self.control_origin + at, seconds)
 
     def sense(self) -> None:
         self.sense_servos()
@@ -186,7 +190,7 @@ class EmulatedRobot:
         for k, b in enumerate(self.boards):
             b.set_wheel_state(y[k], y[N + k])
 
-    def start_clock(self) -> None:
+    def start_clock(self, fifo_priority: int | None = None) -> None:
         """Real time: start the physics process; robot time 0 is when it is up."""
         truth_path = None
         if self.truth is not None:  # the physics writes the rows from here on
@@ -195,7 +199,7 @@ class EmulatedRobot:
         with self.lock:
             self._load_torques()
             self.physics = PhysicsProcess(PhysicsSpec(self.cfg, self.scenario, self.plant.y.copy(),
-                                                      REALTIME_FRAME_S, truth_path))
+                                                      REALTIME_FRAME_S, truth_path, fifo_priority=fifo_priority))
             self.physics.command(self.torque, self.plant.holding)
         self.physics.start()
 

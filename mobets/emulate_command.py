@@ -13,14 +13,17 @@ from mobets.config import MobetsConfig, ScenarioConfig
 
 
 SERVER_FIFO_PRIORITY = 40  # below the control loop's 50: the host's deadline comes first
+PHYSICS_FIFO_PRIORITY = 45  # above the servers: a frame costs ~25 µs, a server's packet ~0.5 ms
 
 
 def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, protocol: int | None, link: str,
                 faults: tuple[str, ...], lockstep: bool, rate_hz: float | None, truth_path: Path | None,
                 print_ports: bool, status_path: Path | None = None, wire_time: bool = True) -> int:
-    fifo = None if lockstep else SERVER_FIFO_PRIORITY  # lock-step waits for the loop anyway
+    realtime = not lockstep  # lock-step waits for the loop anyway
     options = EmulatorOptions(protocol=protocol, link=link, faults=tuple(faults), lockstep=lockstep,
-                              rate_hz=rate_hz, truth_path=truth_path, wire_time=wire_time, fifo_priority=fifo)
+                              rate_hz=rate_hz, truth_path=truth_path, wire_time=wire_time,
+                              fifo_priority=SERVER_FIFO_PRIORITY if realtime else None,
+                              physics_fifo_priority=PHYSICS_FIFO_PRIORITY if realtime else None)
     # The two buses are served on two threads: with CPython's 5 ms switch interval, one
     # busy with a packet could keep the other's waiting reply out for that long.
     sys.setswitchinterval(0.0002)
@@ -30,7 +33,7 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, protocol: int | Non
     emulator = Emulator(cfg, scenario, options).start()
     try:
         if print_ports:
-            print(json.dumps(emulator.ports), flush=True)
+            print(json.dumps({**emulator.ports, **emulator.clock_handles()}), flush=True)
         else:
             print(f"mobets emulate: Dynamixel (Protocol {emulator.robot.protocol}.0) on {emulator.ports['dynamixel']}, "
                   f"wheel boards (SLCAN) on {emulator.ports['can']}; Ctrl-C stops", file=sys.stderr, flush=True)
@@ -47,8 +50,10 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, protocol: int | Non
     states = emulator.robot.torque_states()
     on = [k for k, v in states.items() if v]
     if status_path is not None:
+        physics = emulator.robot.physics
         status_path.write_text(json.dumps({"robot_time_s": emulator.robot.t, "cycles": emulator.robot.cycles,
-                                           "torque_on": states}) + "\n")
+                                           "torque_on": states,
+                                           "realtime_lag_ms": physics.lag if physics is not None else None}) + "\n")
     print(f"mobets emulate: stopped at robot time {emulator.robot.t:.3f} s; "
           f"torque on: {', '.join(on) if on else 'none'}", file=sys.stderr, flush=True)
     return 0

@@ -1,0 +1,115 @@
+"""The emulated robot's clock against the wall clock: the lag histogram, the meter and its
+shared block, the stall fault, and a physics process that really falls behind."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from firmware_mock.clock import (FINAL, LAG, PEAK, ROBOT_TIME, WATCH, WATCHED_FROM, ClockBlock, LagHistogram,
+                                 LagMeter)
+from firmware_mock.faults import FaultSpecError, parse_fault
+from firmware_mock.physics_process import PhysicsProcess, PhysicsSpec
+from firmware_mock.robot import REALTIME_FRAME_S, build_plant
+from firmware_mock.truth import TruthFile, raw_path, read_truth
+
+lags = st.lists(st.floats(0.0, 0.5, allow_nan=False), min_size=1, max_size=300)
+
+
+@settings(max_examples=200, deadline=None)
+@given(values=lags, q=st.sampled_from([50.0, 90.0, 99.0, 100.0]))
+def test_a_percentile_is_an_upper_bound_within_a_bin(values, q):
+    h = LagHistogram()
+    for v in values:
+        h.add(v)
+    exact = float(np.percentile(values, q, method="inverted_cdf"))
+    got = h.percentile(q)
+    assert h.max == max(values) and h.n == len(values)
+    assert exact <= got <= max(values)
+    # a bin is 10^(1/120) wide, ~1.9 %: the bound is never further off than that (or 1 µs)
+    assert got <= max(exact * 10 ** (1 / LagHistogram.PER_DECADE), LagHistogram.LOW_S) + 1e-15
+
+
+def test_an_empty_histogram_has_no_percentile():
+    assert math.isnan(LagHistogram().percentile(50))
+
+
+@pytest.fixture
+def block():
+    b = ClockBlock.create()
+    yield b
+    b.close()
+
+
+def test_the_meter_counts_only_the_watched_frames(block):
+    origin = 100.0
+    meter = LagMeter(block, origin)
+    meter.frame(origin + 0.001 + 0.030, 0.001)  # start-up: 30 ms late, not watched
+    block[WATCH] = 1.0
+    for k in range(2, 12):
+        meter.frame(origin + k * 0.001 + 0.0002, k * 0.001)  # 0.2 ms late
+    assert block[PEAK] == pytest.approx(0.0002) and block[WATCHED_FROM] == pytest.approx(0.002)
+    assert block[LAG] == pytest.approx(0.0002) and block[ROBOT_TIME] == pytest.approx(0.011)
+    block[WATCH] = 2.0  # the host's watch is over: a stall while it winds down does not count
+    meter.frame(origin + 0.012 + 0.5, 0.012)
+    meter.finish()
+    figures = block.figures()
+    assert block[FINAL] == 1.0 and figures["frames"] == 10
+    assert figures["max"] == pytest.approx(0.2) and figures["p50"] == pytest.approx(0.2, rel=0.02)
+    assert figures["before_control_max"] == pytest.approx(30.0)
+
+
+def test_a_foreign_reader_sees_the_slots_and_leaves_the_block_to_its_owner(block):
+    reader = ClockBlock.attach(block.name, foreign=False)
+    block[PEAK] = 0.004
+    assert reader[PEAK] == 0.004
+    reader[WATCH] = 1.0
+    assert block[WATCH] == 1.0
+    reader.close()  # not the owner: the block lives on
+    assert block.figures() is None  # and no figures before the physics has stopped
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("stall:at=1", "stall needs ms=N"),
+    ("stall:at=1,ms=0", "stall needs ms=N"),
+    ("stall:at=x,ms=5", "take numbers"),
+])
+def test_a_bad_stall_says_what_it_takes(spec, message):
+    with pytest.raises(FaultSpecError, match=message):
+        parse_fault(spec)
+
+
+def test_a_stall_is_a_physics_fault():
+    f = parse_fault("stall:at=2,ms=50")
+    assert (f.kind, f.start, f.ms) == ("stall", 2.0, 50.0)
+
+
+def test_a_stalled_physics_falls_behind_by_the_stall_and_says_so(cfg, scenario, tmp_path):
+    """The physics process itself stops for 40 ms (the `stall` fault): the frames after it
+    are published ~40 ms late, the meter sees it, and the truth's CSV still gets every frame."""
+    path = tmp_path / "truth.csv"
+    TruthFile(path).close()
+    plant = build_plant(cfg, scenario)
+    physics = PhysicsProcess(PhysicsSpec(cfg, scenario, plant.y.copy(), REALTIME_FRAME_S, path)).start()
+    try:
+        physics.clock[WATCH] = 1.0
+        physics.stall(0.05, 0.04)
+        deadline = time.monotonic() + 30
+        while physics.clock[ROBOT_TIME] < 0.3 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        peak = physics.clock[PEAK]
+    finally:
+        physics.stop()
+    lag = physics.lag
+    assert 0.035 <= peak <= 1.0, peak
+    assert lag["max"] == pytest.approx(1e3 * peak) and lag["p50"] < 5.0  # one stall, not a slow physics
+    assert lag["frames"] >= 250
+    truth = read_truth(path)
+    assert not raw_path(path).exists()  # the raw rows became CSV rows
+    assert len(truth["t"]) >= lag["frames"]
+    np.testing.assert_allclose(np.diff(truth["t"]), REALTIME_FRAME_S, atol=1e-9)
