@@ -300,6 +300,13 @@ class MetricsConfig(Frozen):
     convergence_threshold_mm: Positive = 1.0
 
 
+class EmulatorConfig(Frozen):
+    """The emulated robot in real time (`mobets run --emulate`)."""
+
+    # past this lag behind the wall clock the run is no longer a real-time test: it stops
+    max_lag_ms: Annotated[float, Field(gt=0, allow_inf_nan=True)] = 2.0
+
+
 class MobetsConfig(Frozen):
     robot: RobotConfig
     actuators: ActuatorsConfig
@@ -312,6 +319,7 @@ class MobetsConfig(Frozen):
     metrics: MetricsConfig = MetricsConfig()
     dynamixel: DynamixelBusConfig = DynamixelBusConfig()
     can: CanBusConfig = CanBusConfig()
+    emulator: EmulatorConfig = EmulatorConfig()
 
     @model_validator(mode="after")
     def _path_height_reachable(self) -> MobetsConfig:

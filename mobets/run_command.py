@@ -9,16 +9,18 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from mobets.config import ConfigError, MobetsConfig
+from mobets.emulator_watch import EmulatorWatch
+from mobets.loop.cpu import CpuWindow
 from mobets.loop.monitor import LoopMonitor
 from mobets.loop.process import LoopSpec, start_loop
 from mobets.loop.rows import WIDTH, columns, loop_health
@@ -26,6 +28,7 @@ from mobets.metrics import run_metrics
 from mobets.model import nominal_robot
 from mobets.model.kinematics import Kinematics
 from mobets.outputs import prepare_out_dir, write_metrics, write_run
+from mobets.run_drain import Drain
 from mobets.summary import summary_table
 from mobets.telemetry.live import close_into, close_telemetry, hold_serving, open_telemetry
 from mobets.telemetry.ring import TelemetryRing
@@ -34,8 +37,8 @@ from mobets.timeseries import Timeseries
 
 EXIT_SAFE_STOP = 3
 EXIT_LOOP_ERROR = 4
+EXIT_EMULATOR_LAG = 5
 RING_SECONDS = 2.0  # the consumer may fall this far behind before the loop drops rows
-PROGRESS_EVERY_S = 0.5
 
 
 XBEE_RATE_HZ = 30.0  # one Sync Read and Sync Write cycle takes ~25-31 ms over Zigbee (performance-anchors 2)
@@ -77,6 +80,7 @@ class Emulator:
         exe = Path(sys.executable).parent / "mobets"
         self.truth = out_dir / "truth.csv"
         self.status = out_dir / "emulator_status.json"
+        self.duration_s = req.duration_s
         args = [str(exe), "emulate", "--print-ports", "--truth", str(self.truth), "--status", str(self.status),
                 "--link", req.link, "--rate", repr(req.rate_hz)]
         if cfg_path is not None:
@@ -103,12 +107,15 @@ class Emulator:
             # its own line already says "mobets: error: "; main() says it once more
             raise ConfigError(err[-1].removeprefix("mobets: error: ") if err else "the emulator did not start")
         self.ports = json.loads(line)
+        self.clock: str | None = self.ports.get("clock")  # real time: its physics' ClockBlock
+        self.physics_pid: int | None = self.ports.get("physics_pid")
 
     def stop(self) -> dict:
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
         try:
-            self.proc.wait(timeout=10)
+            # it writes the ground truth's CSV as it stops: ~15 ms per second of robot time
+            self.proc.wait(timeout=10 + 0.03 * self.duration_s)
         except subprocess.TimeoutExpired:
             self.proc.kill()
         return json.loads(self.status.read_text()) if self.status.exists() else {}
@@ -120,15 +127,6 @@ def _interrupt_forwarder(loop_proc, flag: dict):
         if loop_proc.is_alive():
             loop_proc.terminate()  # SIGTERM: the loop treats it as Ctrl-C and deactivates
     return handler
-
-
-def _warn(line: str | None, tty: bool) -> None:
-    if line is None:
-        return
-    if tty:  # over the progress line, which its next update redraws
-        sys.stdout.write("\r\x1b[K")
-        sys.stdout.flush()
-    print(line, file=sys.stderr, flush=True)
 
 
 def _truth_rows(truth: dict[str, np.ndarray], rows: dict[str, np.ndarray]) -> np.ndarray:
@@ -165,16 +163,20 @@ def _timeseries(rows: np.ndarray, truth: dict | None, lockstep: bool, kin: Kinem
     return ts
 
 
+def _links(req: RunRequest, emulator: Emulator | None) -> tuple[str, str, str]:
+    """(the servos' port, the CAN interface, its channel)."""
+    if emulator is not None:
+        return emulator.ports["dynamixel"], "slcan", emulator.ports["can"]
+    can_if, _, can_ch = (req.can or "").partition(":")
+    if not can_ch:
+        raise ConfigError(f"--can {req.can!r}: give INTERFACE:CHANNEL, for example slcan:/dev/ttyACM0 or socketcan:can0")
+    return req.port, can_if, can_ch
+
+
 def run(cfg: MobetsConfig, req: RunRequest) -> int:
     prepare_out_dir(req.out_dir)
     emulator = Emulator(req, req.config_path, req.out_dir) if req.emulate else None
-    if emulator is not None:
-        dxl_url, (can_if, can_ch) = emulator.ports["dynamixel"], ("slcan", emulator.ports["can"])
-    else:
-        dxl_url = req.port
-        can_if, _, can_ch = (req.can or "").partition(":")
-        if not can_ch:
-            raise ConfigError(f"--can {req.can!r}: give INTERFACE:CHANNEL, for example slcan:/dev/ttyACM0 or socketcan:can0")
+    dxl_url, can_if, can_ch = _links(req, emulator)
     n = int(math.floor(req.duration_s * req.rate_hz + 1e-9)) + 1
     ring = TelemetryRing.create(max(256, int(RING_SECONDS * req.rate_hz)), WIDTH)
     spec = LoopSpec(cfg, req.controller, req.duration_s, req.rate_hz, dxl_url, can_if, can_ch, req.lockstep,
@@ -185,81 +187,68 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
     telemetry = open_telemetry(req.out_dir, req.viewer, run_name=f"{'emulate' if req.emulate else 'robot'} "
                                f"{req.controller}", cfg=cfg, rate_hz=req.rate_hz, nice=TELEMETRY_NICE)
     flag: dict = {}
-    proc, conn = start_loop(spec)
-    old = {s: signal.signal(s, _interrupt_forwarder(proc, flag)) for s in (signal.SIGINT, signal.SIGTERM)}
-    chunks: list[np.ndarray] = []
-    result: dict | None = None
-    error: str | None = None
+    loop = start_loop(spec)
+    watch = EmulatorWatch(emulator.clock, cfg.emulator.max_lag_ms) \
+        if emulator is not None and emulator.clock is not None else None
+    cpu = CpuWindow({"loop": loop.proc.pid, "emulator": emulator.proc.pid if emulator else None,
+                     "physics": emulator.physics_pid if emulator else None, "parent": os.getpid()})
     tty = sys.stdout.isatty()
-    monitor = LoopMonitor(req.rate_hz, n)
-    last_progress = 0.0
+    drain = Drain(ring, loop, telemetry, LoopMonitor(req.rate_hz, n), watch, cpu, tty)
+    old = {s: signal.signal(s, _interrupt_forwarder(loop.proc, flag)) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        while True:
-            got = ring.pop()
-            if len(got):
-                chunks.append(got)
-                if telemetry is not None:
-                    telemetry.submit_rows(got)
-                monitor.feed(got)
-                now = time.monotonic()
-                _warn(monitor.warning(now), tty)
-                if tty and now - last_progress > PROGRESS_EVERY_S:
-                    sys.stdout.write(monitor.progress_line())
-                    sys.stdout.flush()
-                    last_progress = now
-            while conn.poll():
-                try:
-                    kind, payload = conn.recv()
-                except EOFError:  # the child closed its end: it has finished, or died
-                    break
-                if kind == "note":
-                    print(f"mobets: {payload}", file=sys.stderr)
-                elif kind == "result":
-                    result = payload
-                elif kind == "error":
-                    error = payload
-            if result is not None or error is not None or not proc.is_alive():
-                break
-            time.sleep(0.02)
-        proc.join(timeout=30)
-        got = ring.pop()
-        if len(got):
-            chunks.append(got)
-            if telemetry is not None:
-                telemetry.submit_rows(got)
-            monitor.feed(got)
-        _warn(monitor.warning(math.inf), tty)  # what the throttle still held back
+        drain.run()
         dropped = ring.dropped
     finally:
         for s, h in old.items():
             signal.signal(s, h)
         ring.close()
         status = emulator.stop() if emulator is not None else {}
+        if watch is not None:
+            watch.close()
     if tty:
         sys.stdout.write("\n")
-    if error is not None and result is None:
-        close_telemetry(telemetry)
-        print(f"mobets: error: {error}", file=sys.stderr)
-        # What there is to keep is the reason: no tick ran, and no motor was enabled.
-        (req.out_dir / "metrics.json").write_text(json.dumps({
-            "controller": req.controller, "mode": "emulate" if req.emulate else "robot",
-            "rate_hz": float(req.rate_hz), "duration_s": float(req.duration_s), "exit": "safe_stop",
-            "exit_reason": error, "loop": {"ticks": 0}}, indent=2) + "\n")
-        bad_input = error.startswith(("ConfigError", "PortNotFound", "PortBusy", "PortPermissionDenied",
-                                      "InvalidTransportUrl"))
-        return 2 if bad_input else EXIT_LOOP_ERROR
-    if result is None:
+    if drain.error is not None and drain.result is None:
+        return _loop_failed(req, telemetry, drain.error)
+    if drain.result is None:
         close_telemetry(telemetry)
         print("mobets: error: the control loop's process ended without a result", file=sys.stderr)
         return EXIT_LOOP_ERROR
-    rows = np.concatenate(chunks) if chunks else np.empty((0, WIDTH))
+    result = _judge_lag(drain.result, watch, status.get("realtime_lag_ms"))
+    return _finish(cfg, req, result, drain.rows, emulator, telemetry, status, dropped, cpu.percent())
+
+
+def _judge_lag(result: dict, watch: EmulatorWatch | None, lag: dict | None) -> dict:
+    """An emulator that fell behind the wall clock voids the run's real-time result: it
+    ends as "emulator_lag" (unless a person interrupted it), whatever the loop saw."""
+    if watch is None or result["exit"] == "interrupted" or not watch.exceeded(lag):
+        return result
+    return {**result, "exit": "emulator_lag", "exit_reason": watch.message(lag)}
+
+
+def _loop_failed(req: RunRequest, telemetry, error: str) -> int:
+    close_telemetry(telemetry)
+    print(f"mobets: error: {error}", file=sys.stderr)
+    # What there is to keep is the reason: no tick ran, and no motor was enabled.
+    (req.out_dir / "metrics.json").write_text(json.dumps({
+        "controller": req.controller, "mode": "emulate" if req.emulate else "robot",
+        "rate_hz": float(req.rate_hz), "duration_s": float(req.duration_s), "exit": "safe_stop",
+        "exit_reason": error, "loop": {"ticks": 0}}, indent=2) + "\n")
+    bad_input = error.startswith(("ConfigError", "PortNotFound", "PortBusy", "PortPermissionDenied",
+                                  "InvalidTransportUrl"))
+    return 2 if bad_input else EXIT_LOOP_ERROR
+
+
+def _finish(cfg: MobetsConfig, req: RunRequest, result: dict, rows: np.ndarray, emulator: Emulator | None,
+            telemetry, status: dict, dropped: int, cpu: dict) -> int:
+    """The run's files, its summary at the terminal, the recording closed; the exit code."""
     truth = _read_truth(emulator) if emulator is not None else None
-    ts = _timeseries(rows, truth, req.lockstep, Kinematics(nominal_robot(cfg))) if len(rows) else None
+    kin = Kinematics(nominal_robot(cfg))
+    ts = _timeseries(rows, truth, req.lockstep, kin) if len(rows) else None
     on_path = rows[:, 0] >= 0  # ticks before 0 drove the robot to the path's start
-    ts_path = _timeseries(rows[on_path], truth, req.lockstep, Kinematics(nominal_robot(cfg))) \
-        if on_path.any() else None
+    ts_path = _timeseries(rows[on_path], truth, req.lockstep, kin) if on_path.any() else None
     metrics = _metrics(cfg, req, result, ts_path, truth, dropped, status)
     metrics["loop"]["approach_s"] = float(-rows[0, 0]) if len(rows) and rows[0, 0] < 0 else 0.0
+    metrics["cpu_percent_by_process"] = cpu
     # The run's files first: nothing the viewer does afterwards can lose them.
     if ts is not None:
         write_run(req.out_dir, metrics, ts)
@@ -271,23 +260,30 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
     # A motor that could not be switched off is for the terminal too, not only the file.
     for e in result.get("deactivate_errors", []):
         print(f"mobets: warning: switching the motors off: {e}", file=sys.stderr)
+    _close_recording(telemetry, metrics, ts if truth is not None else None, req.out_dir)
+    if result["exit"] == "emulator_lag":
+        print(f"mobets: emulator lag: {result['exit_reason']}", file=sys.stderr)
+        return EXIT_EMULATOR_LAG
+    if result["exit"] == "safe_stop":
+        print(f"mobets: safe stop: {result['exit_reason']}", file=sys.stderr)
+        return EXIT_SAFE_STOP
+    return 130 if result["exit"] == "interrupted" else 0
+
+
+def _close_recording(telemetry, metrics: dict, truth_ts: Timeseries | None, out_dir: Path) -> None:
     previous = signal.signal(signal.SIGTERM, _interrupt)  # the loop's forwarding is over
     try:
-        if telemetry is not None and ts is not None and truth is not None:
-            telemetry.log_truth(ts)  # what the live stream could not know: the true state and f
+        if telemetry is not None and truth_ts is not None:
+            telemetry.log_truth(truth_ts)  # what the live stream could not know: the true state and f
         hold_serving(telemetry)
     except KeyboardInterrupt:
         pass  # the run is written; only the recording's last part is at stake, and close() is next
     finally:
         try:
-            close_into(telemetry, metrics, lambda m: write_metrics(req.out_dir, m))
+            close_into(telemetry, metrics, lambda m: write_metrics(out_dir, m))
         except KeyboardInterrupt:
             pass  # a second Ctrl-C while a viewer held up the close: the files are whole
         signal.signal(signal.SIGTERM, previous)
-    if result["exit"] == "safe_stop":
-        print(f"mobets: safe stop: {result['exit_reason']}", file=sys.stderr)
-        return EXIT_SAFE_STOP
-    return 130 if result["exit"] == "interrupted" else 0
 
 
 def _interrupt(signum, frame):
@@ -332,7 +328,9 @@ def _metrics(cfg: MobetsConfig, req: RunRequest, result: dict, ts: Timeseries | 
     m["bus"] = result.get("bus", {})
     if status:
         m["emulator"] = {"torque_on_at_exit": [k for k, v in status.get("torque_on", {}).items() if v],
-                         "robot_time_s": status.get("robot_time_s"), "cycles": status.get("cycles")}
+                         "robot_time_s": status.get("robot_time_s"), "cycles": status.get("cycles"),
+                         "realtime_lag_ms": status.get("realtime_lag_ms"),
+                         "max_lag_ms": cfg.emulator.max_lag_ms if not req.lockstep else None}
     return m
 
 

@@ -9,6 +9,7 @@ and leaves every motor off; deactivation's own errors are reported, not raised.
 
 from __future__ import annotations
 
+import multiprocessing
 import signal
 
 import numpy as np
@@ -212,6 +213,26 @@ def test_each_row_says_how_many_periods_were_skipped_before_it(rig):
     # n-th tick runs late, so at least 2 after the first slow read and 1 after the second.
     assert 3 <= skipped.sum() <= res.missed
     assert skipped[31] >= 2  # the row after the 3.5-period read
+
+
+def test_a_stop_request_ends_the_run_at_the_next_tick_with_every_motor_off(rig):
+    """The parent sets a shared value (the emulator fell behind the wall clock): the loop
+    stops before its next read, through deactivate, and says when."""
+    r = rig(100)
+    stop = multiprocessing.get_context("spawn").RawValue("i", 0)
+    r.loop.stop_request = stop
+    write = r.hw.write
+
+    def write_then_request(t, dt, tau):
+        write(t, dt, tau)
+        if r.hw.calls["write"] == 30:
+            stop.value = 1
+
+    r.hw.write = write_then_request
+    res = r.run()
+    assert res.exit == "stopped" and res.exit_reason == f"stopped on request at t = {30 * DT:.3f} s"
+    assert res.ticks == 30 and r.hw.calls["read"] == 30
+    r.assert_shut_down()
 
 
 def test_activation_without_a_valid_state_is_a_safe_stop(rig):

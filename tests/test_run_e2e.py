@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import pty
+import re
 import select
 import shutil
 import signal
@@ -107,7 +108,8 @@ ATTEMPTS = 3
 
 
 def _timing_trouble(returncode: int, stderr: str) -> bool:
-    return returncode in (3, 4) and any(p in stderr for p in TIMING_TROUBLE)
+    return (returncode in (3, 4) and any(p in stderr for p in TIMING_TROUBLE)
+            or returncode == 5 and "behind the wall clock" in stderr)
 
 
 def _retrying(attempt, out: Path):
@@ -320,6 +322,34 @@ def test_realtime_run_reports_the_loop_and_the_bus(batch, work):
     assert np.all(np.diff(ts.time) > 0)  # missed periods are skipped, never run twice
     assert m["emulator"]["torque_on_at_exit"] == []
     assert m["tracking_source"] == "emulator ground truth"
+    lag = m["emulator"]["realtime_lag_ms"]  # the robot kept the wall clock, and says how well
+    assert 0 < lag["p50"] <= lag["p99"] <= lag["max"] <= m["emulator"]["max_lag_ms"] == 2.0
+    assert lag["frames"] >= 900  # every millisecond of control: 1 s and the approach
+    cpu = m["cpu_percent_by_process"]
+    assert set(cpu) == {"loop", "emulator", "physics", "parent"}
+    assert all(isinstance(v, float) and 0 < v < 200 for v in cpu.values()), cpu
+
+
+def test_an_emulator_that_falls_behind_the_wall_clock_ends_the_run_with_its_own_exit(work):
+    """The physics stops for 40 ms half a second into control (a starved emulator, on
+    purpose): the run stops at once with exit 5, one line that gives the lag and what to
+    do, every motor off, and its files written."""
+    out = work / "stalled"
+    r = _run(["run", "--emulate", "--duration", "3", "--fault", "stall:at=0.5,ms=40", "--out", out], cwd=work)
+    assert r.returncode == 5, r.stderr
+    _assert_no_traceback(r.stderr)
+    lines = [x for x in r.stderr.splitlines() if x.startswith("mobets: emulator lag:")]
+    assert len(lines) == 1, r.stderr
+    assert re.search(r"fell \d+\.\d ms behind the wall clock at t = ", lines[0])
+    assert "--rate" in lines[0] and "--lockstep" in lines[0]
+    m = _metrics(out)
+    assert m["exit"] == "emulator_lag" and m["exit_reason"] == lines[0].removeprefix("mobets: emulator lag: ")
+    assert m["emulator"]["torque_on_at_exit"] == []
+    assert m["emulator"]["realtime_lag_ms"]["max"] >= 30.0
+    ts = read_csv(out / "timeseries.csv")
+    # fault time counts from the first control cycle (the approach to the start included):
+    # the run stopped soon after the stall, not at its end
+    assert 0.4 < ts.time[-1] - ts.time[0] < 1.5
 
 
 def _drain(fd: int, sink: bytearray, timeout: float) -> bool:

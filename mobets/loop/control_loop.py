@@ -49,6 +49,11 @@ class SafeStop(Exception):
     """The bus failed beyond its budget; the message is the reason, in one line."""
 
 
+class StopRequested(Exception):
+    """Whoever started the run asked it to stop (the parent, when the emulator fell
+    behind the wall clock); it knows why, and says so."""
+
+
 @dataclass(frozen=True)
 class FaultBudget:
     max_consecutive_failures: int = 5
@@ -57,7 +62,7 @@ class FaultBudget:
 
 @dataclass
 class LoopResult:
-    exit: str  # "completed" | "interrupted" | "safe_stop"
+    exit: str  # "completed" | "interrupted" | "safe_stop" | "stopped" (on request)
     exit_reason: str
     ticks: int
     missed: int
@@ -71,13 +76,15 @@ class ControlLoop:
     def __init__(self, hardware: Hardware, controller: Controller, reference: ReferenceSamples,
                  robot: MobileManipulator, ring: TelemetryRing, rate_hz: float, *, lockstep: bool = False,
                  budget: FaultBudget = FaultBudget(), spin_s: float = 0.0002, start_tolerance: float = 0.3,
-                 approach_rate: float = 1.0):
+                 approach_rate: float = 1.0, stop_request=None):
         self.hw, self.ctl, self.ref, self.robot, self.ring = hardware, controller, reference, robot, ring
         self.rate_hz, self.dt = rate_hz, 1.0 / rate_hz
         self.lockstep, self.budget, self.spin_s = lockstep, budget, spin_s
         self.start_tolerance, self.approach_rate = start_tolerance, approach_rate
         self.stats = LoopStats(len(reference.t))
         self._row = np.zeros(WIDTH)
+        # a shared value (multiprocessing RawValue) another process sets to stop the run
+        self.stop_request = stop_request
 
     def run(self) -> LoopResult:
         exit, reason = "completed", "end of the trajectory"
@@ -113,6 +120,8 @@ class ControlLoop:
                 if k >= n:
                     break
                 t = float(ref.t[k])
+                if self.stop_request is not None and self.stop_request.value:
+                    raise StopRequested(f"stopped on request at t = {t:.3f} s")
                 t_read = clock()
                 m = self.hw.read(t, self.dt)
                 now = time.monotonic()
@@ -159,6 +168,8 @@ class ControlLoop:
             exit, reason = "interrupted", f"interrupted at t = {t_stop:.3f} s"
         except SafeStop as e:
             exit, reason = "safe_stop", str(e)
+        except StopRequested as e:
+            exit, reason = "stopped", str(e)
         except Exception as e:  # a driver's error, or a bug: either way the motors go off first
             exit, reason = "safe_stop", f"{type(e).__name__}: {e}"
         finally:

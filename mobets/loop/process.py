@@ -54,7 +54,20 @@ def interrupt_once(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
-def _child(spec: LoopSpec, conn) -> None:
+@dataclass
+class LoopHandle:
+    """The parent's side of the loop's process."""
+
+    proc: mp.process.BaseProcess
+    conn: object  # the pipe's reading end
+    stop: object  # a RawValue the loop reads every tick
+
+    def request_stop(self) -> None:
+        """The loop stops at its next tick, through deactivate, with exit "stopped"."""
+        self.stop.value = 1
+
+
+def _child(spec: LoopSpec, conn, stop_request) -> None:
     for sig in (signal.SIGINT, signal.SIGTERM):  # SIGTERM ends a run as Ctrl-C does
         if signal.getsignal(sig) is not signal.SIG_IGN or sig == signal.SIGTERM:  # as Python does with SIGINT
             signal.signal(sig, interrupt_once)
@@ -75,7 +88,7 @@ def _child(spec: LoopSpec, conn) -> None:
         loop = ControlLoop(hardware, controller, reference, robot, ring, spec.rate_hz, lockstep=spec.lockstep,
                            budget=FaultBudget(lc.max_consecutive_failures, lc.max_stale_ms / 1000.0),
                            spin_s=lc.spin_us * 1e-6, start_tolerance=lc.start_tolerance_rad,
-                           approach_rate=lc.approach_rate_rad_s)
+                           approach_rate=lc.approach_rate_rad_s, stop_request=stop_request)
         for note in enter_realtime(spec.cpu) if not spec.lockstep else []:
             conn.send(("note", note))
         conn.send(("running", None))
@@ -101,11 +114,12 @@ def _child(spec: LoopSpec, conn) -> None:
         conn.close()
 
 
-def start_loop(spec: LoopSpec):
-    """(process, parent end of the pipe); the process is started."""
+def start_loop(spec: LoopSpec) -> LoopHandle:
+    """The loop's process, started."""
     ctx = mp.get_context("spawn")  # a clean interpreter: no inherited threads or locks
     parent, child = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(spec, child), name="mobets-loop")
+    stop = ctx.RawValue("i", 0)
+    proc = ctx.Process(target=_child, args=(spec, child, stop), name="mobets-loop")
     proc.start()
     child.close()
-    return proc, parent
+    return LoopHandle(proc, parent, stop)

@@ -33,5 +33,14 @@ def enter_realtime(cpu: int | None = None, fifo: bool = True) -> list[str]:
 
 
 def leave_realtime() -> None:
+    """Back to an ordinary thread: what follows the loop (deactivation's waits, the
+    interpreter's teardown) keeps no deadline, and at SCHED_FIFO a long teardown spends the
+    kernel's real-time budget (95 % of a CPU per second), whose throttling then stalls
+    every real-time thread, the emulator's physics included, for tens of milliseconds."""
     gc.enable()
     gc.unfreeze()
+    try:
+        if os.sched_getscheduler(0) == os.SCHED_FIFO:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (PermissionError, OSError, AttributeError):
+        pass

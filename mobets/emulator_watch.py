@@ -1,0 +1,53 @@
+"""The host's watch on an emulated robot in real time: its lag behind the wall clock.
+
+A run against an emulator that fell behind is no longer a real-time test (the robot moves
+in slow motion while the reference runs on), so `mobets run --emulate` watches the lag
+the physics publishes (firmware_mock/clock.py) from the moment the loop starts controlling
+to its end, and stops the run once it passes `emulator.max_lag_ms`.
+"""
+
+from __future__ import annotations
+
+import math
+
+from firmware_mock.clock import PEAK, WATCH, ClockBlock
+
+WATCHING, DONE = 1.0, 2.0  # values of the block's WATCH slot
+
+
+class EmulatorWatch:
+    def __init__(self, clock_name: str, max_lag_ms: float):
+        self.block = ClockBlock.attach(clock_name)
+        self.max_lag_s = max_lag_ms / 1000.0
+        self.breach: tuple[float, float] | None = None  # (lag s, the loop's t) when first past the bound
+
+    def arm(self) -> None:
+        """Control starts: the lag counts from the physics' next frame."""
+        self.block[WATCH] = WATCHING
+
+    def end(self) -> None:
+        """Control is over: what the physics does while the run winds down does not count."""
+        self.block[WATCH] = DONE
+
+    def check(self, t: float) -> bool:
+        """Whether the lag has passed its bound (the first time, noted at the loop's time t)."""
+        if self.breach is None and self.block[WATCH] == WATCHING:
+            peak = self.block[PEAK]
+            if peak > self.max_lag_s:
+                self.breach = (peak, t)
+        return self.breach is not None
+
+    def message(self, figures: dict | None) -> str:
+        """The one line for stderr and metrics.json's exit_reason."""
+        lag_s, t = self.breach if self.breach is not None else ((figures or {}).get("max", math.nan) / 1e3, math.nan)
+        at = f" at t = {t:.2f} s" if math.isfinite(t) else ""
+        return (f"the emulated robot fell {1e3 * lag_s:.1f} ms behind the wall clock{at} (emulator.max_lag_ms = "
+                f"{1e3 * self.max_lag_s:g}): the run is no longer real time; try a lower --rate, --lockstep, "
+                "or fewer programs running")
+
+    def exceeded(self, figures: dict | None) -> bool:
+        """After the run: whether the lag passed its bound at any watched frame."""
+        return self.breach is not None or (figures is not None and figures["max"] > 1e3 * self.max_lag_s)
+
+    def close(self) -> None:
+        self.block.close()
