@@ -60,7 +60,12 @@ from mobets.telemetry.robot_geometry import (  # noqa: E402
 )
 from mobets.timeseries import Timeseries  # noqa: E402
 
-BATCH_S = 0.1  # the worker sends at most this often: ~100 us per entity per send, whatever the rows
+# The worker sends at most this often. A send costs ~100 us of Python per entity (~70 of
+# them), whatever the rows: 10 sends a second took ~20 % of a core on the 2-core VM, beside
+# the loop and the emulator. A viewer is refreshed 5 times a second; a recording nobody
+# watches live needs no hurry at all.
+BATCH_S_LIVE = 0.2
+BATCH_S_FILE = 1.0
 BATCH_MAX_ROWS = 5000
 SEND_ROWS = 2000  # rows per send_columns for a whole timeseries
 FLUSH_TIMEOUT_S = 10.0
@@ -132,7 +137,9 @@ class RerunTelemetry:
         self._shapes = robot_shapes(self._robot)
         self.out_dir.mkdir(parents=True, exist_ok=True)
         self._rec = rr.RecordingStream("mobets", recording_id=uuid.uuid4())
-        self._rec.set_sinks(rr.FileSink(self.rrd), *self._viewer_sinks(viewer))
+        viewer_sinks = self._viewer_sinks(viewer)
+        self._rec.set_sinks(rr.FileSink(self.rrd), *viewer_sinks)
+        self.batch_s = BATCH_S_LIVE if viewer_sinks else BATCH_S_FILE
         self._rec.send_recording_name(run_name)
         self._rec.send_blueprint(build_blueprint())
         self._log_static()
@@ -292,7 +299,7 @@ class RerunTelemetry:
                 item = None
             if item is not None and item[0] == "rows":
                 if not pending:
-                    deadline = time.monotonic() + BATCH_S
+                    deadline = time.monotonic() + self.batch_s
                 pending.append(item[1])
                 if sum(len(p) for p in pending) < BATCH_MAX_ROWS:
                     continue
