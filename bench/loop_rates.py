@@ -1,13 +1,14 @@
-"""The control loop on the emulator at 250, 500 and 1000 Hz, with and without wire time.
+"""The control loop on the emulator in real time, beside lock-step, at 250 and 500 Hz.
 
-    python bench/loop_rates.py [--duration S]
+    python bench/loop_rates.py [--rates 250 500] [--runs 3] [--duration S] [--no-wire-time]
 
-Each row is one `mobets run --emulate` in real time (ESO-NFTSM). Reported from its
-metrics.json: the achieved rate, deadline lateness p50/p99/max, missed deadlines, the
-loop process's CPU, and the ratio of the achieved rate to the bytes-on-wire limit of the
-arm's bus (one Sync Read of 3 x 10 bytes and one Sync Write of 3 x 2 bytes at 1 Mbps:
-103 bytes, 1.03 ms, 971 Hz). "wire time off" removes the emulator's model of it, which
-leaves the host's own cost, the ptys and the wheel boards' bus.
+Each row is one `mobets run --emulate` (ESO-NFTSM, the default scenario), read from its
+metrics.json: the achieved rate against the target and against the bytes-on-wire limit
+of the arm's bus (a Sync Read of 3 x 10 bytes and a Sync Write of 3 x 2 bytes at 1 Mbps:
+103 bytes, 1.03 ms, 971 Hz), the deadlines missed, the read's time, the emulated robot's
+lag behind the wall clock, each process's share of a core, and the tracking: a real-time
+figure means little without it. One `--lockstep` run per rate is the reference a
+real-time run should reach; its row is printed first.
 """
 
 from __future__ import annotations
@@ -22,38 +23,59 @@ from pathlib import Path
 DXL_CYCLE_BYTES = (14 + 3) + 3 * (11 + 10) + (14 + 3 * 3)
 BAUD = 1_000_000
 LIMIT_HZ = BAUD / (10 * DXL_CYCLE_BYTES)
+PROCESSES = ("loop", "emulator", "physics", "parent")
 
 
-def one(rate: float, wire_time: bool, duration: float) -> dict:
+def one(rate: float, duration: float | None, lockstep: bool, wire_time: bool) -> dict:
     out = Path(tempfile.mkdtemp(prefix="mobets-bench-"))
     exe = Path(sys.executable).parent / "mobets"
-    args = [str(exe), "run", "--emulate", "--rate", str(rate), "--duration", str(duration), "--out", str(out)]
-    if not wire_time:
-        args.append("--no-wire-time")
+    args = [str(exe), "run", "--emulate", "--viewer", "none", "--rate", str(rate), "--out", str(out)]
+    args += ["--duration", str(duration)] if duration else []
+    args += ["--lockstep"] if lockstep else []
+    args += [] if wire_time else ["--no-wire-time"]
     proc = subprocess.run(args, capture_output=True, text=True)
     m = json.loads((out / "metrics.json").read_text())
-    loop = m["loop"]
-    return {"rate": rate, "wire": wire_time, "exit": m["exit"], "code": proc.returncode, **loop}
+    return {"rate": rate, "lockstep": lockstep, "code": proc.returncode, **m}
+
+
+def _f(x, fmt: str = ".0f") -> str:
+    return "n/a" if x is None else format(x, fmt)
+
+
+def row(r: dict) -> str:
+    loop, tr = r["loop"], r.get("tracking", {})
+    late, read = loop.get("lateness_us") or {}, (loop.get("sections_us") or {}).get("read", {})
+    hz = loop.get("achieved_rate_hz")
+    lag = (r.get("emulator") or {}).get("realtime_lag_ms") or {}
+    cpu = r.get("cpu_percent_by_process") or {}
+    deadlines = loop["ticks"] + loop["missed"]
+    missed = f"{loop['missed']} ({100 * loop['missed'] / deadlines:.1f} %)" if deadlines else "n/a"
+    mode = "lock-step" if r["lockstep"] else "real time"
+    converged = f"{tr['convergence_time_s']:.2f} s" if tr.get("converged") else "never"
+    return (f"| {r['rate']:g} | {mode} | {_f(hz, '.1f')} | {_f(hz / LIMIT_HZ if hz else None, '.2f')} | {missed} | "
+            f"{_f(late.get('p50'))} / {_f(late.get('p99'))} / {_f(late.get('max'))} | "
+            f"{_f(read.get('p50'))} / {_f(read.get('p99'))} | "
+            f"{_f(lag.get('p50'), '.2f')} / {_f(lag.get('p99'), '.2f')} / {_f(lag.get('max'), '.2f')} | "
+            f"{' / '.join(_f(cpu.get(p)) for p in PROCESSES)} | "
+            f"{_f(tr.get('ee_rms_mm'), '.2f')} | {converged} | {_f(tr.get('ee_rms_mm_after_convergence'), '.2f')} / "
+            f"{_f(tr.get('ee_max_mm_after_convergence'), '.2f')} | {r['exit']} ({r['code']}) |")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--duration", type=float, default=4.0)
+    ap.add_argument("--rates", type=float, nargs="+", default=[250.0, 500.0])
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=None, help="seconds [default: the trajectory's, 10 s]")
+    ap.add_argument("--no-wire-time", action="store_true")
     args = ap.parse_args()
-    print(f"| target Hz | wire time | achieved Hz | achieved / wire limit ({LIMIT_HZ:.0f} Hz) | missed | "
-          "lateness p50 / p99 / max µs | read p50 / p99 µs | compute p50 µs | CPU % | dropped | exit |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for rate in (250.0, 500.0, 1000.0):
-        for wire in (True, False):
-            r = one(rate, wire, args.duration)
-            late, sec = r["lateness_us"] or {}, r["sections_us"] or {}
-            read, comp = sec.get("read", {}), sec.get("compute", {})
-            f = lambda x: "n/a" if x is None else f"{x:.0f}"  # noqa: E731
-            print(f"| {rate:g} | {'on' if wire else 'off'} | {r['achieved_rate_hz']:.1f} | "
-                  f"{r['achieved_rate_hz'] / LIMIT_HZ:.2f} | {r['missed']} | "
-                  f"{f(late.get('p50'))} / {f(late.get('p99'))} / {f(late.get('max'))} | "
-                  f"{f(read.get('p50'))} / {f(read.get('p99'))} | {f(comp.get('p50'))} | {r['cpu_percent']:.0f} | "
-                  f"{r['telemetry_dropped']} | {r['exit']} |", flush=True)
+    print(f"| Hz | mode | achieved Hz | / wire limit ({LIMIT_HZ:.0f} Hz) | missed (of deadlines) | "
+          "lateness p50 / p99 / max µs | read p50 / p99 µs | emulator lag p50 / p99 / max ms | "
+          f"CPU % {' / '.join(PROCESSES)} | ee RMS mm | converged | after convergence RMS / max mm | exit |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for rate in args.rates:
+        print(row(one(rate, args.duration, True, not args.no_wire_time)), flush=True)
+        for _ in range(args.runs):
+            print(row(one(rate, args.duration, False, not args.no_wire_time)), flush=True)
 
 
 if __name__ == "__main__":
