@@ -238,6 +238,8 @@ class TrajectoryConfig(Frozen):
     end: Vec4
     duration_s: Annotated[float, Field(gt=0, le=3600.0)]
     timing: Literal["quintic"] = "quintic"
+    # 1/s: theta_d corrected online from the odometry pose (loop/pose_feedback.py); 0: off
+    pose_feedback_gain: Annotated[float, Field(ge=0, le=50.0)] = 10.0
 
     @field_validator("start", "end")
     @classmethod

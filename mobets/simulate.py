@@ -19,6 +19,7 @@ from mobets.config import MobetsConfig, ScenarioConfig
 from mobets.control.law import make_controller
 from mobets.model import nominal_robot
 from mobets.model.dynamics import ReducedDynamics
+from mobets.loop.pose_feedback import Odometry, pose_feedback
 from mobets.model.kinematics import Kinematics
 from mobets.reference import Reference, build_reference
 from mobets.timeseries import Timeseries
@@ -55,7 +56,10 @@ class Simulation:
         theta0, theta_dot0, pose0 = offset_start(self.reference.initial_pose, self.reference.initial_theta,
                                                  np.array(self.cfg.initial_offset.theta_rad), self.nominal)
         plant.reset(theta0, theta_dot0, pose0)
-        ctl.reset(*sensors.measure(plant.theta, plant.theta_dot))
+        theta_m, theta_dot_m = sensors.measure(plant.theta, plant.theta_dot)
+        ctl.reset(theta_m, theta_dot_m)
+        odometry = Odometry(self.reference.initial_pose, ref.theta[0], theta_m, self.nominal)
+        feedback = pose_feedback(self.cfg, self.nominal)
         ts = Timeseries.allocate(n)
         c = ts.columns
         exit, reason = "completed", "end of the run"
@@ -63,9 +67,12 @@ class Simulation:
         try:
             for k in range(n):
                 theta_m, theta_dot_m = sensors.measure(plant.theta, plant.theta_dot)
-                out = ctl.step(theta_m, theta_dot_m, ref.theta[k], ref.theta_dot[k], ref.theta_ddot[k], dt)
+                pose_hat = odometry.update(theta_m)
+                theta_d, theta_d_dot = (ref.theta[k], ref.theta_dot[k]) if feedback is None else \
+                    feedback.step(pose_hat, theta_m, ref.P[k], ref.theta[k], ref.theta_dot[k], dt)
+                out = ctl.step(theta_m, theta_dot_m, theta_d, theta_d_dot, ref.theta_ddot[k], dt)
                 ts.t[k] = times[k]
-                c["theta"][k], c["theta_meas"][k], c["theta_d"][k] = plant.theta, theta_m, ref.theta[k]
+                c["theta"][k], c["theta_meas"][k], c["theta_d"][k] = plant.theta, theta_m, theta_d
                 c["e1"][k], c["e2"][k], c["s"][k], c["tau"][k] = out.e1, out.e2, out.s, out.tau
                 c["x3_hat"][k] = out.x3_hat
                 c["P_e"][k] = kin.ee_pose(plant.pose, plant.theta)

@@ -18,6 +18,7 @@ import pytest
 from loop_helpers import PlantHardware, SpyController
 from mobets.control.law import make_controller
 from mobets.loop.control_loop import ControlLoop, FaultBudget
+from mobets.loop.pose_feedback import pose_feedback
 from mobets.loop.rows import WIDTH, columns
 from mobets.model.dynamics import ReducedDynamics
 from mobets.simulate import Simulation
@@ -47,8 +48,9 @@ class Rig:
         # samples do not depend on the horizon it was built for).
         self.reference = reference.sample(np.arange(n) / rate)
         self.ring = TelemetryRing.create(n + 8, WIDTH)
+        # with the configuration's pose feedback, as the loop's process builds it
         self.loop = ControlLoop(self.hw, self.ctl, self.reference, robot, self.ring, rate, lockstep=lockstep,
-                                budget=budget)
+                                budget=budget, pose_feedback=pose_feedback(cfg, robot))
 
     def run(self):
         self.result = self.loop.run()
@@ -99,7 +101,9 @@ def test_lockstep_run_completes_and_reproduces_the_in_process_simulation(cfg, sc
     np.testing.assert_allclose(c["t"][:, 0], np.arange(n) * DT, rtol=0, atol=1e-12)
     assert np.all(c["fresh"][:, 0] == 1.0) and r.ctl.fresh == [True] * n
     assert np.all(c["lateness"] == 0.0)  # lock-step waits for no deadline
-    np.testing.assert_array_equal(c["theta_d"], r.reference.theta)
+    # theta_d is the reference, corrected from the odometry pose (loop/pose_feedback.py);
+    # without a pose error that correction stays within the quantization's millirad
+    np.testing.assert_allclose(c["theta_d"], r.reference.theta, rtol=0, atol=2e-3)
 
     # The same plant, sensors and controller in one process: Simulation.run. The loop's
     # sequence per tick (read = quantize, step, write = hold tau over dt) is Simulation's,
@@ -108,6 +112,7 @@ def test_lockstep_run_completes_and_reproduces_the_in_process_simulation(cfg, sc
     assert sim.rows == n
     np.testing.assert_allclose(c["theta_meas"], sim["theta_meas"], rtol=0, atol=1e-9)
     np.testing.assert_allclose(c["tau"], sim["tau"], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(c["theta_d"], sim["theta_d"], rtol=0, atol=1e-9)
     np.testing.assert_allclose(np.array(r.hw.true_theta), sim["theta"], rtol=0, atol=1e-9)
     np.testing.assert_allclose(c["e1"], sim["e1"], rtol=0, atol=1e-9)
     np.testing.assert_allclose(c["pose_d"], sim["pose_d"], rtol=0, atol=1e-12)
@@ -124,8 +129,13 @@ def test_odometry_in_the_rows_follows_the_wheels(cfg, scenario, rig, robot):
     r = rig(50)
     r.run()
     c = columns(r.rows)
-    pose = r.reference.pose[0].copy()
     theta = c["theta_meas"]
+    # it starts where the wheels place the platform (lock-step: the first tick reads the
+    # activation's state), theta_d(0)'s wheel angles being the path's start pose
+    d0 = theta[0] - r.reference.theta[0]
+    pose = integrate_platform(r.reference.pose[0], (d0[0], d0[1]), robot)
+    np.testing.assert_allclose(c["pose_odom"][0], pose, atol=1e-12)
+    assert abs(pose[2] - r.reference.pose[0][2]) > 0.05  # the scenario's wheel offsets turned it
     for k in range(1, 50):
         pose = integrate_platform(pose, (theta[k, 0] - theta[k - 1, 0], theta[k, 1] - theta[k - 1, 1]), robot)
         np.testing.assert_allclose(c["pose_odom"][k], pose, atol=1e-12)
@@ -329,7 +339,7 @@ def test_in_lockstep_the_stale_budget_counts_the_loops_own_time(rig):
     r.hw.fail_reads_from, r.hw.fail_reads_count = 40, 1000
     res = r.run()
     assert res.exit == "safe_stop"
-    assert res.exit_reason == f"no good read for 24 ms at t = {45 * DT:.3f} s: servo(s) 2 did not answer"
+    assert res.exit_reason == f"no good read for 24.0 ms at t = {45 * DT:.3f} s: servo(s) 2 did not answer"
     assert r.hw.calls["read"] == 46 and len(r.rows) == 45
     r.assert_shut_down()
 

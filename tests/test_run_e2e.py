@@ -191,11 +191,14 @@ def test_lockstep_run_reproduces_simulate(batch, controller):
     assert r["ee_rms_mm_after_convergence"] == pytest.approx(s["ee_rms_mm_after_convergence"],
                                                              rel=AFTER_CONVERGENCE_REL)
 
-    # Tick for tick: the same times and the same reference, and the true state starts equal.
+    # Tick for tick: the same times and the same path, and the true state starts equal.
     ts_sim, ts_run = read_csv(batch[f"simulate-{controller}"][3] / "timeseries.csv"), read_csv(out / "timeseries.csv")
     assert ts_sim.rows == ts_run.rows == n
     np.testing.assert_allclose(ts_run.time, np.arange(n) / RATE, atol=1e-9)
-    np.testing.assert_allclose(ts_run["theta_d"], ts_sim["theta_d"], atol=1e-8)
+    np.testing.assert_allclose(ts_run["P_d"], ts_sim["P_d"], atol=1e-12)
+    # theta_d is corrected from each run's own odometry (loop/pose_feedback.py), which the
+    # devices' units (a Goal Current in mA) make differ by micro-radians
+    np.testing.assert_allclose(ts_run["theta_d"], ts_sim["theta_d"], atol=1e-4)
     np.testing.assert_allclose(ts_run["theta"][0], ts_sim["theta"][0], atol=1e-8)
     np.testing.assert_allclose(ts_run["tau"][0], ts_sim["tau"][0], atol=1e-6)  # the same first measurement
     if controller == "eso-nftsm":

@@ -24,10 +24,11 @@ import numpy as np
 from mobets.control.law import Controller
 from mobets.loop.approach import with_approach
 from mobets.loop.hardware import Hardware
+from mobets.loop.pose_feedback import Odometry, PoseFeedback
 from mobets.loop.rows import SLICES, WIDTH
 from mobets.loop.schedule import Schedule
 from mobets.loop.stats import LoopStats
-from mobets.model.multibody import MobileManipulator, integrate_platform
+from mobets.model.multibody import MobileManipulator
 from mobets.reference import ReferenceSamples
 from mobets.telemetry.ring import TelemetryRing
 
@@ -72,11 +73,23 @@ class LoopResult:
     deactivate_errors: list[str]
 
 
+@dataclass
+class _Held:
+    """What the loop carries from tick to tick."""
+
+    theta: np.ndarray  # the last good measurement
+    theta_dot: np.ndarray
+    odometry: Odometry
+    last_good: float  # when the last good read came (wall time; the tick's time in lock-step)
+    failures: int = 0  # failed reads in a row
+    last_k: int = -1  # the last tick run
+
+
 class ControlLoop:
     def __init__(self, hardware: Hardware, controller: Controller, reference: ReferenceSamples,
                  robot: MobileManipulator, ring: TelemetryRing, rate_hz: float, *, lockstep: bool = False,
                  budget: FaultBudget = FaultBudget(), spin_s: float = 0.0002, start_tolerance: float = 0.3,
-                 approach_rate: float = 1.0, stop_request=None):
+                 approach_rate: float = 1.0, stop_request=None, pose_feedback: PoseFeedback | None = None):
         self.hw, self.ctl, self.ref, self.robot, self.ring = hardware, controller, reference, robot, ring
         self.rate_hz, self.dt = rate_hz, 1.0 / rate_hz
         self.lockstep, self.budget, self.spin_s = lockstep, budget, spin_s
@@ -85,81 +98,24 @@ class ControlLoop:
         self._row = np.zeros(WIDTH)
         # a shared value (multiprocessing RawValue) another process sets to stop the run
         self.stop_request = stop_request
+        self.pose_feedback = pose_feedback
 
     def run(self) -> LoopResult:
         exit, reason = "completed", "end of the trajectory"
         k = 0
-        missed = 0
         errors: list[str] = []
         schedule: Schedule | None = None
         cpu0, wall0 = time.process_time(), time.monotonic()
         try:
-            m = self.hw.activate()
-            if not m.ok:
-                raise SafeStop(f"no valid state at activation: {m.error}")
-            held_theta, held_theta_dot = m.theta.copy(), m.theta_dot.copy()
-            self.ref = ref = with_approach(self.ref, held_theta, self.dt, self.start_tolerance, self.approach_rate)
-            n = len(ref.t)
-            if n > self.stats.capacity:
-                self.stats = LoopStats(n)
-            pose = self.ref.pose[0].copy()
-            last_wheels = held_theta[:2].copy()
-            self.ctl.reset(held_theta, held_theta_dot)
+            held = self._activate()
             schedule = Schedule(self.dt, self.spin_s)
-            # How long the loop has gone without a good read: wall time in real time; in
-            # lock-step, where the emulator waits for the loop, the loop's own time (the
-            # activation read is the state at the first tick's time).
-            last_good = float(ref.t[0]) if self.lockstep else time.monotonic()
-            failures = 0
-            last_k = -1
-            clock = time.perf_counter
-            row, S = self._row, SLICES
+            n = len(self.ref.t)
             while True:
                 lateness = 0.0 if self.lockstep else schedule.wait()
                 k = schedule.tick - 1 if not self.lockstep else k
                 if k >= n:
                     break
-                t = float(ref.t[k])
-                if self.stop_request is not None and self.stop_request.value:
-                    raise StopRequested(f"stopped on request at t = {t:.3f} s")
-                t_read = clock()
-                m = self.hw.read(t, self.dt)
-                now = time.monotonic()
-                since = t if self.lockstep else now
-                if m.ok:
-                    held_theta[:], held_theta_dot[:] = m.theta, m.theta_dot
-                    failures, last_good = 0, since
-                else:
-                    failures += 1
-                    if failures >= self.budget.max_consecutive_failures:
-                        raise SafeStop(f"{failures} consecutive failed reads at t = {t:.3f} s: {m.error}")
-                    if since - last_good > self.budget.max_stale_s:
-                        raise SafeStop(f"no good read for {1e3 * (since - last_good):.0f} ms at t = {t:.3f} s: {m.error}")
-                t_compute = clock()
-                # After skipped periods the observer and the discrete law must step the time
-                # that really passed, not one period.
-                skipped = k - last_k - 1  # before the first tick too: a late start skips periods
-                dt_tick = self.dt * (skipped + 1) if last_k >= 0 else self.dt
-                last_k = k
-                out = self.ctl.step(held_theta, held_theta_dot, ref.theta[k], ref.theta_dot[k], ref.theta_ddot[k],
-                                    dt_tick, fresh=m.ok)
-                pose = integrate_platform(pose, (held_theta[0] - last_wheels[0], held_theta[1] - last_wheels[1]),
-                                          self.robot)
-                last_wheels[:] = held_theta[:2]
-                t_write = clock()
-                self.hw.write(t, self.dt, out.tau)
-                t_publish = clock()
-                row[0], row[1], row[2], row[3], row[4] = t, now, lateness, 1.0 if m.ok else 0.0, skipped
-                row[S["theta_meas"]] = held_theta
-                row[S["theta_dot_meas"]] = held_theta_dot
-                row[S["theta_d"]] = ref.theta[k]
-                row[S["e1"]], row[S["e2"]], row[S["s"]] = out.e1, out.e2, out.s
-                row[S["tau"]], row[S["x3_hat"]] = out.tau, out.x3_hat
-                row[S["pose_odom"]], row[S["pose_d"]], row[S["P_d"]] = pose, ref.pose[k], ref.P[k]
-                self.ring.push(row)
-                t_end = clock()
-                self.stats.record(lateness, t_compute - t_read, t_write - t_compute, t_publish - t_write,
-                                  t_end - t_publish)
+                self._tick(k, lateness, held)
                 if self.lockstep:
                     k += 1
         except KeyboardInterrupt:
@@ -181,3 +137,74 @@ class ControlLoop:
         missed = schedule.missed if schedule is not None else 0
         return LoopResult(exit, reason, self.stats.n, missed, self.stats, time.process_time() - cpu0,
                           time.monotonic() - wall0, errors)
+
+    def _activate(self) -> _Held:
+        """Torque on from a valid state; the reference from where the robot stands."""
+        m = self.hw.activate()
+        if not m.ok:
+            raise SafeStop(f"no valid state at activation: {m.error}")
+        # before an approach re-aligns the wheels' reference: their angles place the platform
+        odometry = Odometry(self.ref.pose[0], self.ref.theta[0], m.theta, self.robot)
+        self.ref = with_approach(self.ref, m.theta, self.dt, self.start_tolerance, self.approach_rate)
+        if len(self.ref.t) > self.stats.capacity:
+            self.stats = LoopStats(len(self.ref.t))
+        self.ctl.reset(m.theta, m.theta_dot)
+        if self.pose_feedback is not None:
+            self.pose_feedback.reset()
+        # How long the loop has gone without a good read: wall time in real time; in
+        # lock-step, where the emulator waits for the loop, the loop's own time (the
+        # activation read is the state at the first tick's time).
+        last_good = float(self.ref.t[0]) if self.lockstep else time.monotonic()
+        return _Held(m.theta.copy(), m.theta_dot.copy(), odometry, last_good)
+
+    def _tick(self, k: int, lateness: float, held: _Held) -> None:
+        ref, clock = self.ref, time.perf_counter
+        t = float(ref.t[k])
+        if self.stop_request is not None and self.stop_request.value:
+            raise StopRequested(f"stopped on request at t = {t:.3f} s")
+        t_read = clock()
+        m = self.hw.read(t, self.dt)
+        now = time.monotonic()
+        self._take(m, t if self.lockstep else now, t, held)
+        t_compute = clock()
+        # After skipped periods the observer and the discrete law must step the time
+        # that really passed, not one period.
+        skipped = k - held.last_k - 1  # before the first tick too: a late start skips periods
+        dt_tick = self.dt * (skipped + 1) if held.last_k >= 0 else self.dt
+        held.last_k = k
+        theta_d, theta_d_dot = self._reference(k, t, held, dt_tick)
+        out = self.ctl.step(held.theta, held.theta_dot, theta_d, theta_d_dot, ref.theta_ddot[k], dt_tick, fresh=m.ok)
+        t_write = clock()
+        self.hw.write(t, self.dt, out.tau)
+        t_publish = clock()
+        row, S = self._row, SLICES
+        row[0], row[1], row[2], row[3], row[4] = t, now, lateness, 1.0 if m.ok else 0.0, skipped
+        row[S["theta_meas"]] = held.theta
+        row[S["theta_dot_meas"]] = held.theta_dot
+        row[S["theta_d"]] = theta_d
+        row[S["e1"]], row[S["e2"]], row[S["s"]] = out.e1, out.e2, out.s
+        row[S["tau"]], row[S["x3_hat"]] = out.tau, out.x3_hat
+        row[S["pose_odom"]], row[S["pose_d"]], row[S["P_d"]] = held.odometry.pose, ref.pose[k], ref.P[k]
+        self.ring.push(row)
+        self.stats.record(lateness, t_compute - t_read, t_write - t_compute, t_publish - t_write, clock() - t_publish)
+
+    def _take(self, m, since: float, t: float, held: _Held) -> None:
+        """A good read replaces the held state; a failed one counts against the budget."""
+        if m.ok:
+            held.theta[:], held.theta_dot[:] = m.theta, m.theta_dot
+            held.failures, held.last_good = 0, since
+            return
+        held.failures += 1
+        if held.failures >= self.budget.max_consecutive_failures:
+            raise SafeStop(f"{held.failures} consecutive failed reads at t = {t:.3f} s: {m.error}")
+        if since - held.last_good > self.budget.max_stale_s:
+            raise SafeStop(f"no good read for {1e3 * (since - held.last_good):.1f} ms at t = {t:.3f} s: {m.error}")
+
+    def _reference(self, k: int, t: float, held: _Held, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Odometry from this tick's wheels, then theta_d: the path's, corrected from the
+        odometry pose once the path runs (the approach before it holds its own pose)."""
+        pose = held.odometry.update(held.theta)
+        ref = self.ref
+        if self.pose_feedback is None or t < 0.0:
+            return ref.theta[k], ref.theta_dot[k]
+        return self.pose_feedback.step(pose, held.theta, ref.P[k], ref.theta[k], ref.theta_dot[k], dt)

@@ -16,6 +16,7 @@ import numpy as np
 from mobets.config import MobetsConfig
 from mobets.control.law import make_controller
 from mobets.loop.control_loop import ControlLoop, FaultBudget, ignore_signal
+from mobets.loop.pose_feedback import pose_feedback
 from mobets.loop.realtime import enter_realtime, leave_realtime
 from mobets.loop.rows import WIDTH
 from mobets.model import nominal_robot
@@ -88,7 +89,8 @@ def _child(spec: LoopSpec, conn, stop_request) -> None:
         loop = ControlLoop(hardware, controller, reference, robot, ring, spec.rate_hz, lockstep=spec.lockstep,
                            budget=FaultBudget(lc.max_consecutive_failures, lc.max_stale_ms / 1000.0),
                            spin_s=lc.spin_us * 1e-6, start_tolerance=lc.start_tolerance_rad,
-                           approach_rate=lc.approach_rate_rad_s, stop_request=stop_request)
+                           approach_rate=lc.approach_rate_rad_s, stop_request=stop_request,
+                           pose_feedback=pose_feedback(spec.cfg, robot))
         for note in enter_realtime(spec.cpu) if not spec.lockstep else []:
             conn.send(("note", note))
         conn.send(("running", None))
