@@ -62,12 +62,16 @@ def main() -> None:
         ("FK P_e + Jacobian (4x5)", lambda: kin.ee_pose_and_jacobian(pose, theta)),
         ("ESO step alone", lambda: eso_step(z, theta, theta_dot, 0.002, eso)),
     ]
+    # The compiled step (what the loop runs) beside the numpy reference it replaced, in
+    # the same run: on these VMs only same-run figures compare.
     for name in ("nftsm", "eso-nftsm"):
         for disc in ("implicit", "explicit"):
             c = cfg.model_copy(update={"controller": cfg.controller.model_copy(update={"discretization": disc})})
-            ctl = make_controller(name, c, ReducedDynamics(robot))
-            ctl.reset(theta, theta_dot)
-            rows.append((f"controller step: {name} ({disc})", lambda ctl=ctl: ctl.step(theta, theta_dot, *ref, 0.002)))
+            for compiled, label in ((False, "numpy reference"), (True, "compiled")):
+                ctl = make_controller(name, c, ReducedDynamics(robot), compiled=compiled)
+                ctl.reset(theta, theta_dot)
+                rows.append((f"controller step: {name} ({disc}, {label})",
+                             lambda ctl=ctl: ctl.step(theta, theta_dot, *ref, 0.002)))
     scenario = load_scenario(scenario_path(cfg))
     plant = Plant.from_config(cfg, scenario)
     plant.reset(theta, np.zeros(5), pose)

@@ -9,6 +9,7 @@ control period h, the form Han gives for the discrete ESO:
   z3 += h (-beta3 fal(e, alpha2, delta))
 Forward Euler is stable here while h w0 stays well below 1 (w0 = 5 rad/s against
 h = 1-4 ms), and it needs nothing the loop does not already have.
+These are the definitions; compiled.py mirrors them for the step the loop runs.
 """
 
 from __future__ import annotations

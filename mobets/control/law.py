@@ -4,6 +4,11 @@ A controller turns the measured state and the reference into joint torques tau_b
 public `step` does what every law shares (errors, the surface, the reaching law, the
 nominal inertia, saturation); each law supplies its estimate of the total disturbance f
 and may observe the torque it sent. No I/O, no clock: dt is passed in.
+
+Each step exists twice. The reference (compiled=False) is built from the numpy functions
+of nftsm.py and eso.py with pinocchio's model, and is the definition; the compiled one
+(the default, and what the loop runs) is one numba call per step, from control/compiled.py,
+~20x cheaper. tests/test_compiled_control.py holds the two together tick by tick.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from typing import ClassVar
 import numpy as np
 
 from mobets.config import MobetsConfig
+from mobets.control import compiled as kernel
 from mobets.control.eso import EsoParams, eso_step
 from mobets.control.nftsm import NftsmGains, equivalent_acceleration, reaching_acceleration, sliding_surface
 from mobets.model.dynamics import ReducedDynamics
@@ -43,12 +49,36 @@ class Controller(ABC):
     _needs_bias: ClassVar[bool] = False  # whether f needs the nominal C theta_dot + G
 
     def __init__(self, gains: NftsmGains, dynamics: ReducedDynamics, torque_limits: np.ndarray | None,
-                 implicit: bool = True):
+                 implicit: bool = True, compiled: bool = True):
         self.gains = gains
         self.implicit = implicit
         self.dynamics = dynamics
         self.torque_limits = torque_limits
-        self.out = ControlOutput.empty()
+        self.compiled = compiled
+        # The output buffers are the rows of one block, which the compiled step fills in one argument.
+        self._out_block = np.zeros((6, N))
+        self._out_block[kernel.X3_HAT] = np.nan
+        self.out = ControlOutput(*self._out_block)
+        self._law = kernel.law_table(gains, torque_limits, implicit)
+        self._buffers = kernel.StepBuffers(dynamics.robot)
+        self._warm_up()
+
+    def _state(self) -> list[np.ndarray]:
+        """The arrays a step changes (the outputs, an observer's state)."""
+        return [self._out_block]
+
+    def _warm_up(self) -> None:
+        """Load the compiled step (from numba's cache, or compile it) when the controller
+        is built, as the plant does: a first call costs ~0.3 s (a compilation, seconds),
+        and a run's first tick should not pay it. The state is put back as it was."""
+        if not self.compiled:
+            return
+        saved = [a.copy() for a in self._state()]
+        zeros = np.zeros(N)
+        self.reset(zeros, zeros)
+        self.step(zeros, zeros, zeros, zeros, zeros, 0.002)
+        for a, b in zip(self._state(), saved):
+            a[:] = b
 
     def reset(self, theta: np.ndarray, theta_dot: np.ndarray) -> None:
         """Start from a measured state (before the first step, and after a hold)."""
@@ -57,6 +87,15 @@ class Controller(ABC):
              theta_d_ddot: np.ndarray, dt: float, fresh: bool = True) -> ControlOutput:
         """fresh=False: theta, theta_dot are the last good measurement, held after a failed
         read; an observer then predicts instead of correcting on stale data."""
+        if self.compiled:
+            # float and bool: a numpy scalar or an int would compile another signature.
+            self._compiled_step(theta, theta_dot, theta_d, theta_d_dot, theta_d_ddot, float(dt), bool(fresh))
+        else:
+            self._reference_step(theta, theta_dot, theta_d, theta_d_dot, theta_d_ddot, dt, fresh)
+        return self.out
+
+    def _reference_step(self, theta, theta_dot, theta_d, theta_d_dot, theta_d_ddot, dt, fresh) -> None:
+        """The step as the numpy functions define it, with pinocchio's nominal model."""
         o, g = self.out, self.gains
         np.subtract(theta, theta_d, out=o.e1)
         np.subtract(theta_dot, theta_d_dot, out=o.e2)
@@ -73,14 +112,17 @@ class Controller(ABC):
             np.clip(tau, -self.torque_limits, self.torque_limits, out=tau)
         o.tau[:] = tau
         self._observe(theta, M, o.tau, dt, fresh)
-        return o
+
+    def _compiled_step(self, theta, theta_dot, theta_d, theta_d_dot, theta_d_ddot, dt: float, fresh: bool) -> None:
+        """The same step in one compiled call; a law without one runs its reference."""
+        self._reference_step(theta, theta_dot, theta_d, theta_d_dot, theta_d_ddot, dt, fresh)
 
     @abstractmethod
     def _total_disturbance(self, M: np.ndarray, bias: np.ndarray | None) -> np.ndarray:
-        """f of eq. (11) as this law knows it."""
+        """f of eq. (11) as this law knows it (the reference step's)."""
 
     def _observe(self, theta: np.ndarray, M: np.ndarray, tau: np.ndarray, dt: float, fresh: bool) -> None:
-        """See the torque that was sent (an observer's input)."""
+        """See the torque that was sent (an observer's input; the reference step's)."""
 
 
 class NftsmController(Controller):
@@ -92,6 +134,11 @@ class NftsmController(Controller):
     def _total_disturbance(self, M, bias):
         return -np.linalg.solve(M, bias)
 
+    def _compiled_step(self, theta, theta_dot, theta_d, theta_d_dot, theta_d_ddot, dt, fresh):
+        b = self._buffers
+        kernel.nftsm_step(b.table, b.model_scratch, b.model_work, b.scratch, self._law, theta, theta_dot, theta_d,
+                          theta_d_dot, theta_d_ddot, dt, self._out_block)
+
 
 class EsoNftsmController(Controller):
     """Theorem 2 with eq. (35): the ESO's x3_hat in place of f (NOTES.md: not eq. 36)."""
@@ -99,18 +146,28 @@ class EsoNftsmController(Controller):
     name = "eso-nftsm"
 
     def __init__(self, gains: NftsmGains, dynamics: ReducedDynamics, torque_limits: np.ndarray | None,
-                 implicit: bool = True, eso: EsoParams | None = None):
-        super().__init__(gains, dynamics, torque_limits, implicit)
+                 implicit: bool = True, eso: EsoParams | None = None, compiled: bool = True):
         if eso is None:
             raise ValueError("eso-nftsm needs the observer's parameters")
         self.eso = eso
-        self.z = np.zeros((3, N))
+        self._observer = kernel.observer_table(eso)
+        self.z = np.zeros((3, N))  # [z1, z2, z3], stepped in place
+        super().__init__(gains, dynamics, torque_limits, implicit, compiled)
+
+    def _state(self):
+        return [*super()._state(), self.z]
 
     def reset(self, theta, theta_dot):
         # The paper leaves the observer's initial state open. Starting x3_hat at the
         # nominal model's f (rather than 0) spares the first second the whole of gravity.
-        M, bias = self.dynamics.terms(theta, theta_dot)
-        self.z[0], self.z[1], self.z[2] = theta, theta_dot, -np.linalg.solve(M, bias)
+        self.z[0], self.z[1] = theta, theta_dot
+        if self.compiled:
+            b = self._buffers
+            kernel.nominal_disturbance(b.table, b.model_scratch, b.model_work, b.scratch, self.z[0], self.z[1],
+                                       self.z[2])
+        else:
+            M, bias = self.dynamics.terms(theta, theta_dot)
+            self.z[2] = -np.linalg.solve(M, bias)
 
     def _total_disturbance(self, M, bias):
         self.out.x3_hat[:] = self.z[2]
@@ -120,7 +177,12 @@ class EsoNftsmController(Controller):
         # On a held measurement, y = z1 makes the innovation zero: the observer runs on its
         # model alone until fresh data returns, instead of chasing a frozen position.
         y = theta if fresh else self.z[0]
-        self.z = eso_step(self.z, y, np.linalg.solve(M, tau), dt, self.eso)
+        self.z[:] = eso_step(self.z, y, np.linalg.solve(M, tau), dt, self.eso)
+
+    def _compiled_step(self, theta, theta_dot, theta_d, theta_d_dot, theta_d_ddot, dt, fresh):
+        b = self._buffers
+        kernel.eso_nftsm_step(b.table, b.model_scratch, b.model_work, b.scratch, self._law, self._observer, theta,
+                              theta_dot, theta_d, theta_d_dot, theta_d_ddot, dt, fresh, self.z, self._out_block)
 
 
 CONTROLLERS: dict[str, type[Controller]] = {c.name: c for c in (NftsmController, EsoNftsmController)}
@@ -131,8 +193,9 @@ def gains_from_config(cfg: MobetsConfig) -> NftsmGains:
     return NftsmGains(c.sigma1, c.sigma2, np.array(c.k1), np.array(c.k2), np.array(c.k3), np.array(c.k4), c.boundary_layer)
 
 
-def make_controller(name: str, cfg: MobetsConfig, dynamics: ReducedDynamics) -> Controller:
-    """The controller called `name`, built from the configuration and the nominal model."""
+def make_controller(name: str, cfg: MobetsConfig, dynamics: ReducedDynamics, compiled: bool = True) -> Controller:
+    """The controller called `name`, built from the configuration and the nominal model.
+    compiled=False: the numpy reference step (tests and benchmarks; 20x slower)."""
     try:
         cls = CONTROLLERS[name]
     except KeyError:
@@ -142,5 +205,6 @@ def make_controller(name: str, cfg: MobetsConfig, dynamics: ReducedDynamics) -> 
     implicit = cfg.controller.discretization == "implicit"
     if cls is EsoNftsmController:
         e = cfg.eso
-        return cls(gains, dynamics, limits, implicit, EsoParams.from_bandwidth(e.w0, e.alpha1, e.alpha2, e.delta))
-    return cls(gains, dynamics, limits, implicit)
+        return cls(gains, dynamics, limits, implicit, EsoParams.from_bandwidth(e.w0, e.alpha1, e.alpha2, e.delta),
+                   compiled=compiled)
+    return cls(gains, dynamics, limits, implicit, compiled=compiled)

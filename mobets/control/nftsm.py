@@ -2,6 +2,7 @@
 
 Everything here is per joint (the paper's gains are diagonal) and works at the level of
 accelerations; the caller multiplies by the nominal inertia M_bar_k (eq. 21: D^-1 = M_k).
+These are the definitions; compiled.py mirrors each one for the step the loop runs.
 """
 
 from __future__ import annotations
