@@ -97,3 +97,24 @@ def test_the_plants_step_follows_a_fine_step_integration_over_the_whole_path(cfg
     gap = np.abs(coarse - fine).max()
     assert gap < 1e-4
     assert math.isfinite(gap) and np.ptp(coarse[:, 0]) > 10.0  # the wheels really drove the path
+
+
+def test_a_dependent_modules_cache_goes_when_the_model_kernels_change(tmp_path, monkeypatch):
+    """numba keys a cache on one file; a module that compiles the model's kernels into its
+    own must lose its cache when they change, or it runs the old model silently."""
+    import mobets.model.compiled as compiled
+
+    module = tmp_path / "dependent.py"
+    module.write_text("# compiles the model's kernels\n")
+    cache = tmp_path / "__pycache__"
+    cache.mkdir()
+    entry = cache / "dependent.f-1.py311.nbi"
+    entry.write_bytes(b"index")
+    assert compiled.invalidate_cache_of(str(module))  # no stamp yet: built against who knows what
+    assert not entry.exists()
+    entry.write_bytes(b"index")
+    assert not compiled.invalidate_cache_of(str(module)) and entry.exists()  # the same kernels: kept
+    changed = tmp_path / "compiled.py"
+    changed.write_text(compiled.Path(compiled.__file__).read_text() + "\n# an edit\n")
+    monkeypatch.setattr(compiled, "__file__", str(changed))
+    assert compiled.invalidate_cache_of(str(module)) and not entry.exists()

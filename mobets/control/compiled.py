@@ -15,8 +15,8 @@ function to its definition and the whole step to the numpy step (compiled=False)
 Parameters travel as one-record arrays (LAW, OBSERVER) and outputs as one (6, N) block
 whose rows are the ControlOutput buffers: numba takes each as one argument, and every
 call has the same types, so each function compiles once (and is cached). numba's cache
-is keyed on this file alone: after an edit of mobets/model/compiled.py, delete
-mobets/control/__pycache__/compiled.*.nb? (or touch this file) to recompile.
+is keyed on this file alone: invalidate_cache_of (mobets/model/compiled.py) drops it at
+import when the model's kernels have changed since.
 """
 
 from __future__ import annotations
@@ -28,8 +28,10 @@ import numpy as np
 
 from mobets.control.eso import EsoParams
 from mobets.control.nftsm import NEWTON_STEPS, NftsmGains
-from mobets.model.compiled import cholesky_solve, kernel_model, reduced_terms, scratch_for
+from mobets.model.compiled import cholesky_solve, invalidate_cache_of, kernel_model, reduced_terms, scratch_for
 from mobets.model.multibody import N, MobileManipulator
+
+invalidate_cache_of(__file__)  # the model's kernels are compiled into this module's cache
 
 # error_model="numpy": a division by zero gives inf or NaN, as in the numpy definitions,
 # instead of raising ZeroDivisionError; no fastmath, which would reorder the arithmetic.

@@ -17,7 +17,9 @@ neutral pose: none of the reduced terms depends on the platform's pose (dynamics
 
 from __future__ import annotations
 
+import hashlib
 import math
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -27,6 +29,33 @@ from mobets.model.description import ACTUATED_JOINTS
 from mobets.model.multibody import N, MobileManipulator
 
 jit = numba.njit(cache=True, nogil=True)
+
+
+def invalidate_cache_of(module_file: str) -> bool:
+    """Make numba recompile the module at module_file if this module changed since.
+
+    numba keys a cached function on the file it is defined in alone, and a module that
+    calls these kernels compiles their code into its own: after an edit here (a git pull),
+    it would run the old model without a word. So each such module calls this at import,
+    before compiling anything: a stamp of this file's source beside its cache says which
+    version its cache was built against, and a different one removes the cache. Returns
+    whether it did. (Only numba's default cache place, __pycache__ beside the source;
+    with NUMBA_CACHE_DIR set, clear that by hand after an edit.)"""
+    here = Path(__file__)
+    stamp = hashlib.sha1(here.read_bytes()).hexdigest()
+    module = Path(module_file)
+    cache = module.parent / "__pycache__"
+    marker = cache / f"{module.stem}.depends-on-{here.stem}"
+    try:
+        if marker.exists() and marker.read_text() == stamp:
+            return False
+        cache.mkdir(exist_ok=True)
+        for old in (*cache.glob(f"{module.stem}.*.nbi"), *cache.glob(f"{module.stem}.*.nbc")):
+            old.unlink(missing_ok=True)
+        marker.write_text(stamp)
+    except OSError:  # a read-only install: numba caches elsewhere, or not at all
+        return False
+    return True
 
 MAX_DOFS = 3  # a joint's velocity dimension here: the planar root has three
 
