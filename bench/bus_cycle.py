@@ -5,7 +5,8 @@
 A cycle is what the control loop does every period: a Sync Read of Present Current,
 Velocity and Position (10 bytes at 126) from the 3 MX-64s and a Sync Write of Goal Current
 (2 bytes at 102), then a SYNC to the wheel boards, their 2 x 2 state frames, and the 2
-setpoints. Measured per cycle: time (p50, p99) and the host process's CPU time.
+setpoints. Measured per cycle: time (p50, p99), the host process's CPU time, and the
+emulator's (its device side: the process serving the ptys, not its physics child).
 
 Rows:
 - ours (our TransportPortHandler, and FastSlcanBus for the wheels) against the plain
@@ -37,6 +38,7 @@ from drivers.dynamixel.timing import PacketTiming
 from drivers.wheels.can_io import open_can_bus
 from drivers.wheels.client import WheelBoards
 from mobets.config import load_config
+from mobets.loop.cpu import cpu_seconds
 
 IDS = (1, 2, 3)
 # Protocol 2.0 bytes of one cycle: Sync Read 14 + N, N statuses of 11 + 10, Sync Write
@@ -81,6 +83,7 @@ def run(kind: str, baud: int, cycles: int) -> dict:
         times, arm_times = np.empty(cycles), np.empty(cycles)
         failures = 0
         cpu0 = time.process_time()
+        emulator_cpu0 = cpu_seconds(proc.pid)
         wall0 = time.perf_counter()
         for k in range(cycles):
             t0 = time.perf_counter()
@@ -96,6 +99,7 @@ def run(kind: str, baud: int, cycles: int) -> dict:
             failures += (not ok) or bool(reading.missing)
         cpu = time.process_time() - cpu0
         wall = time.perf_counter() - wall0
+        emulator_cpu1 = cpu_seconds(proc.pid)
         bus.shutdown()
         port.closePort()
     finally:
@@ -107,7 +111,15 @@ def run(kind: str, baud: int, cycles: int) -> dict:
         "p99_ms": float(np.percentile(times, 99) * 1e3), "arm_p50_ms": float(np.percentile(arm_times, 50) * 1e3),
         "arm_limit_ms": DXL_BYTES * 10 / baud * 1e3, "cpu_ms_per_cycle": cpu / cycles * 1e3,
         "cpu_over_wall": cpu / wall, "failures": failures, "limit_ms": limit * 1e3,
+        "emulator_cpu_ms_per_cycle": _per_cycle_ms(emulator_cpu0, emulator_cpu1, cycles),
     }
+
+
+def _per_cycle_ms(before: float | None, after: float | None, cycles: int) -> float:
+    """CPU ms per cycle between two cpu_seconds readings; NaN without /proc."""
+    if before is None or after is None:
+        return float("nan")
+    return (after - before) / cycles * 1e3
 
 
 def main() -> None:
@@ -118,12 +130,14 @@ def main() -> None:
     rows = [run("ours", 1_000_000, args.cycles), run("plain SDK", 1_000_000, args.cycles),
             run("ours", 4_000_000, args.cycles), run("plain SDK", 4_000_000, args.cycles)]
     print(f"| PortHandler | baud | cycle p50 ms | p99 ms | wire limit ms | p50 / limit | arm part p50 ms | "
-          f"arm wire limit ms | host CPU ms/cycle | CPU / wall | failed cycles |  ({args.cycles} cycles each)")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          f"arm wire limit ms | host CPU ms/cycle | CPU / wall | emulator CPU ms/cycle | failed cycles |  "
+          f"({args.cycles} cycles each)")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['kind']} | {r['baud'] / 1e6:g} M | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} | {r['limit_ms']:.2f} | "
               f"{r['p50_ms'] / r['limit_ms']:.2f} | {r['arm_p50_ms']:.2f} | {r['arm_limit_ms']:.2f} | "
-              f"{r['cpu_ms_per_cycle']:.2f} | {r['cpu_over_wall']:.2f} | {r['failures']} |")
+              f"{r['cpu_ms_per_cycle']:.2f} | {r['cpu_over_wall']:.2f} | {r['emulator_cpu_ms_per_cycle']:.2f} | "
+              f"{r['failures']} |")
     ours, plain = rows[0], rows[1]
     print(f"\nAt 1 Mbps, ours / plain SDK: time {ours['p50_ms'] / plain['p50_ms']:.2f}, "
           f"CPU {ours['cpu_ms_per_cycle'] / plain['cpu_ms_per_cycle']:.2f}")

@@ -41,9 +41,27 @@ class Mx64Actuator:
     def __init__(self, device: Mx64, config: ArmActuatorConfig, mount: Mount):
         self.device, self.config, self.mount = device, config, mount
         self._count_rad = 2 * math.pi / config.counts_per_rev
+        self._stall_nm = config.torque_limit_nm  # the configuration computes it on every access
+        # (settings_version, powered, current): the robot asks for the torque after every
+        # packet, and reading the registers it follows from costs more than the packet.
+        self._drive: tuple[int, bool, float] | None = None
+
+    @property
+    def powered(self) -> bool:
+        """Whether the motor may produce torque (the device's torque_enabled)."""
+        return self._commanded()[1]
 
     def current_a(self) -> float:
         """The current the servo drives now, at the motor, in the servo's own direction."""
+        return self._commanded()[2]
+
+    def _commanded(self) -> tuple[int, bool, float]:
+        version = self.device.settings_version
+        if self._drive is None or self._drive[0] != version:
+            self._drive = (version, self.device.torque_enabled, self._registers_current_a())
+        return self._drive
+
+    def _registers_current_a(self) -> float:
         d = self.device
         if not d.torque_enabled or d.operating_mode != OperatingMode.CURRENT:
             return 0.0
@@ -60,7 +78,7 @@ class Mx64Actuator:
     def joint_torque(self, joint_velocity: float) -> float:
         """Torque on the joint, after the torque-speed (voltage) limit."""
         tau = self.config.torque_constant_nm_per_a * self.current_a() * self.mount.direction
-        stall = self.config.torque_limit_nm
+        stall = self._stall_nm
         headroom = max(0.0, 1.0 - abs(joint_velocity) / self.config.velocity_limit_rad_s)
         if tau * joint_velocity > 0:  # driving with the motion: back EMF eats the voltage
             tau = math.copysign(min(abs(tau), stall * headroom), tau)
@@ -75,5 +93,5 @@ class Mx64Actuator:
         unit = P2_CURRENT_A if d.protocol == 2 else P1_CURRENT_A
         load = None
         if d.protocol == 1:
-            load = round(1000.0 * m.direction * torque / self.config.torque_limit_nm)
+            load = round(1000.0 * m.direction * torque / self._stall_nm)
         d.set_present(counts, vel_units, round(amps / unit), 120, 35, load_units=load)

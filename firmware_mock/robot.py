@@ -78,6 +78,8 @@ class _CycleBus(DynamixelBus):
 
 
 class EmulatedRobot:
+    _published_inputs: tuple | None = None  # real time: what the last command to the physics followed from
+
     def __init__(self, cfg: MobetsConfig, scenario: ScenarioConfig, *, lockstep: bool = False,
                  period_s: float | None = None, truth: TruthFile | None = None, protocol: int | None = None):
         self.cfg = cfg
@@ -125,7 +127,7 @@ class EmulatedRobot:
     def applied_torque(self) -> np.ndarray:
         """[tau_R, tau_L, tau_1, tau_2, tau_3] that the devices produce at this instant."""
         tau = np.empty(5)
-        tau[0], tau[1] = (b.wheel_torque_nm for b in self.boards)
+        tau[0], tau[1] = [b.wheel_torque_nm for b in self.boards]
         qd = self.plant.theta_dot
         for i, a in enumerate(self.actuators):
             tau[2 + i] = a.joint_torque(qd[2 + i])
@@ -141,9 +143,9 @@ class EmulatedRobot:
         self.torque = self.applied_torque()
         arm, wheel = self.cfg.actuators.arm.unpowered_holding_nm, self.cfg.actuators.wheel.unpowered_holding_nm
         h = self.plant.holding
-        h[0], h[1] = (0.0 if b.enabled else wheel for b in self.boards)
-        for i, d in enumerate(self.servos):
-            h[2 + i] = 0.0 if d.torque_enabled else arm
+        h[0], h[1] = [0.0 if b.enabled else wheel for b in self.boards]
+        for i, a in enumerate(self.actuators):
+            h[2 + i] = 0.0 if a.powered else arm
 
     def _finish_step(self, dt: float) -> None:
         self.t += dt
@@ -228,10 +230,23 @@ class EmulatedRobot:
         self._servos_sensed = False
 
     def publish_torques(self) -> None:
-        """Real time: tell the physics the torques the devices produce now."""
-        if self.physics is not None:
-            self._load_torques()
-            self.physics.command(self.torque, self.plant.holding)
+        """Real time: tell the physics the torques the devices produce now. Nothing to tell
+        when none of what they follow from has moved since the last time: the physics
+        holds the command until the next one."""
+        if self.physics is None:
+            return
+        inputs = self._torque_inputs()
+        if inputs == self._published_inputs:
+            return
+        self._load_torques()
+        self.physics.command(self.torque, self.plant.holding)
+        self._published_inputs = inputs
+
+    def _torque_inputs(self) -> tuple:
+        """All that the torques and the holding friction follow from: the frame (its joint
+        velocities), the servos' writable registers, and each board's drive."""
+        return (self.t, [d.settings_version for d in self.servos],
+                [(b.enabled, b.setpoint_ma) for b in self.boards])
 
     def _setpoint_marks(self) -> tuple[int, ...]:
         return tuple(d.goal_writes for d in self.servos) + tuple(b.setpoints_received for b in self.boards)

@@ -108,6 +108,10 @@ class DynamixelBus:
         self.lock = threading.RLock()
         self.garbage_bytes = 0  # bytes dropped while hunting for a header
         self.gap_drops = 0  # partial packets dropped by the byte-to-byte gap rule
+        # Who hears the bus, and by which ID: asked several times per packet, and it changes
+        # only with the device list or a device's registers (ID, Baud Rate).
+        self._roster_key: tuple[float, list[tuple[Mx64, int]]] | None = None
+        self._roster: tuple[list[Mx64], dict[int, list[Mx64]]] = ([], {})
 
     @property
     def devices_by_id(self) -> dict[int, Mx64]:
@@ -286,10 +290,21 @@ class DynamixelBus:
         return [(end, r.packet) for r, (_, end) in zip(replies, times)]
 
     def _listening(self) -> list[Mx64]:
-        return [d for d in self.devices if baud_matches(d.baud_bps, self.baud)]
+        return list(self._current_roster()[0])
 
     def _addressed(self, dxl_id: int) -> list[Mx64]:
-        return [d for d in self._listening() if d.id == dxl_id]
+        return list(self._current_roster()[1].get(dxl_id, ()))
+
+    def _current_roster(self) -> tuple[list[Mx64], dict[int, list[Mx64]]]:
+        """The listening devices in list order, and those of each ID (several, if IDs clash)."""
+        key = (self.baud, [(d, d.settings_version) for d in self.devices])
+        if key != self._roster_key:
+            listening = [d for d in self.devices if baud_matches(d.baud_bps, self.baud)]
+            by_id: dict[int, list[Mx64]] = {}
+            for d in listening:
+                by_id.setdefault(d.id, []).append(d)
+            self._roster, self._roster_key = (listening, by_id), key
+        return self._roster
 
 
 def _u16(b: bytes, at: int) -> int:

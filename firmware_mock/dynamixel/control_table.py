@@ -18,6 +18,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum, IntEnum
+from functools import cached_property
+from types import MappingProxyType
 
 
 class Access(Enum):
@@ -88,9 +90,20 @@ class Item:
     bounds: tuple[Bound, ...] = ()
     initial_from: str | None = None
 
-    @property
+    # Cached (in the instance's __dict__, which a frozen dataclass leaves writable): every
+    # register access of the emulated servos slices memory by it.
+    @cached_property
     def end(self) -> int:
         return self.address + self.size
+
+    @cached_property
+    def representable(self) -> tuple[int, int]:
+        """The lowest and highest value the item's bytes hold as two's complement (signed)
+        or plain binary (anything else): where a sensor value saturates."""
+        bits = 8 * self.size
+        if self.encoding is Encoding.SIGNED:
+            return -(1 << bits - 1), (1 << bits - 1) - 1
+        return 0, (1 << bits) - 1
 
     def decode(self, raw: int) -> int | None:
         """The value of raw little-endian item bytes; None if raw is no valid encoding."""
@@ -138,10 +151,29 @@ class ControlTable:
         object.__setattr__(self, "_by_name", by_name)
         object.__setattr__(self, "_by_byte", by_byte)
 
-    @property
+    @cached_property
     def end(self) -> int:
-        """One past the last defined address: reads beyond it are Access Errors."""
+        """One past the last defined address: reads beyond it are Access Errors. Cached:
+        every read and write checks it, and the items never change."""
         return max(it.end for it in self.items)
+
+    @cached_property
+    def indirect_span(self) -> tuple[int, int]:
+        """[first, last + 1) of the Indirect Data bytes; (0, 0) when there are none. A read
+        outside it is plain memory, without resolving byte by byte."""
+        if not self.indirect:
+            return 0, 0
+        return min(self.indirect), max(self.indirect) + 1
+
+    @cached_property
+    def named(self) -> MappingProxyType[str, Item]:
+        """The items by name, for lookups in the devices' hot paths (no method call)."""
+        return MappingProxyType(self._by_name)
+
+    @cached_property
+    def byte_items(self) -> MappingProxyType[int, Item]:
+        """The item holding each defined byte, as `at` gives it, for the devices' hot paths."""
+        return MappingProxyType(self._by_byte)
 
     def __getitem__(self, name: str) -> Item:
         return self._by_name[name]

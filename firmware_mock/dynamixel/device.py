@@ -21,7 +21,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import Enum, IntFlag
 
-from firmware_mock.dynamixel.control_table import (Access, Area, ControlTable, Encoding, Item, LimitKind,
+from firmware_mock.dynamixel.control_table import (Access, Area, ControlTable, Item, LimitKind,
                                                    OperatingMode, baud_bps, baud_code, p1_operating_mode,
                                                    table_for)
 
@@ -59,6 +59,11 @@ _P2_ERROR = {None: 0, Fault.RESULT_FAIL: 1, Fault.INSTRUCTION: 2, Fault.CRC: 3, 
 _P1_ERROR = {None: 0, Fault.RESULT_FAIL: 0x08, Fault.INSTRUCTION: 0x40, Fault.CRC: 0x10, Fault.RANGE: 0x08,
              Fault.LENGTH: 0x08, Fault.LIMIT: 0x08, Fault.ANGLE_LIMIT: 0x02, Fault.ACCESS: 0x08}
 CLEAR_MULTI_TURN = b"\x01\x44\x58\x4c\x22"  # Clear's option 0x01 and its fixed key "DXL\""
+# The writable items that _encode_present reads or writes, per firmware: only a write that
+# touches one of them can change what the present registers say (P1's Current is both).
+_ENCODING_ITEMS = {2: frozenset({"Homing Offset", "Moving Threshold"}),
+                   1: frozenset({"Multi Turn Offset", "Torque Ctrl Mode Enable", "CW Angle Limit",
+                                 "CCW Angle Limit", "Current"})}
 
 
 @dataclass(frozen=True)
@@ -81,7 +86,14 @@ class Mx64:
                  eeprom: Mapping[str, int] | None = None, present: Present = Present()):
         self.protocol = protocol
         self.table: ControlTable = table_for(protocol)
+        self._named = self.table.named
         self.memory = bytearray(self.table.end)
+        # Moves whenever a writable register may have changed (a host write, a reboot, a
+        # shutdown); sensor updates and the tick leave it. What the motor does follows from
+        # those registers alone, so a reader may keep what it derived until this moves.
+        self.settings_version = 0
+        self._settings: dict[str, int] = {}  # decoded writable items, as of _settings_at
+        self._settings_at = 0
         for item in self.table.items:
             self._put(item, item.initial)
         config = dict(eeprom or {})
@@ -95,6 +107,8 @@ class Mx64:
                                  f"{self.table.model_number}")
             self._put(item, value)
         self._present = present
+        self._sensed_from: tuple | None = None  # what set_present last encoded and checked
+        self._checked_from: tuple | None = None  # what its hardware checks last ran on
         self._injected = self._sensed = self._latched = 0
         self._registered: tuple[int, bytes] | None = None
         self._turn_offset = 0
@@ -125,7 +139,18 @@ class Mx64:
     # -- what physics reads ------------------------------------------------------------
     def value(self, name: str) -> int:
         """The decoded value of a control table item, by its e-manual name."""
-        return self._get(self.table[name])
+        item = self._named[name]
+        if item.access is not Access.RW:
+            return self._get(item)
+        # Writable items change only with settings_version: the firmware's checks after
+        # every sensor update and packet read the same few limits again and again.
+        if self._settings_at != self.settings_version:
+            self._settings.clear()
+            self._settings_at = self.settings_version
+        value = self._settings.get(name)
+        if value is None:
+            value = self._settings[name] = self._get(item)
+        return value
 
     @property
     def torque_enabled(self) -> bool:
@@ -181,11 +206,23 @@ class Mx64:
         """Update the read-only present values (voltage in 0.1 V, temperature in degC).
         The firmware's own checks follow: over Temperature Limit is Overheating, outside
         the voltage limits is Input Voltage Error, and either may shut the motor down."""
+        # The same values onto the same registers and faults leave every byte as it is: a
+        # servo at rest is sensed after every physics frame.
+        inputs = (position_counts, velocity_units, current_units, voltage, temperature, load_units,
+                  self.settings_version, self._turn_offset, self._injected, self._latched)
+        if inputs == self._sensed_from:
+            return
         self._present = Present(position_counts, velocity_units, current_units, voltage, temperature,
                                 load_units)
         self._encode_present()
-        self._sense()
-        self._apply_hardware()
+        # The checks see only temperature, voltage, the limits and the fault bits; a moving
+        # servo's position, velocity and current leave them as they were.
+        if (voltage, temperature, self.settings_version, self._injected, self._latched) != self._checked_from:
+            self._sense()
+            self._apply_hardware()
+            self._checked_from = (voltage, temperature, self.settings_version, self._injected, self._latched)
+        self._sensed_from = inputs[:6] + (self.settings_version, self._turn_offset, self._injected,
+                                           self._latched)  # as they stand after the checks
 
     def inject_hardware_error(self, bits: int) -> None:
         """Raise hardware conditions (HardwareError bits); they last until cleared."""
@@ -204,7 +241,7 @@ class Mx64:
         if self._boot_time is None:
             self._boot_time = now
         ms = int((now - self._boot_time) * 1000) % TICK_MODULO
-        self._put(self.table["Realtime Tick"], ms)
+        self._put(self._named["Realtime Tick"], ms)
 
     # -- instructions ----------------------------------------------------------------------
     def ping_params(self) -> bytes:
@@ -215,6 +252,8 @@ class Mx64:
     def read(self, address: int, length: int) -> tuple[Fault | None, bytes]:
         if address < 0 or length < 0 or address + length > self.table.end:
             return Fault.ACCESS, b""
+        if self._plain(address, length):
+            return None, bytes(self.memory[address:address + length])
         return None, bytes(self.memory[self._resolve(a)] for a in range(address, address + length))
 
     def write(self, address: int, data: bytes, *, commit: bool = True) -> Fault | None:
@@ -224,11 +263,12 @@ class Mx64:
         staged = bytearray(self.memory)
         touched: dict[int, Item] = {}
         covered: set[int] = set()
+        plain, item_at, end = self._plain(address, len(data)), self.table.byte_items.get, self.table.end
         for i, byte in enumerate(data):
-            a = self._resolve(address + i)
-            item = self.table.at(a)
+            a = address + i if plain else self._resolve(address + i)
+            item = item_at(a)
             if item is None:
-                if i == 0 or address + i >= self.table.end:
+                if i == 0 or address + i >= end:
                     return Fault.ACCESS
                 continue  # a reserved byte inside the span: the firmware skips it
             touched[item.address] = item
@@ -239,7 +279,9 @@ class Mx64:
             or self._check_values(items, staged)
         if fault is None and commit:
             self.memory[:] = staged
-            self._encode_present()  # Homing Offset and the P1 mode change what is reported
+            self.settings_version += 1
+            if not _ENCODING_ITEMS[self.protocol].isdisjoint(item.name for item in items):
+                self._encode_present()  # Homing Offset and the P1 mode change what is reported
             self._apply_hardware()
         return fault
 
@@ -377,14 +419,19 @@ class Mx64:
             if value is None or not item.in_range(value):
                 return Fault.RANGE
             values[item.name] = value
-        mode = self._mode(staged)
+        mode: OperatingMode | None = None  # only bounds that hold in some modes need it
         for item in items:
             for bound in item.bounds:
-                if bound.modes is not None and mode not in bound.modes:
-                    continue
+                if bound.modes is not None:
+                    mode = self._mode(staged) if mode is None else mode
+                    if mode not in bound.modes:
+                        continue
                 limit = self._get(self.table[bound.item], staged)
                 v = values[item.name]
-                ok = {"max": v <= limit, "min": v >= limit, "abs": abs(v) <= limit}[bound.side]
+                if bound.side == "max":
+                    ok = v <= limit
+                else:
+                    ok = v >= limit if bound.side == "min" else abs(v) <= limit
                 if not ok:
                     return Fault.ANGLE_LIMIT if bound.kind is LimitKind.ANGLE else Fault.LIMIT
         if values.get("Torque Enable") == 1 and self.protocol == 2 and self.in_shutdown:
@@ -396,6 +443,12 @@ class Mx64:
             return OperatingMode(self._get(self.table["Operating Mode"], memory))
         return p1_operating_mode(*(self._get(self.table[n], memory) for n in
                                    ("Torque Ctrl Mode Enable", "CW Angle Limit", "CCW Angle Limit")))
+
+    def _plain(self, address: int, length: int) -> bool:
+        """Whether no byte of the span is Indirect Data: then every byte is where it is
+        addressed, and the span needs no resolving byte by byte."""
+        lo, hi = self.table.indirect_span
+        return address + length <= lo or address >= hi
 
     def _resolve(self, address: int) -> int:
         """Where a byte really lives: Indirect Data n stands for the byte that Indirect
@@ -412,15 +465,16 @@ class Mx64:
         return 0 if value is None else value
 
     def _put(self, item: Item | str, value: int) -> None:
-        item = self.table[item] if isinstance(item, str) else item
-        self.memory[item.address:item.end] = item.encode(value).to_bytes(item.size, "little")
+        item = self._named[item] if isinstance(item, str) else item
+        raw = item.encode(value).to_bytes(item.size, "little")
+        if item.access is Access.RW and self.memory[item.address:item.end] != raw:
+            self.settings_version += 1
+        self.memory[item.address:item.end] = raw
 
     def _put_clipped(self, name: str, value: int) -> None:
         """Saturate a sensor value into its item rather than wrap it."""
-        item = self.table[name]
-        bits = 8 * item.size
-        signed = item.encoding is Encoding.SIGNED
-        lo, hi = (-(1 << bits - 1), (1 << bits - 1) - 1) if signed else (0, (1 << bits) - 1)
+        item = self._named[name]
+        lo, hi = item.representable
         self._put(item, max(lo, min(hi, value)))
 
     def _need(self, protocol: int, name: str) -> None:

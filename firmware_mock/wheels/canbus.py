@@ -100,11 +100,121 @@ def stuff_count(bits: Sequence[int]) -> int:
     return count
 
 
+# frame_bits works on the frame as one integer, a byte at a time: the per-bit reference above
+# (stuffable_bits, crc15, stuff_count) costs ~40 us a frame in Python, and every ENCODER and
+# DRIVE frame is new (count and cycle byte change), so no cache catches them.
+_CRC15_POLY = 0x4599
+_INITIAL = 8  # the stuffing state before SOF: no bit sent yet
+
+
+def _crc15_step(crc: int, bit: int) -> int:
+    feedback = bit ^ (crc >> 14)
+    crc = (crc << 1) & 0x7FFF
+    return crc ^ _CRC15_POLY if feedback else crc
+
+
+def _crc15_byte_table() -> list[int]:
+    """CRC-15 after 8 input bits from a zero register; by linearity the register's own top
+    8 bits act as input bits, so one lookup advances any register by a byte."""
+    table = []
+    for byte in range(256):
+        crc = 0
+        for i in range(7, -1, -1):
+            crc = _crc15_step(crc, (byte >> i) & 1)
+        table.append(crc)
+    return table
+
+
+def _stuff_step(state: int, bit: int) -> tuple[int, int]:
+    """(stuff bits inserted, next state) after one bit; a state is 4 * last bit + run - 1
+    (runs of 1..4 equal bits, as a run of 5 is cut by its stuff bit), or _INITIAL."""
+    if state != _INITIAL and state >> 2 == bit:
+        run = (state & 3) + 2
+        if run == 5:  # the stuff bit (1 - bit) starts a run of its own
+            return 1, 4 * (1 - bit)
+        return 0, 4 * bit + run - 1
+    return 0, 4 * bit
+
+
+def _stuff_byte_table() -> list[tuple[int, int]]:
+    """(stuff bits, next state) for each state and byte, at index state * 256 + byte."""
+    table = []
+    for state in range(_INITIAL + 1):
+        for byte in range(256):
+            count, s = 0, state
+            for i in range(7, -1, -1):
+                n, s = _stuff_step(s, (byte >> i) & 1)
+                count += n
+            table.append((count, s))
+    return table
+
+
+def _stuff_lead_table() -> list[list[tuple[int, int]]]:
+    """(stuff bits, next state) after the first `width` bits (1..7) of a frame, by their
+    value: the bits before the first whole byte."""
+    table: list[list[tuple[int, int]]] = [[]]
+    for width in range(1, 8):
+        row = []
+        for bits in range(1 << width):
+            count, s = 0, _INITIAL
+            for i in range(width - 1, -1, -1):
+                n, s = _stuff_step(s, (bits >> i) & 1)
+                count += n
+            row.append((count, s))
+        table.append(row)
+    return table
+
+
+_CRC15_TABLE = _crc15_byte_table()
+_STUFF_TABLE = _stuff_byte_table()
+_STUFF_LEAD = _stuff_lead_table()
+
+
+def _crc15_int(value: int, width: int) -> int:
+    """crc15 of the `width` bits of `value`, most significant first. The bits are taken
+    in whole bytes from the top, as if zeros led them: with a zero initial register, a
+    zero bit leaves the CRC at zero."""
+    crc, table = 0, _CRC15_TABLE
+    for shift in range((width - 1) // 8 * 8, -1, -8):
+        crc = ((crc << 8) & 0x7FFF) ^ table[((crc >> 7) ^ (value >> shift)) & 0xFF]
+    return crc
+
+
+def _stuff_count_int(value: int, width: int) -> int:
+    """stuff_count of the `width` bits of `value`, most significant first."""
+    lead, table = width % 8, _STUFF_TABLE
+    count, state = _STUFF_LEAD[lead][value >> (width - lead)] if lead else (0, _INITIAL)
+    for shift in range(width - lead - 8, -1, -8):
+        n, state = table[state * 256 + ((value >> shift) & 0xFF)]
+        count += n
+    return count
+
+
+def _head_and_data(frame: BusFrame) -> tuple[int, int]:
+    """SOF through the data field as (value, width): the bits the CRC covers."""
+    remote = int(frame.remote)
+    if frame.extended:
+        base, ext = frame.arbitration_id >> 18, frame.arbitration_id & 0x3FFFF
+        value, width = (((base << 2 | 0b11) << 18 | ext) << 3) | remote << 2, 35  # SRR, IDE; RTR, r1, r0
+    else:
+        value, width = (frame.arbitration_id << 3) | remote << 2, 15  # RTR, IDE, r0
+    value, width = value << 4 | frame.length, width + 4
+    n = len(frame.data)
+    return value << 8 * n | int.from_bytes(frame.data, "big"), width + 8 * n
+
+
 @functools.lru_cache(maxsize=4096)
 def frame_bits(frame: BusFrame) -> int:
-    """The frame's length on the wire in bits, intermission included."""
-    # Cached: the bit-level CRC and stuffing in Python cost ~40 us a frame, and a cycle's
-    # SYNCs, setpoints and status frames repeat their contents more often than not.
+    """The frame's length on the wire in bits, intermission included; the same count as
+    stuffable_bits and stuff_count give, computed a byte at a time."""
+    # Cached as well: a cycle's SYNCs, setpoints and status frames repeat their contents.
+    value, width = _head_and_data(frame)
+    stuffable = value << 15 | _crc15_int(value, width)
+    return width + 15 + _stuff_count_int(stuffable, width + 15) + _TAIL_BITS
+
+
+def reference_frame_bits(frame: BusFrame) -> int:
+    """frame_bits bit by bit, as the CAN specification states it (for tests)."""
     bits = stuffable_bits(frame)
     return len(bits) + stuff_count(bits) + _TAIL_BITS
 
@@ -145,14 +255,20 @@ class SimulatedBus:
                 self.queue(BusFrame(*raw), when, index)
         return self.run()
 
+    def _arbitrate(self) -> tuple[float, tuple[float, tuple[int, ...], int, BusFrame, int]]:
+        """When the bus next starts a frame, and the pending frame that wins it: the lowest
+        arbitration key (then the first queued) among those ready by then."""
+        pending = self._pending
+        start = max(self.free_at, min(pending)[0])  # the sequence number settles ties: frames never compare
+        return start, min([(p[1], p[2], p) for p in pending if p[0] <= start])[2]
+
     def run(self) -> list[Delivery]:
         """Carry every queued frame, and the answers they provoke, in bus order."""
         out: list[Delivery] = []
         while self._pending:
             if len(out) > _MAX_RUN:
                 raise RuntimeError("the simulated bus never went idle: nodes answer each other forever")
-            start = max(self.free_at, min(p[0] for p in self._pending))
-            winner = min((p for p in self._pending if p[0] <= start), key=lambda p: (p[1], p[2]))
+            start, winner = self._arbitrate()
             self._pending.remove(winner)
             _, _, _, frame, source = winner
             bits = frame_bits(frame)
