@@ -22,9 +22,11 @@ loop runs SCHED_FIFO where permitted: the robot it plays never waits for a core.
 
 from __future__ import annotations
 
+import ctypes
 import math
 import multiprocessing as mp
 import os
+import signal
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -42,6 +44,7 @@ STATE_SIZE = 1 + (2 * N + 3) + N  # t, y = [theta, theta_dot, pose], f
 COMMAND_SIZE = 2 * N + 2
 STALL_AT, STALL_S = 2 * N, 2 * N + 1
 STARTED, STOP = 0, 1  # the flags' slots
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
 START_TIMEOUT_S = 60.0  # the child imports pinocchio, builds two models and loads the compiled plant
 
 
@@ -95,6 +98,21 @@ class PhysicsSpec:
     fifo_priority: int | None = None  # SCHED_FIFO for the frame loop, if permitted
 
 
+def _die_with_parent() -> None:
+    """A physics left running by a killed emulator holds the emulator's stdout and stderr
+    (whoever waits for their end waits for ever) and a core. Linux sends it SIGKILL when
+    the emulator dies; the frame loop also checks its parent, for other systems. Its
+    stdout was never its own: it prints nothing."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.close(devnull)
+
+
 def _enter_fifo(priority: int | None) -> None:
     """A robot's physics never waits for a core. At ~3 % of one it can take SCHED_FIFO
     without starving anything; if the system refuses, the lag says what that cost."""
@@ -137,9 +155,11 @@ class _FrameLoop:
         return t
 
     def run(self, meter: LagMeter, origin: float) -> None:
-        """Frames on the grid origin + k h until told to stop; late ones caught up whole."""
+        """Frames on the grid origin + k h until told to stop, or until the emulator that
+        started it is gone (killed: nobody would stop it); late frames caught up whole."""
         h, k = self.h, 0
-        while not self.flags[STOP]:
+        parent = os.getppid()
+        while not self.flags[STOP] and os.getppid() == parent:
             due = int((time.monotonic() - origin) / h) - k
             if due <= 0:
                 time.sleep(max(0.0, origin + (k + 1) * h - time.monotonic()))
@@ -151,6 +171,7 @@ class _FrameLoop:
 
 
 def _serve(spec: PhysicsSpec, command: Seqlock, state: Seqlock, flags) -> None:
+    _die_with_parent()
     truth = RawTruth(spec.truth_path) if spec.truth_path is not None else None
     block = ClockBlock.attach(spec.clock_name, foreign=False) if spec.clock_name is not None else None
     try:

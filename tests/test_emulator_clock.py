@@ -113,3 +113,34 @@ def test_a_stalled_physics_falls_behind_by_the_stall_and_says_so(cfg, scenario, 
     assert not raw_path(path).exists()  # the raw rows became CSV rows
     assert len(truth["t"]) >= lag["frames"]
     np.testing.assert_allclose(np.diff(truth["t"]), REALTIME_FRAME_S, atol=1e-9)
+
+
+def test_a_killed_emulator_takes_its_physics_with_it():
+    """SIGKILL leaves nobody to stop the physics: it must go by itself, or it holds a core
+    and the emulator's stdout and stderr (whoever waits for their end waits for ever)."""
+    import os
+    import signal
+
+    from emulator_session import read_ports_line, spawn
+
+    proc = spawn("--print-ports")
+    try:
+        pid = read_ports_line(proc)["physics_pid"]
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and _alive(pid):
+            time.sleep(0.05)
+        assert not _alive(pid)
+        proc.communicate(timeout=10)  # both pipes reach their end
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"  # a zombie is gone, bar its reaping
+    except FileNotFoundError:
+        return False
