@@ -5,11 +5,12 @@ state and enables torque; read and write run each cycle and never sleep (the whe
 replies are awaited at most `wheel_wait_s`); deactivate zeroes the torques and turns
 every motor off, trying each even when another fails.
 
-In real time the wheels' SYNC for a cycle goes out right after the previous cycle's
-setpoints, so the boards' replies (an SLCAN adapter's USB round trip plus ~0.5 ms of CAN
-bits) arrive while the loop waits for its deadline and the arm's Sync Read runs; the
-encoders are then sampled up to one period before the tick. In lock-step there is no
-deadline, and the SYNC goes out at the read, after the emulator has stepped the physics.
+The two buses are two wires, run side by side: each read sends the wheels' SYNC, then the
+arm's Sync Read, and takes in the boards' replies that have come while the servos'
+replies are on their wire (Mx64Arm.read's `meanwhile`); what is still missing is waited
+for after. So the wheels are sampled with the arm, not a period before (a SYNC pipelined
+at the previous write made their state a period old, and their control chattered).
+Each value's sample time is in Measurement.sampled_at.
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ SETUP_MARGIN_S = 0.05
 
 class RobotHardware:
     def __init__(self, cfg: MobetsConfig, dynamixel_url: str, can_interface: str, can_channel: str, *,
-                 rate_hz: float, lockstep: bool = False):
+                 rate_hz: float, lockstep: bool = False, delays_s: tuple[float, float, float] = (0.0, 0.0, 0.0)):
         self.cfg = cfg
         self.dynamixel_url, self.can_interface, self.can_channel = dynamixel_url, can_interface, can_channel
         period = 1.0 / rate_hz
@@ -54,13 +55,17 @@ class RobotHardware:
         self.can_bus: can.BusABC | None = None
         self.wheels: WheelBoards | None = None
         self.m = Measurement()
-        self.pipeline_sync = not lockstep
         # Real time: how long a wheel's state may be carried forward while its replies are
         # late. The wheels move slowly next to this (15 rad/s at most: 0.3 rad in 20 ms).
         self.wheel_hold_s = 0.0 if lockstep else max(0.02, 10 * period)
         self._wheel_seen = [float("-inf"), float("-inf")]
         self.wheel_late = 0
-        self._sync_pending = False
+        self._synced_at = 0.0
+        # The servos latch when the Sync Read's last byte reaches them (RDT 0): 17 bytes on P2
+        self._sync_read_wire_s = 17 * 10 / cfg.dynamixel.baud
+        # Lock-step playing a real-time loop's delays: the emulator samples the servos and
+        # the boards this long before each tick (firmware_mock.robot.Delays).
+        self._lockstep_age = (delays_s[0], delays_s[2])
 
     # -- lifecycle -------------------------------------------------------------------------
     def configure(self) -> list[str]:
@@ -129,13 +134,15 @@ class RobotHardware:
 
     def read(self, t: float, dt: float) -> Measurement:
         m = self.m
-        if not self._sync_pending:
-            self.wheels.sync()  # before the arm's Sync Read, so the boards answer meanwhile
-        self._sync_pending = False
-        arm = self.arm.read()
+        self._send_sync(t)  # before the arm's Sync Read: the boards answer while it runs
+        asked = t if self.lockstep else time.monotonic()
+        # Two buses, two wires: the wheels' frames that have come are taken in while the
+        # servos' replies are on theirs; the read after the arm's waits only for the rest.
+        arm = self.arm.read(meanwhile=self.wheels.take_arrived)
         wheels = self.wheels.read(self.wheel_wait_s)
         m.theta[2:] = arm.positions_rad
         m.theta_dot[2:] = arm.velocities_rad_s
+        m.sampled_at[2:] = asked - self._lockstep_age[0] if self.lockstep else asked + self._sync_read_wire_s
         problems = []
         if arm.failed:
             problems.append(f"servo(s) {', '.join(map(str, arm.failed))} did not answer")
@@ -144,11 +151,12 @@ class RobotHardware:
             w = wheels.states.get(side)
             if w is not None:
                 m.theta[k], m.theta_dot[k] = w.angle_rad, w.velocity_rad_s
+                m.sampled_at[k] = self._synced_at
                 self._wheel_seen[k] = now
             elif now - self._wheel_seen[k] <= self.wheel_hold_s:
                 # Late, not lost: the reply to this SYNC comes after the wait. The wheel's
-                # last state, moved on at its velocity, stands in for a few periods.
-                m.theta[k] += m.theta_dot[k] * dt
+                # last state stands in for a few periods, with the time it was taken: the
+                # loop moves it on to the present at its velocity.
                 self.wheel_late += 1
             else:
                 problems.append(f"{side} wheel board did not answer")
@@ -162,10 +170,12 @@ class RobotHardware:
         # The wheels first: the emulator (or an adapter) handles their frames while the
         # arm's Sync Write is on the wire, rather than when the next Sync Read arrives.
         self.wheels.write_torque(float(tau[0]), float(tau[1]))
-        if self.pipeline_sync:
-            self.wheels.sync()
-            self._sync_pending = True
         self.arm.write(tau[2:])
+
+    def _send_sync(self, t: float) -> None:
+        """The boards latch their encoders when the SYNC reaches them: that is the wheels' sample time."""
+        self.wheels.sync()
+        self._synced_at = t - self._lockstep_age[1] if self.lockstep else time.monotonic()
 
     def deactivate(self) -> list[str]:
         errors: list[str] = []

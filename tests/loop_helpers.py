@@ -65,6 +65,7 @@ class PlantHardware:
     def _measure(self) -> Measurement:
         m = self.m
         m.theta[:], m.theta_dot[:] = self.sensors.measure(self.plant.theta, self.plant.theta_dot)
+        m.sampled_at[:] = time.monotonic()  # the plant's state is now's (the loop ignores it in lock-step)
         m.ok, m.error = True, ""
         return m
 

@@ -444,3 +444,27 @@ def test_p2_shutdown_refuses_activate_with_the_decoded_alert(make_rig):
         rig.arm.activate()
     assert rig.arm.state is Lifecycle.INACTIVE
     assert not any(d.torque_enabled for d in rig.devices.values())
+
+
+def test_group_read_runs_meanwhile_once_between_the_instruction_and_its_replies(cfg):
+    """The arm's read lends its wire time to another bus: `meanwhile` runs once, after the
+    Sync Read is sent and before its replies are taken, even when the read is retried."""
+    from drivers.dynamixel.transactions import Transactions
+
+    order: list[str] = []
+
+    class Port:
+        def __init__(self):
+            self.attempt = 0
+
+    tx = Transactions.__new__(Transactions)
+    tx.counters = type("C", (), {"transactions": 0, "retries": 0})()
+    tx.retries, tx.retry_budget_s, tx.clock = 2, 1.0, lambda: 0.0
+    tx._send_group_read = lambda *a: order.append("send") or 0  # COMM_SUCCESS
+    replies = iter([({}, -3001), ({1: (b"\x00" * 10, 0)}, 0)])  # a timeout, then the reply
+    tx._receive = lambda pending, length: order.append("receive") or next(replies)
+    tx._count = lambda *a: None
+    tx._device_crc = lambda error: False
+    got, failed = tx.group_read("read", 126, 10, [1], meanwhile=lambda: order.append("meanwhile"))
+    assert order == ["send", "meanwhile", "receive", "send", "receive"]
+    assert list(got) == [1] and not failed

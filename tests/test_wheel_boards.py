@@ -97,6 +97,21 @@ def test_stale_replies_are_not_taken_for_the_current_cycle(rig):
     assert rig.client.counters.stale_frames == 4
 
 
+def test_replies_taken_in_meanwhile_count_for_the_read_after(rig):
+    """take_arrived() takes what has come without waiting (the host busy on the servos'
+    bus meanwhile); the read after it has the whole cycle, without waiting for it again."""
+    rig.client.sync(9)
+    rig.client.take_arrived()  # nothing has come yet: it returns at once
+    rig.bridge.poll(0.0)
+    for _ in range(200):  # the virtual bus delivers on another thread: until the cycle is in
+        rig.client.take_arrived()
+        if rig.client._collect.complete():
+            break
+    reading = rig.client.read(0.0)  # no time to wait: only what was taken in meanwhile
+    assert reading.complete and reading.cycle == 9
+    assert rig.client.counters.timeouts == 0 and rig.client.counters.stale_frames == 0
+
+
 def test_angles_are_continuous_across_the_counter_wrap(wheel):
     boards = make_boards(wheel, initial_count=(1 << 32) - 30)
     r = Rig(wheel, boards)

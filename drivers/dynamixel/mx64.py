@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT
 
@@ -174,13 +174,14 @@ class Mx64Arm:
 
     # --- the cycle (never sleeps) ----------------------------------------------------------
 
-    def read(self) -> ArmState:
+    def read(self, meanwhile: Callable[[], None] | None = None) -> ArmState:
         """Joint angles, velocities and torques of every servo from one group read. A servo
         without a usable reply after the retries is listed in `failed` (its values NaN,
-        its error in last_read_errors); a servo reporting an error raises DeviceError."""
+        its error in last_read_errors); a servo reporting an error raises DeviceError.
+        meanwhile runs once while the first replies are on the wire (another bus's work)."""
         self._require("read", Lifecycle.INACTIVE, Lifecycle.ACTIVE)
         start, length = self._block
-        replies, failures = self.tx.group_read("read", start, length, self.ids)
+        replies, failures = self.tx.group_read("read", start, length, self.ids, meanwhile)
         stamp = time.monotonic()
         faults = [f for sid, (_, error) in replies.items() if (f := self.tx.fault(sid, error)) is not None]
         if faults:

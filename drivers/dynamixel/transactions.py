@@ -178,9 +178,14 @@ class Transactions:
 
     # --- group transactions --------------------------------------------------------------
 
-    def group_read(self, operation: str, start: int, length: int, ids: Sequence[int]
+    def group_read(self, operation: str, start: int, length: int, ids: Sequence[int],
+                   meanwhile: Callable[[], None] | None = None
                    ) -> tuple[dict[int, tuple[bytes, int]], dict[int, CommunicationError]]:
-        """({id: (data, error byte)}, {id: why it has no data}) for one block per servo."""
+        """({id: (data, error byte)}, {id: why it has no data}) for one block per servo.
+
+        meanwhile, if given, runs once between the first instruction and its replies: the
+        replies take their wire time whatever the host does, so work for another bus (the
+        wheels' frames) costs the cycle nothing there."""
         began = self.clock()
         pending, got, crc_reported = list(ids), {}, {}
         attempt = 0
@@ -188,6 +193,9 @@ class Transactions:
             attempt += 1
             self.counters.transactions += 1
             result = self._send_group_read(operation, start, length, pending)
+            if meanwhile is not None:
+                meanwhile, run = None, meanwhile
+                run()
             if result == COMM_SUCCESS:
                 statuses, result = self._receive(pending, length)
             else:

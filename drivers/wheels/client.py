@@ -148,6 +148,7 @@ class WheelBoards:
         self._acks: dict[str, f.ConfigAck] = {}
         self._cycle = -1
         self._awaited: int | None = None
+        self._collect: _Collect | None = None  # the replies to the last SYNC taken in so far
 
     # --- lifecycle -------------------------------------------------------------------------
 
@@ -207,8 +208,15 @@ class WheelBoards:
         """Broadcast SYNC: every board latches now and replies. Returns the cycle byte sent."""
         self._cycle = (self._cycle + 1) & 0xFF if cycle is None else cycle & 0xFF
         self._awaited = self._cycle
+        self._collect = _Collect(self._cycle)
         self._send(f.encode_sync(self._cycle))
         return self._cycle
+
+    def take_arrived(self) -> None:
+        """Take in the replies that have arrived so far, without waiting: the next read()
+        then waits only for the rest. A caller busy with another bus calls it meanwhile."""
+        if self._collect is not None:
+            self._wait(self._collect.complete, 0.0, self._collect)
 
     def read(self, timeout: float) -> WheelReading:
         """The boards' state for the last sync(), waiting at most `timeout` seconds for it.
@@ -218,7 +226,8 @@ class WheelBoards:
         """
         if self._awaited is None:
             raise RuntimeError("read() before sync(): there is no cycle to wait for")
-        collect = _Collect(self._awaited)
+        collect = self._collect if self._collect is not None else _Collect(self._awaited)
+        self._collect = None  # a second read of the same SYNC collects afresh
         self._wait(collect.complete, timeout, collect)
         if not collect.complete():
             self.counters.timeouts += 1

@@ -11,10 +11,15 @@ import numpy as np
 
 @dataclass
 class Measurement:
-    """Buffers a hardware read overwrites each tick (theta = [R, L, 1, 2, 3])."""
+    """Buffers a hardware read overwrites each tick (theta = [R, L, 1, 2, 3]).
+
+    sampled_at says when each joint's value was taken, on the loop's clock (time.monotonic()
+    in real time; the tick's time in lock-step, where time is the emulator's): the servos
+    latch when the Sync Read reaches them, the wheel boards when the SYNC does."""
 
     theta: np.ndarray = field(default_factory=lambda: np.zeros(5))
     theta_dot: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    sampled_at: np.ndarray = field(default_factory=lambda: np.zeros(5))
     ok: bool = False
     error: str = ""
 
