@@ -18,9 +18,9 @@ from pathlib import Path
 from firmware_mock.faults import BUS_KINDS, DeviceFaults, FaultSpecError, FaultyLink, parse_fault
 from firmware_mock.links import XbeeLink, XbeeLinkConfig
 from firmware_mock.pty_link import PtyLink
-from firmware_mock.robot import EmulatedRobot
+from firmware_mock.robot import Delays, EmulatedRobot
 from firmware_mock.truth import TruthFile
-from mobets.config import MobetsConfig, ScenarioConfig
+from mobets.config import ConfigError, MobetsConfig, ScenarioConfig
 
 
 @dataclass(frozen=True)
@@ -35,6 +35,7 @@ class EmulatorOptions:
     wire_time: bool = True  # False: the servos' replies leave at once (no wire time at the baud)
     fifo_priority: int | None = None  # SCHED_FIFO for the pty servers (real time), if permitted
     physics_fifo_priority: int | None = None  # and for the physics' frame loop
+    delays: Delays = Delays()  # lock-step: a real-time loop's delays, played every cycle
 
 
 class Emulator:
@@ -49,8 +50,13 @@ class Emulator:
         self.options = options
         self.truth = TruthFile(options.truth_path) if options.truth_path is not None else None
         rate = options.rate_hz or cfg.loop.rate_hz
+        if not options.delays.none:
+            try:
+                options.delays.check(1.0 / rate)
+            except ValueError as e:
+                raise ConfigError(f"--latency-ms at {rate:g} Hz: {e}") from None
         self.robot = EmulatedRobot(cfg, scenario, lockstep=options.lockstep, period_s=1.0 / rate,
-                                   truth=self.truth, protocol=options.protocol)
+                                   truth=self.truth, protocol=options.protocol, delays=options.delays)
         if not options.wire_time:
             self.robot.dynamixel.timing_baud = math.inf
         stalls = [f for f in faults if f.kind == "stall"]

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
@@ -77,11 +78,35 @@ class _CycleBus(DynamixelBus):
                 devices[dxl_id].goal_writes += 1
 
 
+@dataclass(frozen=True)
+class Delays:
+    """A real-time loop's delays, for lock-step to play them: each within one period."""
+
+    read_s: float = 0.0  # the servos' state is this old at the tick
+    write_s: float = 0.0  # the tick's torque acts from this long after it
+    wheel_read_s: float | None = None  # the boards' state this old (None: read_s)
+
+    @property
+    def wheels_s(self) -> float:
+        return self.read_s if self.wheel_read_s is None else self.wheel_read_s
+
+    @property
+    def none(self) -> bool:
+        return self.read_s == self.write_s == self.wheels_s == 0.0
+
+    def check(self, period_s: float) -> None:
+        for name, value in (("read", self.read_s), ("write", self.write_s), ("wheels' read", self.wheels_s)):
+            if not 0.0 <= value < period_s:
+                raise ValueError(f"the {name} delay {1e3 * value:g} ms must lie in [0, {1e3 * period_s:g}) ms, "
+                                 "within one period of the rate")
+
+
 class EmulatedRobot:
     _published_inputs: tuple | None = None  # real time: what the last command to the physics followed from
 
     def __init__(self, cfg: MobetsConfig, scenario: ScenarioConfig, *, lockstep: bool = False,
-                 period_s: float | None = None, truth: TruthFile | None = None, protocol: int | None = None):
+                 period_s: float | None = None, truth: TruthFile | None = None, protocol: int | None = None,
+                 delays: Delays = Delays()):
         self.cfg = cfg
         self.scenario = scenario
         self.lockstep = lockstep
@@ -104,6 +129,7 @@ class EmulatedRobot:
         self.on_step: list[Callable[[float], None]] = []  # e.g. device faults due at a time
         self.physics: PhysicsProcess | None = None  # real time, once started
         self.stall: tuple[float, float] | None = None  # (at, seconds): the physics stops, on purpose
+        self.delays = delays
         self.control_origin: float | None = None  # robot time of the first control cycle
         self._frame = np.empty(STATE_SIZE)
         self._servos_sensed = True  # real time: the servos' registers hold the latest state
@@ -135,9 +161,48 @@ class EmulatedRobot:
 
     def step(self, dt: float) -> None:
         """Integrate dt seconds of physics with the devices' torques held, then sense."""
+        if self.delays.none:
+            self._load_torques()
+            self.plant.advance(dt, self.torque)
+            self._finish_step(dt)
+            return
+        self._delayed_step(dt)
+
+    def _delayed_step(self, dt: float) -> None:
+        """Lock-step with a real-time loop's delays: the torque set in this cycle acts from
+        `write_s` into the period (the last one's until then), and the state the host reads
+        at the next tick is sampled `read_s` (the servos) or `wheel_read_s` (the boards)
+        before it. The same delays every cycle: a deterministic replay of a real-time run."""
+        p, d = self.plant, self.delays
+        old_torque, old_holding = self.torque.copy(), p.holding.copy()
         self._load_torques()
+        new_torque, new_holding = self.torque.copy(), p.holding.copy()
+        events = sorted([(d.write_s, 0), (dt - d.read_s, 1), (dt - d.wheels_s, 2)])
+        self.torque[:], p.holding[:] = old_torque, old_holding
+        f_sum, t = np.zeros(N), 0.0
+        for at, what in events:
+            f_sum += self._advance_part(at - t)
+            t = at
+            if what == 0:
+                self.torque[:], p.holding[:] = new_torque, new_holding
+            elif what == 1:
+                self.sense_servos()
+            else:
+                self.sense_wheels()
+        f_sum += self._advance_part(dt - t)
+        p.total_disturbance[:] = f_sum / dt  # over the whole period, as an undelayed step reports it
+        self.t += dt
+        for hook in self.on_step:
+            hook(self.t)
+        if self.truth is not None:
+            self.truth(self.t, p.y, self.torque, p.total_disturbance)
+
+    def _advance_part(self, dt: float) -> np.ndarray:
+        """Advance part of a period with the torque as it stands; f times its duration."""
+        if dt <= 0.0:
+            return np.zeros(N)
         self.plant.advance(dt, self.torque)
-        self._finish_step(dt)
+        return self.plant.total_disturbance * dt
 
     def _load_torques(self) -> None:
         self.torque = self.applied_torque()
@@ -298,20 +363,15 @@ class _Coupled:
 
     def __init__(self, robot: EmulatedRobot, inner, bus: str):
         self.robot, self.inner, self.bus = robot, inner, bus
+        self._bus_lock = threading.Lock()  # this bus's devices: one packet or tick at a time
 
     def receive(self, data: bytes, now: float) -> Output:
+        if not self.robot.lockstep:
+            return self._receive_realtime(data, now)
         with self.robot.lock:
-            if not self.robot.lockstep:
-                self.robot.take_frame()
-                if self.bus == "dynamixel":
-                    self.robot.refresh_servos()
-                out = self.inner.receive(data, now)
-                self.robot.note_traffic()
-                self.robot.publish_torques()
-                return out
             # Lock-step: byte by byte, so that a packet that came in the same chunk as this
             # bus's last setpoint of a cycle waits for the cycle as a later one would.
-            out: Output = []
+            out = []
             for k in range(len(data)):
                 if self.robot.wait_for_cycle(self.bus):
                     now = max(now, time.monotonic())  # the wait took time: replies go out from now
@@ -320,11 +380,29 @@ class _Coupled:
                 self.robot.after_traffic()
             return out
 
-    def tick(self, now: float) -> Output:
+    def _receive_realtime(self, data: bytes, now: float) -> Output:
+        """The robot's lock around what both buses share (the frame taken in, the torques
+        told to the physics), not around the packet's own handling: two buses are two
+        wires, and a servo's reply must not wait for the wheel boards' frames."""
         with self.robot.lock:
-            if self.robot.lockstep:
-                return self.inner.tick(now)
             self.robot.take_frame()
-            out = self.inner.tick(now)
+            if self.bus == "dynamixel":
+                self.robot.refresh_servos()
+        with self._bus_lock:
+            out = self.inner.receive(data, now)
+        with self.robot.lock:
+            self.robot.note_traffic()
             self.robot.publish_torques()
-            return out
+        return out
+
+    def tick(self, now: float) -> Output:
+        if self.robot.lockstep:
+            with self.robot.lock:
+                return self.inner.tick(now)
+        with self.robot.lock:
+            self.robot.take_frame()
+        with self._bus_lock:
+            out = self.inner.tick(now)
+        with self.robot.lock:
+            self.robot.publish_torques()
+        return out

@@ -32,6 +32,25 @@ set_option = click.option("--set", "overrides", multiple=True, metavar="KEY=VALU
                           help="Override a configuration value, e.g. --set controller.boundary_layer=0 (repeatable).")
 
 
+def _latency(ctx, param, value):
+    if value is None:
+        return None
+    try:
+        parts = tuple(float(x) for x in value.split(","))
+    except ValueError:
+        parts = ()
+    if len(parts) not in (2, 3) or not all(0.0 <= p < 1e3 for p in parts):
+        raise click.BadParameter(f"{value!r}: give READ,WRITE[,WHEELS] in ms (each >= 0), e.g. 0.5,2.0,1.5")
+    return parts
+
+
+latency_option = click.option(
+    "--latency-ms", "latency_ms", callback=_latency, default=None, metavar="READ,WRITE[,WHEELS]",
+    help="With --lockstep: play a real-time loop's delays, the same every cycle: the servos' state READ ms old at "
+         "each tick (the wheels' WHEELS ms, default READ) and each torque acting WRITE ms after it. A real-time "
+         "run's own are in its metrics.json (loop.delays_ms).")
+
+
 controller_option = click.option("--controller", type=click.Choice(sorted(CONTROLLERS)), default="eso-nftsm",
                                  show_default=True)
 
@@ -113,10 +132,11 @@ def simulate(config_path, scenario_file, controller, duration, rate, out_dir, vi
 @click.option("--link", type=click.Choice(["serial", "xbee"]), default="serial", show_default=True,
               help="With --emulate: the arm's link.")
 @click.option("--no-wire-time", is_flag=True, help="With --emulate: no wire-time model on the servos' bus (benchmarks).")
+@latency_option
 @viewer_option
 @set_option
 def run(config_path, emulate, port, can_spec, scenario_file, controller, duration, rate, out_dir, lockstep, faults,
-        protocol, link, no_wire_time, viewer, overrides):
+        protocol, link, no_wire_time, latency_ms, viewer, overrides):
     """Run the hard-timed control loop on the emulator (--emulate) or on the robot (--port)."""
     from mobets.outputs import default_out_dir
     from mobets.run_command import RunRequest, default_rate, run as run_loop
@@ -125,6 +145,8 @@ def run(config_path, emulate, port, can_spec, scenario_file, controller, duratio
         raise click.UsageError("give exactly one of --emulate or --port DEV")
     if not emulate and (lockstep or faults or scenario_file or no_wire_time):
         raise click.UsageError("--lockstep, --fault, --scenario and --no-wire-time need --emulate")
+    if latency_ms is not None and not lockstep:
+        raise click.UsageError("--latency-ms needs --lockstep: a real-time run has delays of its own")
     if port is not None and can_spec is None:
         raise click.UsageError("--port needs --can IFACE:CHANNEL for the wheel boards, e.g. --can slcan:/dev/ttyACM0")
     cfg = load_config(config_path, overrides)
@@ -138,7 +160,7 @@ def run(config_path, emulate, port, can_spec, scenario_file, controller, duratio
                      lockstep=lockstep, faults=tuple(faults), protocol=int(protocol) if protocol else None, link=link,
                      config_path=config_path, scenario_path=scenario_file,
                      scenario_name=scenario.name if scenario is not None else None, wire_time=not no_wire_time,
-                     viewer=viewer, overrides=tuple(overrides))
+                     viewer=viewer, overrides=tuple(overrides), latency_ms=latency_ms)
     sys.exit(run_loop(cfg, req))
 
 
@@ -160,16 +182,19 @@ def run(config_path, emulate, port, can_spec, scenario_file, controller, duratio
 @click.option("--status", "status_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="On exit, write which motors still had torque, as JSON, to this file.")
 @click.option("--print-ports", is_flag=True, help="Print one JSON line with the pty paths once they are ready.")
+@latency_option
 @set_option
 def emulate(config_path, scenario_file, protocol, link, faults, lockstep, rate, truth_path, no_wire_time, status_path,
-            print_ports, overrides):
+            print_ports, latency_ms, overrides):
     """Emulate the robot on two ptys, until SIGINT or SIGTERM."""
     from mobets.emulate_command import run_emulate
 
     cfg = load_config(config_path, overrides)
     scenario = load_scenario(scenario_file or scenario_path(cfg, config_path))
+    if latency_ms is not None and not lockstep:
+        raise click.UsageError("--latency-ms needs --lockstep: in real time the delays are the machine's own")
     sys.exit(run_emulate(cfg, scenario, int(protocol) if protocol else None, link, faults, lockstep, rate,
-                         truth_path, print_ports, status_path, wire_time=not no_wire_time))
+                         truth_path, print_ports, status_path, wire_time=not no_wire_time, latency_ms=latency_ms))
 
 
 @cli.command(short_help="The paper's figures and a metrics table for one or more runs.")

@@ -255,11 +255,13 @@ class InitialOffsetConfig(Frozen):
 
 class LoopConfig(Frozen):
     rate_hz: Annotated[float, Field(gt=0, le=20000.0, allow_inf_nan=False)]
-    spin_us: Annotated[float, Field(ge=0, le=10000)] = 200.0  # sleep until this long before a deadline, then spin
+    spin_us: Annotated[float, Field(ge=0, le=10000)] = 100.0  # sleep until this long before a deadline, then spin
     max_consecutive_failures: Annotated[int, Field(ge=1)] = 10  # failed reads in a row before a safe stop
     max_stale_ms: Annotated[float, Field(gt=0)] = 100.0  # time without a good read before a safe stop
     start_tolerance_rad: Annotated[float, Field(gt=0, le=6.3)] = 0.3  # farther from theta_d(0): drive there first
     approach_rate_rad_s: Annotated[float, Field(gt=0, le=6.0)] = 1.0  # peak joint rate while driving there
+    # move the measurements and the reference on to when the torque acts (docs/controllers.md)
+    compensate_latency: bool = True
 
 
 class SimulationConfig(Frozen):
@@ -306,7 +308,7 @@ class EmulatorConfig(Frozen):
     """The emulated robot in real time (`mobets run --emulate`)."""
 
     # past this lag behind the wall clock the run is no longer a real-time test: it stops
-    max_lag_ms: Annotated[float, Field(gt=0, allow_inf_nan=True)] = 2.0
+    max_lag_ms: Annotated[float, Field(gt=0, allow_inf_nan=True)] = 5.0
 
 
 class MobetsConfig(Frozen):

@@ -9,6 +9,7 @@ import threading
 from pathlib import Path
 
 from firmware_mock.emulator import Emulator, EmulatorOptions
+from firmware_mock.robot import Delays
 from mobets.config import MobetsConfig, ScenarioConfig
 
 
@@ -18,12 +19,14 @@ PHYSICS_FIFO_PRIORITY = 45  # above the servers: a frame costs ~25 µs, a server
 
 def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, protocol: int | None, link: str,
                 faults: tuple[str, ...], lockstep: bool, rate_hz: float | None, truth_path: Path | None,
-                print_ports: bool, status_path: Path | None = None, wire_time: bool = True) -> int:
+                print_ports: bool, status_path: Path | None = None, wire_time: bool = True,
+                latency_ms: tuple[float, ...] | None = None) -> int:
     realtime = not lockstep  # lock-step waits for the loop anyway
     options = EmulatorOptions(protocol=protocol, link=link, faults=tuple(faults), lockstep=lockstep,
                               rate_hz=rate_hz, truth_path=truth_path, wire_time=wire_time,
                               fifo_priority=SERVER_FIFO_PRIORITY if realtime else None,
-                              physics_fifo_priority=PHYSICS_FIFO_PRIORITY if realtime else None)
+                              physics_fifo_priority=PHYSICS_FIFO_PRIORITY if realtime else None,
+                              delays=Delays(*(ms / 1000.0 for ms in latency_ms)) if latency_ms else Delays())
     # The two buses are served on two threads: with CPython's 5 ms switch interval, one
     # busy with a packet could keep the other's waiting reply out for that long.
     sys.setswitchinterval(0.0002)

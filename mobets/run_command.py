@@ -71,6 +71,15 @@ class RunRequest:
     wire_time: bool = True
     viewer: ViewerSpec = ViewerSpec("none")
     overrides: tuple[str, ...] = ()  # --set KEY=VALUE: the emulated robot must get them too
+    latency_ms: tuple[float, ...] | None = None  # lock-step: a real-time loop's delays, READ,WRITE[,WHEELS]
+
+    @property
+    def delays_s(self) -> tuple[float, float, float]:
+        """(servos' read, write, wheels' read) in s: zero unless --latency-ms gave them."""
+        if not self.latency_ms:
+            return 0.0, 0.0, 0.0
+        read, write, *wheels = self.latency_ms
+        return read / 1e3, write / 1e3, (wheels[0] if wheels else read) / 1e3
 
 
 class Emulator:
@@ -97,6 +106,8 @@ class Emulator:
             args += ["--fault", f]
         for o in req.overrides:
             args += ["--set", o]
+        if req.latency_ms:
+            args += ["--latency-ms", ",".join(map(repr, req.latency_ms))]
         # Its own session: a Ctrl-C at the terminal must reach the loop first, and the
         # emulator only when the loop has turned every motor off.
         self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -180,7 +191,7 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
     n = int(math.floor(req.duration_s * req.rate_hz + 1e-9)) + 1
     ring = TelemetryRing.create(max(256, int(RING_SECONDS * req.rate_hz)), WIDTH)
     spec = LoopSpec(cfg, req.controller, req.duration_s, req.rate_hz, dxl_url, can_if, can_ch, req.lockstep,
-                    ring.name, ring.capacity)
+                    ring.name, ring.capacity, delays_s=req.delays_s)
     # Before the loop, so that opening a viewer (seconds, for a spawn) never holds up the
     # ring's drain. Its threads step back (nice): they feed a recording, while the loop
     # waits on the emulator's replies, and on a small machine they share the cores.

@@ -28,6 +28,7 @@ from mobets.loop.pose_feedback import Odometry, PoseFeedback
 from mobets.loop.rows import SLICES, WIDTH
 from mobets.loop.schedule import Schedule
 from mobets.loop.stats import LoopStats
+from mobets.model.compiled import CompiledDynamics
 from mobets.model.multibody import MobileManipulator
 from mobets.reference import ReferenceSamples
 from mobets.telemetry.ring import TelemetryRing
@@ -73,12 +74,68 @@ class LoopResult:
     deactivate_errors: list[str]
 
 
+class Latency:
+    """Everything the law uses, moved on to when its torque starts to act.
+
+    The torque acts once the write reaches the devices, a read-to-write latency after the
+    read (the loop measures it: a running mean of its compute and write sections). Each
+    measured value was taken earlier (the arm's when the Sync Read reached the servos, the
+    wheels' when the SYNC before it reached the boards), and the tick's reference is for its
+    deadline, which the wake-up and the read are already past. So each joint is moved on
+    over its own age with the acceleration the torque in force gives it (the law's own
+    estimate f of eq. 11 plus M_bar^-1 tau: the ESO's model for ESO-NFTSM, the nominal one
+    for NFTSM), and the reference at its own rate and acceleration from the deadline: the
+    errors the law sees are those at the moment its torque acts, as in lock-step without
+    delays, where nothing moves meanwhile. Without that, a sample-to-torque delay of about
+    a period made the arm's torque chatter 3 N m per period.
+    """
+
+    SMOOTHING = 0.05  # of the running mean, per tick
+
+    def __init__(self, robot: MobileManipulator, max_lead_s: float, fixed_s: float | None = None):
+        """fixed_s: a latency known beforehand (lock-step playing a real-time run's delays)."""
+        self.max_lead_s = max_lead_s
+        self.latency_s = fixed_s or 0.0
+        self.fixed = fixed_s is not None
+        self.dynamics = CompiledDynamics(robot)
+        self.acceleration = np.zeros(5)  # what the torque in force gives each joint
+        self.dynamics.inertia_solve(np.zeros(5), np.zeros(5), self.acceleration)  # loads the compiled code now
+        self._theta, self._theta_dot = np.zeros(5), np.zeros(5)
+        self._theta_d, self._theta_d_dot = np.zeros(5), np.zeros(5)
+
+    def torque_sent(self, theta: np.ndarray, tau: np.ndarray, f: np.ndarray) -> None:
+        """The acceleration tau gives, by the law's model, until the next torque acts."""
+        self.dynamics.inertia_solve(theta, tau, self.acceleration)
+        self.acceleration += f
+
+    def observe(self, seconds: float) -> None:
+        if not self.fixed:
+            self.latency_s += self.SMOOTHING * (seconds - self.latency_s)
+
+    def ahead(self, held: _Held, now: float) -> tuple[np.ndarray, np.ndarray]:
+        """theta and theta_dot when the torque will act."""
+        lead = np.clip(now - held.sampled_at + self.latency_s, 0.0, self.max_lead_s)
+        a = self.acceleration
+        np.add(held.theta_dot, a * lead, out=self._theta_dot)
+        np.add(held.theta, (held.theta_dot + 0.5 * a * lead) * lead, out=self._theta)
+        return self._theta, self._theta_dot
+
+    def reference_ahead(self, theta_d: np.ndarray, theta_d_dot: np.ndarray, theta_d_ddot: np.ndarray, now: float,
+                        deadline: float) -> tuple[np.ndarray, np.ndarray]:
+        """theta_d and its rate when the torque will act, from the tick's deadline."""
+        lead = min(max(now + self.latency_s - deadline, 0.0), self.max_lead_s)
+        np.add(theta_d, theta_d_dot * lead, out=self._theta_d)
+        np.add(theta_d_dot, theta_d_ddot * lead, out=self._theta_d_dot)
+        return self._theta_d, self._theta_d_dot
+
+
 @dataclass
 class _Held:
     """What the loop carries from tick to tick."""
 
     theta: np.ndarray  # the last good measurement
     theta_dot: np.ndarray
+    sampled_at: np.ndarray  # when each of its values was taken
     odometry: Odometry
     last_good: float  # when the last good read came (wall time; the tick's time in lock-step)
     failures: int = 0  # failed reads in a row
@@ -89,7 +146,8 @@ class ControlLoop:
     def __init__(self, hardware: Hardware, controller: Controller, reference: ReferenceSamples,
                  robot: MobileManipulator, ring: TelemetryRing, rate_hz: float, *, lockstep: bool = False,
                  budget: FaultBudget = FaultBudget(), spin_s: float = 0.0002, start_tolerance: float = 0.3,
-                 approach_rate: float = 1.0, stop_request=None, pose_feedback: PoseFeedback | None = None):
+                 approach_rate: float = 1.0, stop_request=None, pose_feedback: PoseFeedback | None = None,
+                 write_delay_s: float | None = None, compensate_latency: bool = True):
         self.hw, self.ctl, self.ref, self.robot, self.ring = hardware, controller, reference, robot, ring
         self.rate_hz, self.dt = rate_hz, 1.0 / rate_hz
         self.lockstep, self.budget, self.spin_s = lockstep, budget, spin_s
@@ -99,6 +157,10 @@ class ControlLoop:
         # a shared value (multiprocessing RawValue) another process sets to stop the run
         self.stop_request = stop_request
         self.pose_feedback = pose_feedback
+        # Real time measures its latency; lock-step playing a real-time run's delays
+        # (--latency-ms) is told them. Plain lock-step has none: nothing moves meanwhile.
+        self._latency = Latency(robot, max_lead_s=max(0.02, 10 * self.dt), fixed_s=write_delay_s)
+        self._compensate = compensate_latency and (not lockstep or write_delay_s is not None)
 
     def run(self) -> LoopResult:
         exit, reason = "completed", "end of the trajectory"
@@ -115,7 +177,7 @@ class ControlLoop:
                 k = schedule.tick - 1 if not self.lockstep else k
                 if k >= n:
                     break
-                self._tick(k, lateness, held)
+                self._tick(k, lateness, held, schedule.deadline(k))
                 if self.lockstep:
                     k += 1
         except KeyboardInterrupt:
@@ -155,9 +217,9 @@ class ControlLoop:
         # lock-step, where the emulator waits for the loop, the loop's own time (the
         # activation read is the state at the first tick's time).
         last_good = float(self.ref.t[0]) if self.lockstep else time.monotonic()
-        return _Held(m.theta.copy(), m.theta_dot.copy(), odometry, last_good)
+        return _Held(m.theta.copy(), m.theta_dot.copy(), m.sampled_at.copy(), odometry, last_good)
 
-    def _tick(self, k: int, lateness: float, held: _Held) -> None:
+    def _tick(self, k: int, lateness: float, held: _Held, deadline: float) -> None:
         ref, clock = self.ref, time.perf_counter
         t = float(ref.t[k])
         if self.stop_request is not None and self.stop_request.value:
@@ -173,12 +235,22 @@ class ControlLoop:
         dt_tick = self.dt * (skipped + 1) if held.last_k >= 0 else self.dt
         held.last_k = k
         theta_d, theta_d_dot = self._reference(k, t, held, dt_tick)
-        out = self.ctl.step(held.theta, held.theta_dot, theta_d, theta_d_dot, ref.theta_ddot[k], dt_tick, fresh=m.ok)
+        theta, theta_dot, law_d, law_d_dot = held.theta, held.theta_dot, theta_d, theta_d_dot
+        if self._compensate:  # to when the torque acts (in lock-step, time is the tick's)
+            clock_now, tick_at = (t, t) if self.lockstep else (now, deadline)
+            theta, theta_dot = self._latency.ahead(held, clock_now)
+            law_d, law_d_dot = self._latency.reference_ahead(theta_d, theta_d_dot, ref.theta_ddot[k], clock_now, tick_at)
+        out = self.ctl.step(theta, theta_dot, law_d, law_d_dot, ref.theta_ddot[k], dt_tick, fresh=m.ok)
+        if self._compensate:
+            self._latency.torque_sent(theta, out.tau, out.f_used)
         t_write = clock()
         self.hw.write(t, self.dt, out.tau)
         t_publish = clock()
+        self._latency.observe(t_publish - t_compute)
         row, S = self._row, SLICES
-        row[0], row[1], row[2], row[3], row[4] = t, now, lateness, 1.0 if m.ok else 0.0, skipped
+        # The tick's own time on the monotonic clock: in real time its deadline, the time the
+        # reference is for (the read returns a millisecond or two later, the robot moving on).
+        row[0], row[1], row[2], row[3], row[4] = t, now if self.lockstep else deadline, lateness, float(m.ok), skipped
         row[S["theta_meas"]] = held.theta
         row[S["theta_dot_meas"]] = held.theta_dot
         row[S["theta_d"]] = theta_d
@@ -191,7 +263,7 @@ class ControlLoop:
     def _take(self, m, since: float, t: float, held: _Held) -> None:
         """A good read replaces the held state; a failed one counts against the budget."""
         if m.ok:
-            held.theta[:], held.theta_dot[:] = m.theta, m.theta_dot
+            held.theta[:], held.theta_dot[:], held.sampled_at[:] = m.theta, m.theta_dot, m.sampled_at
             held.failures, held.last_good = 0, since
             return
         held.failures += 1

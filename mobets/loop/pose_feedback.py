@@ -31,6 +31,7 @@ from mobets.model.multibody import MobileManipulator, integrate_platform
 from mobets.reference import ARM_WEIGHT
 
 POSE_GAIN = 10.0  # 1/s: half the reference's own CLIK gain; a pose error halves in ~70 ms
+UPDATE_S = 0.01  # delta's rate is worked out anew at 100 Hz, ten times the gain: ~70 us of the loop's CPU each
 
 
 class Odometry:
@@ -51,9 +52,10 @@ class Odometry:
 
 
 class PoseFeedback:
-    def __init__(self, robot: MobileManipulator, gain: float = POSE_GAIN):
+    def __init__(self, robot: MobileManipulator, gain: float = POSE_GAIN, update_s: float = UPDATE_S):
         self.kin = Kinematics(robot)
-        self.gain = gain
+        self.gain, self.update_s = gain, update_s
+        self._since_update = float("inf")
         self.w_inv = np.diag([1.0, 1.0, 1 / ARM_WEIGHT, 1 / ARM_WEIGHT, 1 / ARM_WEIGHT])
         self.delta = np.zeros(5)
         self.delta_dot = np.zeros(5)
@@ -63,18 +65,22 @@ class PoseFeedback:
     def reset(self) -> None:
         self.delta[:] = 0.0
         self.delta_dot[:] = 0.0
+        self._since_update = float("inf")
 
     def step(self, pose_hat: np.ndarray, theta: np.ndarray, P_d: np.ndarray, theta_ref: np.ndarray,
              theta_ref_dot: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """(theta_d, theta_d_dot) for this tick, from the odometry pose and the measured
         theta; delta advances by dt for the next one."""
         d = np.add(theta_ref, self.delta, out=self.theta_d)
-        ahead = integrate_platform(pose_hat, (d[0] - theta[0], d[1] - theta[1]), self.kin.robot)
-        P, J = self.kin.ee_pose_and_jacobian(ahead, d)
-        err = P_d - P
-        err[3] = wrap_angle(err[3])
-        JW = self.w_inv @ J.T
-        self.delta_dot[:] = JW @ np.linalg.solve(J @ JW, self.gain * err)
+        self._since_update += dt
+        if self._since_update >= self.update_s:  # in between, delta moves on at its last rate
+            self._since_update = 0.0
+            ahead = integrate_platform(pose_hat, (d[0] - theta[0], d[1] - theta[1]), self.kin.robot)
+            P, J = self.kin.ee_pose_and_jacobian(ahead, d)
+            err = P_d - P
+            err[3] = wrap_angle(err[3])
+            JW = self.w_inv @ J.T
+            self.delta_dot[:] = JW @ np.linalg.solve(J @ JW, self.gain * err)
         np.add(theta_ref_dot, self.delta_dot, out=self.theta_d_dot)
         self.delta += dt * self.delta_dot
         return self.theta_d, self.theta_d_dot

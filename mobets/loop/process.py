@@ -40,6 +40,7 @@ class LoopSpec:
     ring_name: str
     ring_capacity: int
     cpu: int | None = None
+    delays_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # lock-step: servos' read, write, wheels' read
 
 
 def interrupt_once(signum, frame) -> None:
@@ -82,7 +83,7 @@ def _child(spec: LoopSpec, conn, stop_request) -> None:
         reference = build_reference(spec.cfg, robot, horizon_s=spec.duration_s).sample(np.arange(n) / spec.rate_hz)
         controller = make_controller(spec.controller, spec.cfg, ReducedDynamics(robot))
         hardware = RobotHardware(spec.cfg, spec.dynamixel_url, spec.can_interface, spec.can_channel,
-                                 rate_hz=spec.rate_hz, lockstep=spec.lockstep)
+                                 rate_hz=spec.rate_hz, lockstep=spec.lockstep, delays_s=spec.delays_s)
         for note in hardware.configure():
             conn.send(("note", note))
         lc = spec.cfg.loop
@@ -90,7 +91,9 @@ def _child(spec: LoopSpec, conn, stop_request) -> None:
                            budget=FaultBudget(lc.max_consecutive_failures, lc.max_stale_ms / 1000.0),
                            spin_s=lc.spin_us * 1e-6, start_tolerance=lc.start_tolerance_rad,
                            approach_rate=lc.approach_rate_rad_s, stop_request=stop_request,
-                           pose_feedback=pose_feedback(spec.cfg, robot))
+                           pose_feedback=pose_feedback(spec.cfg, robot),
+                           write_delay_s=spec.delays_s[1] if spec.lockstep and any(spec.delays_s) else None,
+                           compensate_latency=lc.compensate_latency)
         for note in enter_realtime(spec.cpu) if not spec.lockstep else []:
             conn.send(("note", note))
         conn.send(("running", None))

@@ -425,6 +425,13 @@ class CompiledDynamics:
     def bias(self, theta: np.ndarray, theta_dot: np.ndarray) -> np.ndarray:
         return self.terms(theta, theta_dot)[1]
 
+    def inertia_solve(self, theta: np.ndarray, rhs: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """out = M_bar(theta)^-1 rhs (the acceleration a torque gives), in place."""
+        reduced_terms(self.table, self.scratch, np.asarray(theta, dtype=float), self._h, self._M, self._h,
+                      self._full, False)
+        cholesky_solve(self._M, np.asarray(rhs, dtype=float), self._L, out)
+        return out
+
     def forward(self, theta: np.ndarray, theta_dot: np.ndarray, tau: np.ndarray) -> np.ndarray:
         M, h = self.terms(theta, theta_dot)
         out = np.zeros(N)

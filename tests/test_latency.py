@@ -1,0 +1,90 @@
+"""A real-time loop's delays: played by lock-step (--latency-ms), and compensated by the loop.
+
+Lock-step with delays is the deterministic stand-in of a real-time run: the servos'
+state READ ms old at each tick, each torque acting WRITE ms after it, every cycle. The
+loop moves each measurement and the reference on to when its torque acts; without that,
+a delay of about a period makes the arm chatter and the error double.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from firmware_mock.robot import Delays, EmulatedRobot
+
+MOBETS = Path(sys.executable).parent / "mobets"
+PERIOD = 0.004
+
+
+def test_delays_must_lie_within_a_period():
+    Delays(0.001, 0.0039).check(PERIOD)
+    for bad in (Delays(0.004, 0.0), Delays(0.0, 0.005), Delays(0.0, 0.0, -0.001)):
+        with pytest.raises(ValueError, match="within one period"):
+            bad.check(PERIOD)
+
+
+def test_the_servos_report_the_state_read_s_before_the_tick(cfg, scenario):
+    """With read_s = T/2, what the servos hold after a cycle is the state half a period in,
+    which an undelayed robot shows after half a period; the plant itself ends at T."""
+    period = 0.05  # long enough for the unpowered arm to sag by counts under gravity
+    delayed = EmulatedRobot(cfg, scenario, lockstep=True, period_s=period, delays=Delays(read_s=period / 2))
+    plain = EmulatedRobot(cfg, scenario, lockstep=True, period_s=period)
+    present = lambda robot: [s.read(128, 8)[1] for s in robot.servos]  # noqa: E731 - velocity, position
+    delayed.step(period)
+    plain.step(period / 2)
+    half = present(plain)
+    assert present(delayed) == half
+    plain.step(period / 2)
+    np.testing.assert_allclose(delayed.plant.y, plain.plant.y, rtol=0, atol=1e-12)
+    assert present(plain) != half  # the arm moved meanwhile
+
+
+def test_a_torque_acts_write_s_into_the_period(cfg, scenario):
+    """The truth's applied torque over a delayed cycle: the previous one until write_s."""
+    robot = EmulatedRobot(cfg, scenario, lockstep=True, period_s=PERIOD, delays=Delays(write_s=PERIOD / 4))
+    before = robot.torque.copy()
+    robot.step(PERIOD)
+    reference = EmulatedRobot(cfg, scenario, lockstep=True, period_s=PERIOD)
+    reference.torque[:] = before
+    reference.plant.advance(PERIOD / 4, before)
+    reference.step(3 * PERIOD / 4)
+    np.testing.assert_allclose(robot.plant.y, reference.plant.y, rtol=0, atol=1e-12)
+
+
+def _lockstep(tmp_path: Path, name: str, *args: str) -> dict:
+    out = tmp_path / name
+    r = subprocess.run([str(MOBETS), "run", "--emulate", "--lockstep", "--viewer", "none", "--rate", "250",
+                        "--duration", "4", "--out", str(out), *args], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    return json.loads((out / "metrics.json").read_text())
+
+
+def test_compensating_the_delays_brings_lockstep_back_to_its_undelayed_tracking(tmp_path):
+    plain = _lockstep(tmp_path, "plain")["tracking"]
+    delays = ("--latency-ms", "0.5,2.5")
+    compensated = _lockstep(tmp_path, "compensated", *delays)["tracking"]
+    raw = _lockstep(tmp_path, "raw", *delays, "--set", "loop.compensate_latency=false")["tracking"]
+    assert compensated["converged"] and plain["converged"]
+    after = "ee_rms_mm_after_convergence"
+    assert compensated[after] <= 1.3 * plain[after]
+    # delayed and not compensated: later, and about twice the error
+    assert raw["convergence_time_s"] is None or raw["convergence_time_s"] > compensated["convergence_time_s"]
+    assert (raw[after] if raw["converged"] else raw["ee_rms_mm"]) > 1.5 * compensated[after]
+
+
+@pytest.mark.parametrize("args, says", [
+    (["--latency-ms", "1,2"], "--latency-ms needs --lockstep"),
+    (["--lockstep", "--rate", "250", "--latency-ms", "5,1"], "within one period"),
+    (["--lockstep", "--latency-ms", "1"], "READ,WRITE[,WHEELS]"),
+])
+def test_bad_latency_is_one_line_and_exit_2(tmp_path, args, says):
+    r = subprocess.run([str(MOBETS), "run", "--emulate", "--viewer", "none", "--duration", "0.1",
+                        "--out", str(tmp_path / "bad"), *args], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert says in r.stderr and "Traceback" not in r.stderr
