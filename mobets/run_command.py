@@ -141,11 +141,25 @@ def _interrupt_forwarder(loop_proc, flag: dict):
 
 
 def _truth_rows(truth: dict[str, np.ndarray], rows: dict[str, np.ndarray]) -> np.ndarray:
-    """Index of the truth row that holds the true state at each tick's read: the last
-    physics step before the read returned (both stamped with the system-wide monotonic
-    clock). In lock-step that is exactly the state the read saw."""
+    """Index of the truth row that holds the true state at each tick: the last physics step
+    before the tick's time (both stamped with the system-wide monotonic clock). In
+    lock-step that is exactly the state the read saw."""
     idx = np.searchsorted(truth["mono"], rows["mono"][:, 0], side="right") - 1
     return np.clip(idx, 0, len(truth["t"]) - 1)
+
+
+def _truth_at(truth: dict[str, np.ndarray], names: list[str], mono: np.ndarray) -> np.ndarray:
+    """Real time: the true values at each tick's deadline, between the 1 ms frames around
+    it (linearly, by robot time: a frame's `mono` is when it was published, a lag after
+    the robot time it holds). The reference is for the deadline; the state the read
+    returned a millisecond or two later would charge the loop the robot's motion meanwhile."""
+    robot_t = truth["t"]
+    # mono - t is the physics' origin plus each frame's lag (>= 0, ~0.1 ms): its least is
+    # the origin to within a wake-up. Row 0 is the emulator's start row, before the origin.
+    lag = truth["mono"][1:] - robot_t[1:]
+    origin = float(lag.min()) if len(lag) else float(truth["mono"][0] - robot_t[0])
+    at = mono - origin  # the deadline in robot time
+    return np.column_stack([np.interp(at, robot_t, truth[n]) for n in names])
 
 
 def _timeseries(rows: np.ndarray, truth: dict | None, lockstep: bool, kin: Kinematics) -> Timeseries:
@@ -162,8 +176,13 @@ def _timeseries(rows: np.ndarray, truth: dict | None, lockstep: bool, kin: Kinem
     cols["loop"][:] = loop_health(c)
     if truth is not None:
         k = _truth_rows(truth, c)
-        theta = np.column_stack([truth[f"theta_{j}"] for j in ("R", "L", "1", "2", "3")])[k]
-        pose = np.column_stack([truth["pose_x"], truth["pose_y"], truth["pose_phi"]])[k]
+        joints = [f"theta_{j}" for j in ("R", "L", "1", "2", "3")]
+        if lockstep:
+            theta = np.column_stack([truth[n] for n in joints])[k]
+            pose = np.column_stack([truth["pose_x"], truth["pose_y"], truth["pose_phi"]])[k]
+        else:
+            theta = _truth_at(truth, joints, c["mono"][:, 0])
+            pose = _truth_at(truth, ["pose_x", "pose_y", "pose_phi"], c["mono"][:, 0])
         f = np.column_stack([truth[f"f_{j}"] for j in ("R", "L", "1", "2", "3")])
         # f over the step that follows the read, the first to carry this tick's torque
         cols["f"][:] = f[np.minimum(k + 1, len(f) - 1)]

@@ -7,7 +7,8 @@ import numpy as np
 # name -> width; the order is the row's
 FIELDS: dict[str, int] = {
     "t": 1,            # the tick's nominal time k T, s
-    "mono": 1,         # time.monotonic() when the read returned: aligns with the emulator's truth
+    "mono": 1,         # the tick's time on time.monotonic(): its deadline in real time (what the reference
+                       # is for), when the read returned in lock-step; aligns with the emulator's truth
     "lateness": 1,     # wake-up past the deadline, s
     "fresh": 1,        # 1 if this tick's read succeeded, 0 if the last good state was held
     "skipped": 1,      # periods skipped just before this tick: its missed deadlines
