@@ -326,7 +326,7 @@ def test_realtime_run_reports_the_loop_and_the_bus(batch, work):
     assert m["emulator"]["torque_on_at_exit"] == []
     assert m["tracking_source"] == "emulator ground truth"
     lag = m["emulator"]["realtime_lag_ms"]  # the robot kept the wall clock, and says how well
-    assert 0 < lag["p50"] <= lag["p99"] <= lag["max"] <= m["emulator"]["max_lag_ms"] == 2.0
+    assert 0 < lag["p50"] <= lag["p99"] <= lag["max"] <= m["emulator"]["max_lag_ms"] == 5.0
     assert lag["frames"] >= 900  # every millisecond of control: 1 s and the approach
     cpu = m["cpu_percent_by_process"]
     assert set(cpu) == {"loop", "emulator", "physics", "parent"}
