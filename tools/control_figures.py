@@ -47,7 +47,7 @@ def panel(ax, runs: list[tuple[str, tuple[np.ndarray, np.ndarray]]], title: str)
         after = t > 2.0
         ax.plot(t, e, lw=0.8, label=f"{label} (after 2 s: RMS {np.sqrt(np.mean(e[after] ** 2)):.2f} mm)")
     ax.set_yscale("log")
-    ax.set_ylim(0.01, 200)
+    ax.set_ylim(0.01, max(200.0, 2.0 * max(float(e.max()) for _, (_, e) in runs)))
     ax.set_xlabel("t [s]")
     ax.set_ylabel("|P_e - P_d| [mm]")
     ax.set_title(title)
