@@ -61,7 +61,7 @@ def parse_error(data: dict, source: str = "config") -> str:
 def test_shipped_config_loads_and_broadcasts_scalar_gains():
     cfg = load_config()
     assert cfg.controller.sigma1 == 2.0
-    assert cfg.loop.rate_hz == 500.0
+    assert cfg.loop.rate_hz == 250.0
     # The paper gives each gain once; the schema turns it into diag(k, ..., k).
     assert cfg.controller.k3 == (36.0,) * N_JOINTS
     assert cfg.controller.k4 == (215.0,) * N_JOINTS
@@ -344,7 +344,7 @@ def test_invalid_toml_is_named(tmp_path):
 
 def test_config_errors_name_the_file_they_came_from(tmp_path):
     path = tmp_path / "mine.toml"
-    path.write_text(DEFAULT_CONFIG.read_text().replace("rate_hz = 500.0", "rate_hz = -1.0"))
+    path.write_text(DEFAULT_CONFIG.read_text().replace("rate_hz = 250.0", "rate_hz = -1.0"))
     with pytest.raises(ConfigError) as info:
         load_config(path)
     assert str(info.value) == f"{path}: loop.rate_hz = -1.0: Input should be greater than 0"

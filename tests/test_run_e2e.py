@@ -305,7 +305,7 @@ def test_realtime_run_reports_the_loop_and_the_bus(batch, work):
     assert r.returncode == 0, r.stderr
     _assert_no_traceback(r.stderr)
     m = _metrics(out)
-    assert m["mode"] == "emulate" and m["lockstep"] is False and m["rate_hz"] == 500.0
+    assert m["mode"] == "emulate" and m["lockstep"] is False and m["rate_hz"] == load_config().loop.rate_hz
     assert m["exit"] == "completed", m["exit_reason"]
     loop = m["loop"]
     assert isinstance(loop["ticks"], int) and loop["ticks"] > 0
