@@ -23,6 +23,10 @@ class XbeeLinkConfig:
     loss: float = 0.0  # probability that a frame (a reply chunk) never arrives
     seed: int = 1
 
+    def one_way_s(self, n_bytes: int) -> float:
+        """How long n_bytes take across, on an idle link: what a host must wait for."""
+        return self.latency_s + 8 * n_bytes / self.throughput_bps
+
 
 class XbeeLink:
     """Delays requests and replies by the radio link, and loses some replies."""

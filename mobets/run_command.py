@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from firmware_mock.links import XbeeLinkConfig
 from mobets.config import ConfigError, MobetsConfig
 from mobets.emulator_watch import EmulatorWatch
 from mobets.loop.cpu import CpuWindow
@@ -41,7 +42,9 @@ EXIT_EMULATOR_LAG = 5
 RING_SECONDS = 2.0  # the consumer may fall this far behind before the loop drops rows
 
 
-XBEE_RATE_HZ = 30.0  # one Sync Read and Sync Write cycle takes ~25-31 ms over Zigbee (performance-anchors 2)
+# One Sync Read takes ~32-37 ms over the emulated Zigbee link (6 ms each way plus 35 kbps:
+# performance-anchors section 2): at 30 Hz 12 % of the deadlines went, at 25 Hz none.
+XBEE_RATE_HZ = 25.0
 
 
 def default_rate(cfg: MobetsConfig, link: str) -> float:
@@ -193,10 +196,21 @@ def _timeseries(rows: np.ndarray, truth: dict | None, lockstep: bool, kin: Kinem
     return ts
 
 
+# The largest packet of a cycle over the radio: the three servos' statuses to a Sync Read.
+XBEE_CYCLE_PACKET_BYTES = 3 * (11 + 10)
+
+
 def _links(req: RunRequest, emulator: Emulator | None) -> tuple[str, str, str]:
     """(the servos' port, the CAN interface, its channel)."""
     if emulator is not None:
-        return emulator.ports["dynamixel"], "slcan", emulator.ports["can"]
+        dxl = emulator.ports["dynamixel"]
+        if req.link == "xbee":
+            # The host opens the emulated radio as it would a real one in transparent mode,
+            # with the emulated link's own latency for its timeouts: over a radio a reply
+            # takes ~20 ms, where the plain pty's timing would give up after ~4.
+            one_way_ms = 1e3 * XbeeLinkConfig().one_way_s(XBEE_CYCLE_PACKET_BYTES)
+            dxl = f"xbee://{dxl}?mode=transparent&latency_ms={one_way_ms:.1f}"
+        return dxl, "slcan", emulator.ports["can"]
     can_if, _, can_ch = (req.can or "").partition(":")
     if not can_ch:
         raise ConfigError(f"--can {req.can!r}: give INTERFACE:CHANNEL, for example slcan:/dev/ttyACM0 or socketcan:can0")
