@@ -97,7 +97,7 @@ def sim_ts(cfg, scenario):
     return Simulation(cfg, scenario, "nftsm", 0.2, cfg.loop.rate_hz).run().timeseries
 
 
-def test_simulate_writes_its_run_before_the_viewer_can_lose_it(tmp_path, frozen):
+def test_simulate_writes_its_run_before_the_viewer_can_lose_it(tmp_path, cfg, frozen):
     """A user who gives up on a hung viewer (Ctrl-C) still has the run's files."""
     out = tmp_path / "run"
     proc = subprocess.Popen([str(MOBETS), "simulate", "--duration", "0.2", "--viewer", f"connect={frozen.url}",
@@ -118,7 +118,8 @@ def test_simulate_writes_its_run_before_the_viewer_can_lose_it(tmp_path, frozen)
     assert "Traceback" not in err, err
     m = json.loads((out / "metrics.json").read_text())  # whole, wherever the Ctrl-C landed
     assert m["exit"] == "completed" and m["tracking"]["ee_rms_mm"] > 0
-    assert len((out / "timeseries.csv").read_text().splitlines()) == 1 + 101
+    ticks = round(0.2 * cfg.loop.rate_hz) + 1  # 0 to 0.2 s, both ends
+    assert len((out / "timeseries.csv").read_text().splitlines()) == 1 + ticks
 
 
 def test_an_out_directory_that_cannot_be_made_is_bad_input_before_the_run(tmp_path):

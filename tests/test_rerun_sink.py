@@ -123,7 +123,7 @@ def test_a_simulated_timeseries_lands_in_the_rrd_with_every_series_and_the_robot
 
 def test_ring_rows_give_the_same_plots_with_P_e_from_forward_kinematics(tmp_path, cfg, robot, sim_ts):
     rate = cfg.loop.rate_hz
-    rows = ring_rows(sim_ts, t_offset=-0.01)  # the first five ticks drive to the path's start: negative ticks
+    rows = ring_rows(sim_ts, t_offset=-5 / rate)  # the first five ticks drive to the path's start: negative ticks
     sink = RerunTelemetry(tmp_path, ViewerSpec("none"), run_name="test-live", cfg=cfg, rate_hz=rate)
     accepted = [sink.submit_rows(rows[a:a + 10]) for a in range(0, len(rows), 10)]
     out = sink.close()
