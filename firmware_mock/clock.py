@@ -110,7 +110,7 @@ class ClockBlock:
         frames = int(self.slots[FRAMES])
         return {"p50": ms(P50), "p99": ms(P99), "max": ms(MAX), "frames": frames,
                 "before_control_max": ms(BEFORE_MAX), "physics_cpu_s": float(self.slots[CPU_S]),
-                "watched_from_s": float(self.slots[WATCHED_FROM])}
+                "watched_from_s": float(self.slots[WATCHED_FROM]), "origin_mono": float(self.slots[ORIGIN])}
 
     def close(self) -> None:
         del self.slots  # views into the buffer go before it can close

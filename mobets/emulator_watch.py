@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from firmware_mock.clock import PEAK, WATCH, ClockBlock
 
 WATCHING, DONE = 1.0, 2.0  # values of the block's WATCH slot
@@ -46,8 +48,28 @@ class EmulatorWatch:
                 "or fewer programs running")
 
     def exceeded(self, figures: dict | None) -> bool:
-        """After the run: whether the lag passed its bound at any watched frame."""
-        return self.breach is not None or (figures is not None and figures["max"] > 1e3 * self.max_lag_s)
+        """After the run: whether the lag passed its bound while the loop controlled (the
+        figures over that window, where there are any; else what the watch saw)."""
+        if figures is not None and math.isfinite(figures.get("max", math.nan)):
+            return figures["max"] > 1e3 * self.max_lag_s
+        return self.breach is not None
 
     def close(self) -> None:
         self.block.close()
+
+
+def lag_over_control(figures: dict | None, truth: dict[str, np.ndarray] | None, first_mono: float,
+                     last_mono: float) -> dict | None:
+    """The lag figures over the frames the physics published while the loop controlled
+    (its first tick to its last), exact, from the truth's per-frame stamps: the physics'
+    own histogram also counts the frames of the deactivation and of the emulator's stop,
+    which carry no control. Without the truth (or its origin), the physics' figures."""
+    if figures is None or truth is None or not math.isfinite(figures.get("origin_mono", math.nan)):
+        return figures
+    mono, t = truth["mono"][1:], truth["t"][1:]  # row 0 is the emulator's start row
+    inside = (mono >= first_mono) & (mono <= last_mono)
+    if not inside.any():
+        return figures
+    lag_ms = 1e3 * (mono[inside] - figures["origin_mono"] - t[inside])
+    return {**figures, "p50": float(np.percentile(lag_ms, 50)), "p99": float(np.percentile(lag_ms, 99)),
+            "max": float(lag_ms.max()), "frames": int(inside.sum())}

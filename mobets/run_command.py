@@ -20,7 +20,7 @@ import numpy as np
 
 from firmware_mock.links import XbeeLinkConfig
 from mobets.config import ConfigError, MobetsConfig
-from mobets.emulator_watch import EmulatorWatch
+from mobets.emulator_watch import EmulatorWatch, lag_over_control
 from mobets.loop.cpu import CpuWindow
 from mobets.loop.monitor import LoopMonitor
 from mobets.loop.process import LoopSpec, start_loop
@@ -257,14 +257,21 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
         close_telemetry(telemetry)
         print("mobets: error: the control loop's process ended without a result", file=sys.stderr)
         return EXIT_LOOP_ERROR
+    rows = drain.rows
+    truth = _read_truth(emulator) if emulator is not None else None
+    if status.get("realtime_lag_ms") is not None and len(rows):
+        status["realtime_lag_ms"] = lag_over_control(status["realtime_lag_ms"], truth, float(rows[0, 1]),
+                                                     float(rows[-1, 1]) + 1.0 / req.rate_hz)
     result = _judge_lag(drain.result, watch, status.get("realtime_lag_ms"))
-    return _finish(cfg, req, result, drain.rows, emulator, telemetry, status, dropped, cpu.percent())
+    return _finish(cfg, req, result, rows, truth, telemetry, status, dropped, cpu.percent())
 
 
 def _judge_lag(result: dict, watch: EmulatorWatch | None, lag: dict | None) -> dict:
     """An emulator that fell behind the wall clock voids the run's real-time result: it
     ends as "emulator_lag" (unless a person interrupted it), whatever the loop saw."""
-    if watch is None or result["exit"] == "interrupted" or not watch.exceeded(lag):
+    if watch is None or result["exit"] == "interrupted":
+        return result
+    if result["exit"] != "stopped" and not watch.exceeded(lag):  # "stopped": the watch asked it to
         return result
     return {**result, "exit": "emulator_lag", "exit_reason": watch.message(lag)}
 
@@ -282,10 +289,9 @@ def _loop_failed(req: RunRequest, telemetry, error: str) -> int:
     return 2 if bad_input else EXIT_LOOP_ERROR
 
 
-def _finish(cfg: MobetsConfig, req: RunRequest, result: dict, rows: np.ndarray, emulator: Emulator | None,
+def _finish(cfg: MobetsConfig, req: RunRequest, result: dict, rows: np.ndarray, truth: dict | None,
             telemetry, status: dict, dropped: int, cpu: dict) -> int:
     """The run's files, its summary at the terminal, the recording closed; the exit code."""
-    truth = _read_truth(emulator) if emulator is not None else None
     kin = Kinematics(nominal_robot(cfg))
     ts = _timeseries(rows, truth, req.lockstep, kin) if len(rows) else None
     on_path = rows[:, 0] >= 0  # ticks before 0 drove the robot to the path's start
