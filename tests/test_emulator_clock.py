@@ -17,6 +17,7 @@ from firmware_mock.faults import FaultSpecError, parse_fault
 from firmware_mock.physics_process import PhysicsProcess, PhysicsSpec
 from firmware_mock.robot import REALTIME_FRAME_S, build_plant
 from firmware_mock.truth import TruthFile, raw_path, read_truth
+from mobets.emulator_watch import EmulatorWatch, lag_over_control
 
 lags = st.lists(st.floats(0.0, 0.5, allow_nan=False), min_size=1, max_size=300)
 
@@ -144,3 +145,23 @@ def _alive(pid: int) -> bool:
             return f.read().split(")")[-1].split()[0] != "Z"  # a zombie is gone, bar its reaping
     except FileNotFoundError:
         return False
+
+
+def test_the_lag_judged_is_the_lag_while_the_loop_controlled():
+    """A stall during the emulator's stop (after the last tick) is not the run's lag; one
+    inside the control window is, exactly, frame by frame."""
+    origin = 100.0
+    t = np.arange(0.0, 3.0, 0.001)
+    lag = np.full_like(t, 0.0002)
+    lag[(t > 1.0) & (t < 1.004)] = 0.003  # a 3 ms stall while the loop controls
+    lag[t > 2.5] = 0.012  # 12 ms while the emulator stops
+    truth = {"t": np.r_[0.0, t], "mono": np.r_[origin, origin + t + lag]}
+    physics = {"p50": 0.2, "p99": 12.0, "max": 12.0, "frames": t.size, "origin_mono": origin}
+
+    got = lag_over_control(physics, truth, first_mono=origin + 0.5, last_mono=origin + 2.0)
+    assert got["max"] == pytest.approx(3.0) and got["p50"] == pytest.approx(0.2)
+    assert abs(got["frames"] - 1500) <= 1  # the 1.5 s window at 1 kHz
+    watch = EmulatorWatch.__new__(EmulatorWatch)  # its verdict, without a block to attach to
+    watch.max_lag_s, watch.breach = 0.005, None
+    assert not watch.exceeded(got) and watch.exceeded(physics)
+    assert lag_over_control(physics, None, origin, origin + 2.0) is physics  # no truth: the physics' own
