@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from firmware_mock.clock import PID, ClockBlock, LagMeter
+from firmware_mock.clock import ORIGIN, PID, ClockBlock, LagMeter
 from firmware_mock.plant import N, Plant
 from firmware_mock.truth import RawTruth, append_raw_rows
 from mobets.config import MobetsConfig, ScenarioConfig
@@ -221,6 +221,11 @@ class PhysicsProcess:
                 self._proc.kill()
                 raise RuntimeError(f"the emulator's physics process did not start (exit code {self._proc.exitcode})")
         return self
+
+    @property
+    def origin(self) -> float:
+        """time.monotonic() at robot time 0 (NaN until the physics has started, or once stopped)."""
+        return float(self.clock[ORIGIN]) if self.clock is not None and self._flags[STARTED] else math.nan
 
     @property
     def alive(self) -> bool:

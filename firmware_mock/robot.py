@@ -26,6 +26,8 @@ channel, never into the protocol.
 
 from __future__ import annotations
 
+import math
+
 import threading
 import time
 from dataclasses import dataclass
@@ -45,7 +47,11 @@ from mobets.model import nominal_robot
 from mobets.reference import start_of_path
 
 GOAL_ADDRESS = {2: 102, 1: 71}  # Goal Current (P2), Goal Torque (P1)
-REALTIME_FRAME_S = 0.001  # half a period at 500 Hz: how stale a reply's state may be
+REALTIME_FRAME_S = 0.001  # the physics' frame in real time: the devices sample between frames
+# A device samples when a request reaches it: the latest frame's state moved on at its
+# rate over the time since. Never further than two frames: later than that, the physics
+# itself is behind, which its lag watch reports.
+MAX_SAMPLE_EXTRAPOLATION_S = 2 * REALTIME_FRAME_S
 LOCKSTEP_WAIT_S = 1.0  # past this a bus stops waiting for the other (a host using only one)
 
 
@@ -252,6 +258,23 @@ class EmulatedRobot:
         if not self._servos_sensed:
             self.sense_servos()
 
+    def sample_at(self, now: float, bus: str) -> None:
+        """Real time: the bus's devices sample the robot at `now` (time.monotonic()), when
+        the request reached them, as a board latching its counter on SYNC does; not at the
+        physics' last frame, up to a frame earlier (at 12 rad/s a wheel turns 6 mrad in
+        0.5 ms, the mean age of a frame, which the host would not know of)."""
+        origin = self.physics.origin if self.physics is not None else math.nan
+        age = min(max(now - origin - self.t, 0.0), MAX_SAMPLE_EXTRAPOLATION_S) if math.isfinite(origin) else 0.0
+        y = self.plant.y
+        if bus == "dynamixel":
+            with self.dynamixel.lock:
+                for i, a in enumerate(self.actuators):
+                    a.sense(y[2 + i] + age * y[N + 2 + i], y[N + 2 + i], self.torque[2 + i])
+            self._servos_sensed = False  # moved on from the frame: the next frame senses anew
+        else:
+            for k, b in enumerate(self.boards):
+                b.set_wheel_state(y[k] + age * y[N + k], y[N + k])
+
     def sense_wheels(self) -> None:
         y = self.plant.y
         for k, b in enumerate(self.boards):
@@ -386,8 +409,7 @@ class _Coupled:
         wires, and a servo's reply must not wait for the wheel boards' frames."""
         with self.robot.lock:
             self.robot.take_frame()
-            if self.bus == "dynamixel":
-                self.robot.refresh_servos()
+            self.robot.sample_at(now, self.bus)
         with self._bus_lock:
             out = self.inner.receive(data, now)
         with self.robot.lock:

@@ -19,7 +19,7 @@ from firmware_mock.actuators import Mount, Mx64Actuator
 from firmware_mock.dynamixel import DynamixelBus, HardwareError, Mx64
 from firmware_mock.dynamixel.control_table import Access, baud_matches
 from firmware_mock.physics_process import STATE_SIZE
-from firmware_mock.robot import EmulatedRobot
+from firmware_mock.robot import MAX_SAMPLE_EXTRAPOLATION_S, EmulatedRobot
 from firmware_mock.wheels.canbus import (BusFrame, _crc15_int, _stuff_count_int, crc15, frame_bits,
                                          reference_frame_bits, stuff_count)
 
@@ -191,6 +191,8 @@ def test_bus_roster_follows_ids_bauds_and_the_device_list(steps):
 class RecordingPhysics:
     """Stands in for the physics process: frames on demand, and the command it holds."""
 
+    origin = 0.0  # robot time 0 at time.monotonic() 0: the frames' t are the clock's
+
     def __init__(self, y0: np.ndarray):
         self.frame = np.zeros(STATE_SIZE)
         self.frame[1:1 + len(y0)] = y0
@@ -248,3 +250,30 @@ def test_the_physics_always_holds_the_torques_the_devices_produce(cfg, scenario)
             np.testing.assert_array_equal(torque, robot.torque)
             np.testing.assert_array_equal(holding, robot.plant.holding)
     assert robot.torque[3] == 0.0 and robot.plant.holding[3] > 0  # servo 2 went limp
+
+
+def test_the_devices_sample_the_robot_when_the_request_reaches_them(cfg, scenario):
+    """Real time: a SYNC or a Sync Read half a millisecond after the physics' last frame
+    reports the state half a millisecond on, at the frame's rate, as a board latching its
+    counter does; never more than two frames on (past that the physics is late)."""
+    robot = EmulatedRobot(cfg, scenario)
+    physics = RecordingPhysics(robot.plant.y)
+    robot.physics = physics
+    speed = 20.0  # rad/s, every joint
+    physics.advance(1.0, speed)
+    robot.take_frame()
+    board_counts = lambda: np.array([b.count for b in robot.boards], dtype=float)  # noqa: E731
+    servo_counts = lambda: np.array([int.from_bytes(s.read(132, 4)[1], "little", signed=True)  # noqa: E731
+                                     for s in robot.servos], dtype=float)  # Present Position
+    per_rad_wheel = cfg.actuators.wheel.encoder_counts_per_motor_rev * cfg.actuators.wheel.gear_ratio / (2 * np.pi)
+    per_rad_servo = 4096 / (2 * np.pi)
+    samples = {}
+    for now in (1.0, 1.0005, 1.01):
+        robot.sample_at(now, "can")
+        robot.sample_at(now, "dynamixel")
+        samples[now] = board_counts(), servo_counts()
+    for later, age in ((1.0005, 0.0005), (1.01, MAX_SAMPLE_EXTRAPOLATION_S)):
+        wheels = samples[later][0] - samples[1.0][0]
+        servos = np.abs(samples[later][1] - samples[1.0][1])  # a servo's direction may be reversed
+        np.testing.assert_allclose(wheels, speed * age * per_rad_wheel, atol=1.0)
+        np.testing.assert_allclose(servos, speed * age * per_rad_servo, atol=1.0)
