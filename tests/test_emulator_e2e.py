@@ -36,7 +36,7 @@ from drivers.wheels import WheelBoards
 from firmware_mock.actuators import P2_CURRENT_A
 from firmware_mock.emulator import Emulator, EmulatorOptions
 from firmware_mock.links import XbeeLinkConfig
-from firmware_mock.robot import REALTIME_FRAME_S
+from firmware_mock.robot import MAX_SAMPLE_EXTRAPOLATION_S, REALTIME_FRAME_S
 from firmware_mock.truth import read_truth
 from sdk_patience import Patient
 
@@ -177,8 +177,8 @@ def test_wheel_setpoint_turns_the_encoder(cfg, scenario):
                 lo = em.robot.plant.theta[:2].copy()
             wb.sync()
             r = wb.read(0.5)
-            with em.robot.lock:
-                hi = em.robot.plant.theta[:2].copy()
+            with em.robot.lock:  # the board samples at SYNC, up to two frames past the latest one
+                hi = em.robot.plant.theta[:2] + MAX_SAMPLE_EXTRAPOLATION_S * em.robot.plant.theta_dot[:2]
             assert r.complete and not r.faults, (r.missing, r.faults)
             for side, state, a, b in (("right", r.right, lo[0], hi[0]), ("left", r.left, lo[1], hi[1])):
                 a, b = sorted((round(a / wb.rad_per_count), round(b / wb.rad_per_count)))
