@@ -307,6 +307,8 @@ def _finish(cfg: MobetsConfig, req: RunRequest, result: dict, rows: np.ndarray, 
     if "tracking" in metrics:
         print(summary_table(metrics, req.out_dir))
     print(_loop_line(metrics))
+    if not req.lockstep and metrics["loop"].get("delays_ms"):
+        print(_delays_line(metrics["loop"]["delays_ms"], req.rate_hz))
     # A motor that could not be switched off is for the terminal too, not only the file.
     for e in result.get("deactivate_errors", []):
         print(f"mobets: warning: switching the motors off: {e}", file=sys.stderr)
@@ -370,6 +372,8 @@ def _metrics(cfg: MobetsConfig, req: RunRequest, result: dict, ts: Timeseries | 
         "missed": result.get("missed", 0),
         "lateness_us": result.get("lateness_us"),
         "sections_us": result.get("sections_us"),
+        "sample_to_torque_us": result.get("sample_to_torque_us"),
+        "delays_ms": result.get("delays_ms"),
         "cpu_percent": 100.0 * result["cpu_s"] / wall if wall else None,
         "achieved_rate_hz": ticks / wall if wall else None,
         "telemetry_dropped": dropped,
@@ -382,6 +386,15 @@ def _metrics(cfg: MobetsConfig, req: RunRequest, result: dict, ts: Timeseries | 
                          "realtime_lag_ms": status.get("realtime_lag_ms"),
                          "max_lag_ms": cfg.emulator.max_lag_ms if not req.lockstep else None}
     return m
+
+
+def _delays_line(delays: dict, rate_hz: float) -> str:
+    """What the run's samples were worth when its torques acted, and how to replay that."""
+    write, wheels = delays["write"], delays["wheels"]
+    line = f"  delays: the servos' state {write:.2f} ms old when its torque acted, the boards' {write + wheels:.2f} ms"
+    if max(write, wheels) < 1e3 / rate_hz:  # lock-step plays delays within a period
+        line += f"; to replay them: --lockstep --rate {rate_hz:g} --latency-ms 0,{write:.2f},{wheels:.2f}"
+    return line
 
 
 def _loop_line(m: dict) -> str:

@@ -68,7 +68,10 @@ def _lockstep(tmp_path: Path, name: str, *args: str) -> dict:
 def test_compensating_the_delays_brings_lockstep_back_to_its_undelayed_tracking(tmp_path):
     plain = _lockstep(tmp_path, "plain")["tracking"]
     delays = ("--latency-ms", "0.5,2.5")
-    compensated = _lockstep(tmp_path, "compensated", *delays)["tracking"]
+    compensated_run = _lockstep(tmp_path, "compensated", *delays)
+    compensated = compensated_run["tracking"]
+    # what the loop measured: the same sample-to-torque intervals, as lock-step replays them
+    assert compensated_run["loop"]["delays_ms"] == pytest.approx({"read": 0.0, "write": 3.0, "wheels": 0.0})
     raw = _lockstep(tmp_path, "raw", *delays, "--set", "loop.compensate_latency=false")["tracking"]
     assert compensated["converged"] and plain["converged"]
     after = "ee_rms_mm_after_convergence"
@@ -88,3 +91,33 @@ def test_bad_latency_is_one_line_and_exit_2(tmp_path, args, says):
                         "--out", str(tmp_path / "bad"), *args], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, r.stderr
     assert says in r.stderr and "Traceback" not in r.stderr
+
+
+def _realtime(tmp_path: Path, name: str) -> dict:
+    out = tmp_path / name
+    r = subprocess.run([str(MOBETS), "run", "--emulate", "--viewer", "none", "--rate", "250", "--duration", "4",
+                        "--out", str(out)], capture_output=True, text=True, timeout=300)
+    assert r.returncode in (0, 5), r.stderr  # 5: the machine fell behind the wall clock
+    m = json.loads((out / "metrics.json").read_text())
+    if r.returncode == 0:
+        assert "to replay them: --lockstep --rate 250 --latency-ms" in r.stdout
+    return m
+
+
+def test_lockstep_playing_the_delays_a_realtime_run_measured_tracks_as_that_run(tmp_path):
+    """A real-time run measures its delays (loop.delays_ms); lock-step playing them gives
+    its tracking, deterministically, within 30 %: CI's stand-in for a real-time run."""
+    for attempt in range(3):
+        realtime = _realtime(tmp_path, f"realtime{attempt}")
+        if realtime["exit"] == "completed":
+            break
+        assert realtime["exit"] == "emulator_lag", realtime["exit_reason"]
+    else:
+        pytest.skip("this machine did not keep real time in three runs (exit emulator_lag)")
+    d = realtime["loop"]["delays_ms"]
+    assert 0.0 < d["write"] < 4.0  # a sample is taken after the deadline, its torque acts within the period
+    replay = _lockstep(tmp_path, "replay", "--latency-ms", f"{d['read']},{d['write']},{d['wheels']}")["tracking"]
+    rt = realtime["tracking"]
+    assert rt["converged"] and replay["converged"]
+    for key in ("ee_rms_mm", "ee_rms_mm_after_convergence", "ee_max_mm_after_convergence"):
+        assert abs(replay[key] - rt[key]) <= 0.3 * rt[key], (key, replay[key], rt[key])

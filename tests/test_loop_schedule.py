@@ -212,7 +212,19 @@ def test_stats_never_record_past_their_capacity():
     assert st_.lateness.shape == (10,) and st_.sections.shape == (10, 4)
 
 
+def test_the_delays_are_the_median_ages_in_lockstep_terms():
+    """The servos' samples 1.5 to 2.5 ms old when the torque acts, the boards' 0.3 ms
+    more (one outlier each way): lock-step's 0, 2.0, 0.3."""
+    st_ = LoopStats(100)
+    for arm in (1.5e-3, 2.0e-3, 2.5e-3, 2.0e-3, 9.0e-3):
+        st_.record_ages(arm, arm + 0.3e-3)
+    d = st_.summary()["delays_ms"]
+    assert d == pytest.approx({"read": 0.0, "write": 2.0, "wheels": 0.3})
+    assert st_.summary()["sample_to_torque_us"]["arm"]["max"] == pytest.approx(9000.0)
+
+
 def test_stats_summary_of_nothing_is_null():
+    assert LoopStats(5).summary()["delays_ms"] is None
     s = LoopStats(5).summary()
     assert s["lateness_us"] == {"p50": None, "p99": None, "max": None}
     assert all(v == {"p50": None, "p99": None, "max": None} for v in s["sections_us"].values())

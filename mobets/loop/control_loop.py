@@ -160,6 +160,7 @@ class ControlLoop:
         # Real time measures its latency; lock-step playing a real-time run's delays
         # (--latency-ms) is told them. Plain lock-step has none: nothing moves meanwhile.
         self._latency = Latency(robot, max_lead_s=max(0.02, 10 * self.dt), fixed_s=write_delay_s)
+        self._write_delay_s = write_delay_s or 0.0
         self._compensate = compensate_latency and (not lockstep or write_delay_s is not None)
 
     def run(self) -> LoopResult:
@@ -247,6 +248,9 @@ class ControlLoop:
         self.hw.write(t, self.dt, out.tau)
         t_publish = clock()
         self._latency.observe(t_publish - t_compute)
+        if m.ok:  # the torque acts now (lock-step: its WRITE delay into the period)
+            acted = t + self._write_delay_s if self.lockstep else time.monotonic()
+            self.stats.record_ages(acted - held.sampled_at[2], acted - min(held.sampled_at[0], held.sampled_at[1]))
         row, S = self._row, SLICES
         # The tick's own time on the monotonic clock: in real time its deadline, the time the
         # reference is for (the read returns a millisecond or two later, the robot moving on).

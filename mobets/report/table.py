@@ -76,6 +76,8 @@ SECTIONS: tuple[Section, ...] = (
         Row("missed periods", "", ("loop", "missed"), "d"),
         Row("lateness", "µs", ("loop", "lateness_us"), ".0f", parts=_PERCENTILES),
         Row("CPU", "%", ("loop", "cpu_percent"), ".0f"),
+        Row("arm sample to torque", "µs", ("loop", "sample_to_torque_us", "arm"), ".0f", parts=_PERCENTILES),
+        Row("wheel sample to torque", "µs", ("loop", "sample_to_torque_us", "wheels"), ".0f", parts=_PERCENTILES),
         Row("telemetry dropped", "rows", ("loop", "telemetry_dropped"), "d"),
         Row("approach to the start", "s", ("loop", "approach_s"), ".2f"),
     ), only_if="loop"),
