@@ -2,10 +2,12 @@
 
     python bench/bus_cycle.py [--cycles N]
 
-A cycle is what the control loop does every period: a Sync Read of Present Current,
-Velocity and Position (10 bytes at 126) from the 3 MX-64s and a Sync Write of Goal Current
-(2 bytes at 102), then a SYNC to the wheel boards, their 2 x 2 state frames, and the 2
-setpoints. Measured per cycle: time (p50, p99), the host process's CPU time, and the
+A cycle is what the control loop does every period, in its order: a SYNC to the wheel
+boards, then a Sync Read of Present Current, Velocity and Position (10 bytes at 126) from
+the 3 MX-64s while the boards' 2 x 2 state frames come in on the other wire, the frames
+taken, a Sync Write of Goal Current (2 bytes at 102) and the 2 wheel setpoints. The two
+buses are two wires, so the cycle's limit is the slower one's bytes (the arm's, 1.03 ms
+at 1 Mbps), not their sum; one row runs them one after the other, as the loop once did. Measured per cycle: time (p50, p99), the host process's CPU time, and the
 emulator's (its device side: the process serving the ptys, not its physics child).
 
 Rows:
@@ -57,7 +59,7 @@ def start_emulator(baud: int) -> tuple[subprocess.Popen, dict]:
     return proc, ports
 
 
-def run(kind: str, baud: int, cycles: int) -> dict:
+def run(kind: str, baud: int, cycles: int, parallel: bool = True) -> dict:
     proc, ports = start_emulator(baud)
     try:
         if kind == "ours":
@@ -87,13 +89,18 @@ def run(kind: str, baud: int, cycles: int) -> dict:
         wall0 = time.perf_counter()
         for k in range(cycles):
             t0 = time.perf_counter()
+            if parallel:
+                wheels.sync()  # the boards answer on their wire while the servos answer on theirs
             ok = reader.txRxPacket() == sdk.COMM_SUCCESS
             for i in IDS:
                 reader.getData(i, 132, 4)
-            writer.txPacket()
             arm_times[k] = time.perf_counter() - t0
-            wheels.sync()
+            if not parallel:
+                writer.txPacket()
+                wheels.sync()
             reading = wheels.read(0.05)
+            if parallel:
+                writer.txPacket()
             wheels.write_torque(0.0, 0.0)
             times[k] = time.perf_counter() - t0
             failures += (not ok) or bool(reading.missing)
@@ -105,9 +112,10 @@ def run(kind: str, baud: int, cycles: int) -> dict:
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=10)
-    limit = DXL_BYTES * 10 / baud + CAN_BITS / 1_000_000
+    arm_s, can_s = DXL_BYTES * 10 / baud, CAN_BITS / 1_000_000
+    limit = max(arm_s, can_s) if parallel else arm_s + can_s
     return {
-        "kind": kind, "baud": baud, "p50_ms": float(np.percentile(times, 50) * 1e3),
+        "kind": kind if parallel else f"{kind}, one bus after the other", "baud": baud, "p50_ms": float(np.percentile(times, 50) * 1e3),
         "p99_ms": float(np.percentile(times, 99) * 1e3), "arm_p50_ms": float(np.percentile(arm_times, 50) * 1e3),
         "arm_limit_ms": DXL_BYTES * 10 / baud * 1e3, "cpu_ms_per_cycle": cpu / cycles * 1e3,
         "cpu_over_wall": cpu / wall, "failures": failures, "limit_ms": limit * 1e3,
@@ -128,6 +136,7 @@ def main() -> None:
     args = ap.parse_args()
     os.environ.setdefault("PYTHONUNBUFFERED", "1")
     rows = [run("ours", 1_000_000, args.cycles), run("plain SDK", 1_000_000, args.cycles),
+            run("ours", 1_000_000, args.cycles, parallel=False),
             run("ours", 4_000_000, args.cycles), run("plain SDK", 4_000_000, args.cycles)]
     print(f"| PortHandler | baud | cycle p50 ms | p99 ms | wire limit ms | p50 / limit | arm part p50 ms | "
           f"arm wire limit ms | host CPU ms/cycle | CPU / wall | emulator CPU ms/cycle | failed cycles |  "

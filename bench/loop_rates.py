@@ -1,8 +1,10 @@
 """The control loop on the emulator in real time, beside lock-step, at 250 and 500 Hz.
 
     python bench/loop_rates.py [--rates 250 500] [--runs 3] [--duration S] [--no-wire-time]
+                               [--controllers eso-nftsm nftsm] [--link serial|xbee] [--scenario TOML]
 
-Each row is one `mobets run --emulate` (ESO-NFTSM, the default scenario), read from its
+Each row is one `mobets run --emulate` (by default ESO-NFTSM, the default scenario, the
+serial link; over `--link xbee` the rate is the link's own, 25 Hz, unless --rates), read from its
 metrics.json: the achieved rate against the target and against the bytes-on-wire limit
 of the arm's bus (a Sync Read of 3 x 10 bytes and a Sync Write of 3 x 2 bytes at 1 Mbps:
 103 bytes, 1.03 ms, 971 Hz), the deadlines missed, the read's time, the emulated robot's
@@ -26,16 +28,19 @@ LIMIT_HZ = BAUD / (10 * DXL_CYCLE_BYTES)
 PROCESSES = ("loop", "emulator", "physics", "parent")
 
 
-def one(rate: float, duration: float | None, lockstep: bool, wire_time: bool) -> dict:
+def one(rate: float, duration: float | None, lockstep: bool, wire_time: bool, controller: str = "eso-nftsm",
+        link: str = "serial", scenario: str | None = None) -> dict:
     out = Path(tempfile.mkdtemp(prefix="mobets-bench-"))
     exe = Path(sys.executable).parent / "mobets"
-    args = [str(exe), "run", "--emulate", "--viewer", "none", "--rate", str(rate), "--out", str(out)]
+    args = [str(exe), "run", "--emulate", "--viewer", "none", "--rate", str(rate), "--out", str(out),
+            "--controller", controller, "--link", link]
     args += ["--duration", str(duration)] if duration else []
+    args += ["--scenario", scenario] if scenario else []
     args += ["--lockstep"] if lockstep else []
     args += [] if wire_time else ["--no-wire-time"]
-    proc = subprocess.run(args, capture_output=True, text=True)
+    proc = subprocess.run(args, check=False, capture_output=True, text=True)
     m = json.loads((out / "metrics.json").read_text())
-    return {"rate": rate, "lockstep": lockstep, "code": proc.returncode, **m}
+    return {"rate": rate, "lockstep": lockstep, "code": proc.returncode, "label": f"{controller}, {link}", **m}
 
 
 def _f(x, fmt: str = ".0f") -> str:
@@ -52,7 +57,7 @@ def row(r: dict) -> str:
     missed = f"{loop['missed']} ({100 * loop['missed'] / deadlines:.1f} %)" if deadlines else "n/a"
     mode = "lock-step" if r["lockstep"] else "real time"
     converged = f"{tr['convergence_time_s']:.2f} s" if tr.get("converged") else "never"
-    return (f"| {r['rate']:g} | {mode} | {_f(hz, '.1f')} | {_f(hz / LIMIT_HZ if hz else None, '.2f')} | {missed} | "
+    return (f"| {r['label']} | {r['rate']:g} | {mode} | {_f(hz, '.1f')} | {_f(hz / LIMIT_HZ if hz else None, '.2f')} | {missed} | "
             f"{_f(late.get('p50'))} / {_f(late.get('p99'))} / {_f(late.get('max'))} | "
             f"{_f(read.get('p50'))} / {_f(read.get('p99'))} | "
             f"{_f(lag.get('p50'), '.2f')} / {_f(lag.get('p99'), '.2f')} / {_f(lag.get('max'), '.2f')} | "
@@ -63,19 +68,24 @@ def row(r: dict) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--rates", type=float, nargs="+", default=[250.0, 500.0])
+    ap.add_argument("--rates", type=float, nargs="+", default=None, help="[default: 250 500; 25 over xbee]")
+    ap.add_argument("--controllers", nargs="+", default=["eso-nftsm"])
+    ap.add_argument("--link", choices=("serial", "xbee"), default="serial")
+    ap.add_argument("--scenario", default=None)
     ap.add_argument("--runs", type=int, default=3)
     ap.add_argument("--duration", type=float, default=None, help="seconds [default: the trajectory's, 10 s]")
     ap.add_argument("--no-wire-time", action="store_true")
     args = ap.parse_args()
-    print(f"| Hz | mode | achieved Hz | / wire limit ({LIMIT_HZ:.0f} Hz) | missed (of deadlines) | "
+    rates = args.rates or ([25.0] if args.link == "xbee" else [250.0, 500.0])
+    print(f"| controller, link | Hz | mode | achieved Hz | / wire limit ({LIMIT_HZ:.0f} Hz) | missed (of deadlines) | "
           "lateness p50 / p99 / max µs | read p50 / p99 µs | emulator lag p50 / p99 / max ms | "
           f"CPU % {' / '.join(PROCESSES)} | ee RMS mm | converged | after convergence RMS / max mm | exit |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for rate in args.rates:
-        print(row(one(rate, args.duration, True, not args.no_wire_time)), flush=True)
-        for _ in range(args.runs):
-            print(row(one(rate, args.duration, False, not args.no_wire_time)), flush=True)
+    print("|---" * 14 + "|")
+    for controller in args.controllers:
+        for rate in rates:
+            for lockstep in (True,) + (False,) * args.runs:  # the lock-step reference first
+                r = one(rate, args.duration, lockstep, not args.no_wire_time, controller, args.link, args.scenario)
+                print(row(r), flush=True)
 
 
 if __name__ == "__main__":
