@@ -82,28 +82,10 @@ def run(kind: str, baud: int, cycles: int, parallel: bool = True) -> dict:
         for i in IDS:
             reader.addParam(i)
             writer.addParam(i, [0, 0])
-        times, arm_times = np.empty(cycles), np.empty(cycles)
-        failures = 0
         cpu0 = time.process_time()
         emulator_cpu0 = cpu_seconds(proc.pid)
         wall0 = time.perf_counter()
-        for k in range(cycles):
-            t0 = time.perf_counter()
-            if parallel:
-                wheels.sync()  # the boards answer on their wire while the servos answer on theirs
-            ok = reader.txRxPacket() == sdk.COMM_SUCCESS
-            for i in IDS:
-                reader.getData(i, 132, 4)
-            arm_times[k] = time.perf_counter() - t0
-            if not parallel:
-                writer.txPacket()
-                wheels.sync()
-            reading = wheels.read(0.05)
-            if parallel:
-                writer.txPacket()
-            wheels.write_torque(0.0, 0.0)
-            times[k] = time.perf_counter() - t0
-            failures += (not ok) or bool(reading.missing)
+        times, arm_times, failures = _cycles(reader, writer, wheels, cycles, parallel)
         cpu = time.process_time() - cpu0
         wall = time.perf_counter() - wall0
         emulator_cpu1 = cpu_seconds(proc.pid)
@@ -121,6 +103,30 @@ def run(kind: str, baud: int, cycles: int, parallel: bool = True) -> dict:
         "cpu_over_wall": cpu / wall, "failures": failures, "limit_ms": limit * 1e3,
         "emulator_cpu_ms_per_cycle": _per_cycle_ms(emulator_cpu0, emulator_cpu1, cycles),
     }
+
+
+def _cycles(reader, writer, wheels: WheelBoards, cycles: int, parallel: bool) -> tuple[np.ndarray, np.ndarray, int]:
+    """Each cycle's time, its arm part's, and the failed cycles."""
+    times, arm_times = np.empty(cycles), np.empty(cycles)
+    failures = 0
+    for k in range(cycles):
+        t0 = time.perf_counter()
+        if parallel:
+            wheels.sync()  # the boards answer on their wire while the servos answer on theirs
+        ok = reader.txRxPacket() == sdk.COMM_SUCCESS
+        for i in IDS:
+            reader.getData(i, 132, 4)
+        arm_times[k] = time.perf_counter() - t0
+        if not parallel:
+            writer.txPacket()
+            wheels.sync()
+        reading = wheels.read(0.05)
+        if parallel:
+            writer.txPacket()
+        wheels.write_torque(0.0, 0.0)
+        times[k] = time.perf_counter() - t0
+        failures += (not ok) or bool(reading.missing)
+    return times, arm_times, failures
 
 
 def _per_cycle_ms(before: float | None, after: float | None, cycles: int) -> float:
