@@ -57,7 +57,7 @@ def test_a_torque_acts_write_s_into_the_period(cfg, scenario):
     np.testing.assert_allclose(robot.plant.y, reference.plant.y, rtol=0, atol=1e-12)
 
 
-def _lockstep(tmp_path: Path, name: str, *args: str) -> dict:
+def _lockstep(tmp_path: Path, name: str, *args: str) -> dict:  # 4 s of the path at 250 Hz
     out = tmp_path / name
     r = subprocess.run([str(MOBETS), "run", "--emulate", "--lockstep", "--viewer", "none", "--rate", "250",
                         "--duration", "4", "--out", str(out), *args], capture_output=True, text=True, timeout=300)
@@ -121,3 +121,14 @@ def test_lockstep_playing_the_delays_a_realtime_run_measured_tracks_as_that_run(
     assert rt["converged"] and replay["converged"]
     for key in ("ee_rms_mm", "ee_rms_mm_after_convergence", "ee_max_mm_after_convergence"):
         assert abs(replay[key] - rt[key]) <= 0.3 * rt[key], (key, replay[key], rt[key])
+
+
+def test_a_law_whose_model_misses_the_disturbances_is_still_predicted_without_bias(tmp_path):
+    """NFTSM's nominal model omits the payload, the friction and the disturbances, so the
+    acceleration it intends is off by them; predicted with it over the delays, its error
+    doubled. Without the model's slow offset it tracks as it does undelayed."""
+    plain = _lockstep(tmp_path, "plain", "--controller", "nftsm")["tracking"]
+    delayed = _lockstep(tmp_path, "delayed", "--controller", "nftsm", "--latency-ms", "0.5,2.5")["tracking"]
+    assert plain["converged"] and delayed["converged"]
+    after = "ee_rms_mm_after_convergence"
+    assert delayed[after] <= 1.3 * plain[after], (delayed[after], plain[after])

@@ -87,10 +87,19 @@ class Latency:
     for NFTSM), and the reference at its own rate and acceleration from the deadline: the
     errors the law sees are those at the moment its torque acts, as in lock-step without
     delays, where nothing moves meanwhile. Without that, a sample-to-torque delay of about
-    a period made the arm's torque chatter 3 N m per period.
+    a period made the arm's torque chatter 3 N m per period. The model's acceleration is
+    taken less its slow offset from the reference's (BIAS_TIME_S).
     """
 
     SMOOTHING = 0.05  # of the running mean, per tick
+    # The law's model misses what it does not know (NFTSM's the payload, the friction and
+    # the disturbances; ESO-NFTSM's what x3_hat has not caught yet), and the acceleration it
+    # intends is off by that, steadily, while the closed loop's mean acceleration is the
+    # reference's. So the prediction keeps the intended acceleration's fast part (what the
+    # torque just sent changes) over the reference's own, and drops the slow offset, a
+    # running mean over this time: NFTSM under 1.7 ms of delay went from 0.83 to 0.42 mm
+    # after convergence (its undelayed figure), ESO-NFTSM from 0.20 to 0.19.
+    BIAS_TIME_S = 0.05
 
     def __init__(self, robot: MobileManipulator, max_lead_s: float, fixed_s: float | None = None):
         """fixed_s: a latency known beforehand (lock-step playing a real-time run's delays)."""
@@ -102,11 +111,21 @@ class Latency:
         self.dynamics.inertia_solve(np.zeros(5), np.zeros(5), self.acceleration)  # loads the compiled code now
         self._theta, self._theta_dot = np.zeros(5), np.zeros(5)
         self._theta_d, self._theta_d_dot = np.zeros(5), np.zeros(5)
+        self._model_offset = np.zeros(5)  # the intended acceleration's slow part over the reference's
+        self._offset_step = np.zeros(5)
 
-    def torque_sent(self, theta: np.ndarray, tau: np.ndarray, f: np.ndarray) -> None:
-        """The acceleration tau gives, by the law's model, until the next torque acts."""
-        self.dynamics.inertia_solve(theta, tau, self.acceleration)
-        self.acceleration += f
+    def torque_sent(self, theta: np.ndarray, tau: np.ndarray, f: np.ndarray, theta_d_ddot: np.ndarray,
+                    dt: float) -> None:
+        """The acceleration tau gives until the next torque acts: the law's model's, less
+        its slow offset from the reference's acceleration."""
+        a, offset, step = self.acceleration, self._model_offset, self._offset_step
+        self.dynamics.inertia_solve(theta, tau, a)
+        a += f
+        np.subtract(a, theta_d_ddot, out=step)  # the running mean's step, in place: the hot path
+        step -= offset
+        step *= min(dt / self.BIAS_TIME_S, 1.0)
+        offset += step
+        a -= offset
 
     def observe(self, seconds: float) -> None:
         if not self.fixed:
@@ -243,7 +262,7 @@ class ControlLoop:
             law_d, law_d_dot = self._latency.reference_ahead(theta_d, theta_d_dot, ref.theta_ddot[k], clock_now, tick_at)
         out = self.ctl.step(theta, theta_dot, law_d, law_d_dot, ref.theta_ddot[k], dt_tick, fresh=m.ok)
         if self._compensate:
-            self._latency.torque_sent(theta, out.tau, out.f_used)
+            self._latency.torque_sent(theta, out.tau, out.f_used, ref.theta_ddot[k], dt_tick)
         t_write = clock()
         self.hw.write(t, self.dt, out.tau)
         t_publish = clock()
