@@ -132,3 +132,19 @@ def test_a_law_whose_model_misses_the_disturbances_is_still_predicted_without_bi
     assert plain["converged"] and delayed["converged"]
     after = "ee_rms_mm_after_convergence"
     assert delayed[after] <= 1.3 * plain[after], (delayed[after], plain[after])
+
+
+@pytest.mark.parametrize("rate_hz", [250.0, 25.0])
+def test_the_prediction_drops_a_steady_model_offset_and_keeps_a_change(robot, rate_hz):
+    """The intended acceleration steady at 3 rad/s^2 over a resting reference: the first
+    period's prediction keeps most of it (at 250 Hz and over XBee's 25 Hz alike: the mean
+    is slow against the period too), and after five of the mean's time constants it is gone."""
+    from mobets.loop.control_loop import Latency
+
+    dt, zero, offset = 1.0 / rate_hz, np.zeros(5), np.full(5, 3.0)
+    latency = Latency(robot, max_lead_s=0.02)
+    latency.torque_sent(zero, zero, offset, zero, dt)  # tau 0: the acceleration is f's
+    assert np.all(latency.acceleration > 0.9 * offset)
+    for _ in range(round(5 * max(Latency.BIAS_TIME_S / dt, Latency.BIAS_PERIODS))):
+        latency.torque_sent(zero, zero, offset, zero, dt)
+    assert np.all(np.abs(latency.acceleration) < 0.01 * offset)

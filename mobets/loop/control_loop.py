@@ -99,7 +99,9 @@ class Latency:
     # torque just sent changes) over the reference's own, and drops the slow offset, a
     # running mean over this time: NFTSM under 1.7 ms of delay went from 0.83 to 0.42 mm
     # after convergence (its undelayed figure), ESO-NFTSM from 0.20 to 0.19.
-    BIAS_TIME_S = 0.05
+    # Slow against the period too: at 25 Hz (XBee) 50 ms is one period, and the mean would
+    # take the fast part with it.
+    BIAS_TIME_S, BIAS_PERIODS = 0.05, 12.5
 
     def __init__(self, robot: MobileManipulator, max_lead_s: float, fixed_s: float | None = None):
         """fixed_s: a latency known beforehand (lock-step playing a real-time run's delays)."""
@@ -123,7 +125,7 @@ class Latency:
         a += f
         np.subtract(a, theta_d_ddot, out=step)  # the running mean's step, in place: the hot path
         step -= offset
-        step *= min(dt / self.BIAS_TIME_S, 1.0)
+        step *= dt / max(self.BIAS_TIME_S, self.BIAS_PERIODS * dt)
         offset += step
         a -= offset
 
