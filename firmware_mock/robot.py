@@ -27,7 +27,6 @@ channel, never into the protocol.
 from __future__ import annotations
 
 import math
-
 import threading
 import time
 from dataclasses import dataclass
@@ -138,7 +137,6 @@ class EmulatedRobot:
         self.delays = delays
         self.control_origin: float | None = None  # robot time of the first control cycle
         self._frame = np.empty(STATE_SIZE)
-        self._servos_sensed = True  # real time: the servos' registers hold the latest state
         self._cycle_marks = self._setpoint_marks()
         self._gave_up: set[str] = set()  # buses that waited LOCKSTEP_WAIT_S this cycle
         self.cycles = 0
@@ -251,12 +249,6 @@ class EmulatedRobot:
         with self.dynamixel.lock:
             for i, a in enumerate(self.actuators):
                 a.sense(y[2 + i], y[N + 2 + i], self.torque[2 + i])
-        self._servos_sensed = True
-
-    def refresh_servos(self) -> None:
-        """Real time: bring the servos' registers up to the latest frame, if they lag it."""
-        if not self._servos_sensed:
-            self.sense_servos()
 
     def sample_at(self, now: float, bus: str) -> None:
         """Real time: the bus's devices sample the robot at `now` (time.monotonic()), when
@@ -270,7 +262,6 @@ class EmulatedRobot:
             with self.dynamixel.lock:
                 for i, a in enumerate(self.actuators):
                     a.sense(y[2 + i] + age * y[N + 2 + i], y[N + 2 + i], self.torque[2 + i])
-            self._servos_sensed = False  # moved on from the frame: the next frame senses anew
         else:
             for k, b in enumerate(self.boards):
                 b.set_wheel_state(y[k] + age * y[N + k], y[N + k])
@@ -315,7 +306,6 @@ class EmulatedRobot:
         for hook in self.on_step:
             hook(t)
         self.sense_wheels()
-        self._servos_sensed = False
 
     def publish_torques(self) -> None:
         """Real time: tell the physics the torques the devices produce now. Nothing to tell
