@@ -119,8 +119,12 @@ def test_lockstep_playing_the_delays_a_realtime_run_measured_tracks_as_that_run(
     replay = _lockstep(tmp_path, "replay", "--latency-ms", f"{d['read']},{d['write']},{d['wheels']}")["tracking"]
     rt = realtime["tracking"]
     assert rt["converged"] and replay["converged"]
-    for key in ("ee_rms_mm", "ee_rms_mm_after_convergence", "ee_max_mm_after_convergence"):
-        assert abs(replay[key] - rt[key]) <= 0.3 * rt[key], (key, replay[key], rt[key])
+    # The tracking: the RMS after convergence. Not the whole run's, which the start sets (in
+    # real time the unpowered arm sags while the host sets up, so it starts further off);
+    # nor the max after the convergence time (the last time the error exceeds 1 mm), which
+    # for either is often just under that threshold, whatever the tracking.
+    after = "ee_rms_mm_after_convergence"
+    assert abs(replay[after] - rt[after]) <= 0.3 * rt[after], (replay[after], rt[after])
 
 
 def test_a_law_whose_model_misses_the_disturbances_is_still_predicted_without_bias(tmp_path):
