@@ -14,6 +14,7 @@ from drivers.transport.errors import (
     PortPermissionDenied,
     TransportClosed,
     TransportError,
+    WriteStalled,
     XBeeDeliveryError,
     port_error,
 )
@@ -32,6 +33,7 @@ __all__ = [
     "TransportClosed",
     "TransportError",
     "TransportUrl",
+    "WriteStalled",
     "XBeeDeliveryError",
     "ftdi_latency_warning",
     "make_transport",

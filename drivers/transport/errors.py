@@ -44,6 +44,10 @@ class PortDisconnected(TransportError):
     """The device went away while open (USB unplugged, the pty's other end closed)."""
 
 
+class WriteStalled(TransportError):
+    """The device took no more bytes for the whole write timeout (its buffer stayed full)."""
+
+
 class TransportClosed(TransportError):
     """Read or write on a transport that is not open."""
 

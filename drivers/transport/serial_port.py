@@ -16,7 +16,8 @@ from dataclasses import dataclass
 import serial
 
 from drivers.transport.base import Transport
-from drivers.transport.errors import PortDisconnected, TransportError, port_error
+from drivers.transport.errors import PortDisconnected, TransportError, WriteStalled, port_error
+from drivers.transport.fd_write import write_all
 from drivers.transport.ftdi import ftdi_latency_warning, read_latency_timer
 from drivers.transport.url import TransportUrl, flag, number
 
@@ -24,6 +25,9 @@ LOG = logging.getLogger(__name__)
 
 USB_FRAME_S = 1e-3  # a USB full-speed frame: the floor for any USB-serial adapter
 PTY_LATENCY_S = 1e-3  # a peer process or thread on this host: wake-ups, the GIL, not wires
+
+# A packet's bytes that the tty cannot take for this long: the device is not reading.
+WRITE_TIMEOUT_S = 0.5
 
 SERIAL_OPTIONS = frozenset({"latency_ms", "exclusive", "low_latency"})
 
@@ -91,10 +95,15 @@ class SerialTransport(Transport):
         self._ser, self._fd = None, -1
 
     def _write(self, data: bytes) -> int:
+        # Straight to the fd, not pyserial's write: see fd_write.
         try:
-            return self._ser.write(data)
-        except (serial.SerialException, OSError) as e:
+            sent = write_all(self._fd, data, WRITE_TIMEOUT_S)
+        except OSError as e:
             raise PortDisconnected(self.config.path, f"write failed ({e}); is the device still connected?") from e
+        if sent < len(data):
+            raise WriteStalled(self.config.path, f"only {sent} of {len(data)} bytes went out in {WRITE_TIMEOUT_S:g} s: "
+                               "the device is not taking data; check that it is powered and its cable")
+        return sent
 
     def _read(self, n: int, timeout: float | None) -> bytes:
         ready, _, _ = select.select([self._fd], [], [], timeout)

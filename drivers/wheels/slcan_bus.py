@@ -8,7 +8,9 @@ for the adapter to take the bytes. At 500 Hz that is most of a period.
 `FastSlcanBus` keeps python-can's parsing, framing, bit-rate and open/close handling, and
 replaces only those two: `_read` takes whatever has arrived in one read and splits it into
 lines itself, keeping the remainder for the next call; `_write` hands the line to the
-kernel and returns, as the kernel sends it anyway. Register name: `interface="mobets-slcan"`
+kernel and returns, as the kernel sends it anyway, and on a local tty goes straight to
+its fd (drivers.transport.fd_write: pyserial 3.5's write costs a select() per line and can
+report a timeout for a line that went out). Register name: `interface="mobets-slcan"`
 (see pyproject's `can.interface` entry point); `slcan` keeps python-can's own.
 """
 
@@ -17,6 +19,8 @@ from __future__ import annotations
 import serial
 from can.interfaces.slcan import slcanBus
 from can.exceptions import error_check
+
+from drivers.transport.fd_write import write_all
 
 
 class FastSlcanBus(slcanBus):
@@ -53,5 +57,14 @@ class FastSlcanBus(slcanBus):
         return line
 
     def _write(self, string: str) -> None:
+        port = self.serialPortOrig
+        line = string.encode() + self.LINE_TERMINATOR
         with error_check("Could not write to serial device"):
-            self.serialPortOrig.write(string.encode() + self.LINE_TERMINATOR)
+            fd = getattr(port, "fd", None)  # a local tty (pyserial's PosixSerial); URLs such as socket:// have none
+            if not isinstance(fd, int) or fd < 0:
+                port.write(line)
+                return
+            sent = write_all(fd, line, port.write_timeout)
+            if sent < len(line):
+                raise serial.SerialTimeoutException(
+                    f"only {sent} of {len(line)} bytes went out in {port.write_timeout} s: the adapter is not taking data")
