@@ -7,6 +7,8 @@ bytes are chunked.
 
 from __future__ import annotations
 
+import time
+
 import can
 import pytest
 from can.interfaces.slcan import slcanBus
@@ -98,6 +100,24 @@ def test_stock_slcan_drains_after_every_frame_and_ours_never():
             bus.shutdown()
     assert flushes[slcanBus] == len(CYCLE)
     assert flushes[FastSlcanBus] == 0
+
+
+def test_a_poll_takes_the_frame_behind_a_transmit_acknowledgement():
+    """recv(timeout=0) between another bus's replies: the adapter's "z\r" for our last
+    transmit came first, the boards' frame right behind it. The stock bus returns None
+    for the acknowledgement, leaving the frame for later; ours returns the frame."""
+    polled = {}
+    for cls in (slcanBus, FastSlcanBus):
+        bus = open_loop(cls)
+        try:
+            bus.serialPortOrig.write(b"z\r" + line(*CYCLE[0]))
+            time.sleep(0.01)
+            msg = bus.recv(timeout=0)
+            polled[cls] = None if msg is None else (msg.arbitration_id, bytes(msg.data))
+        finally:
+            bus.shutdown()
+    assert polled[slcanBus] is None
+    assert polled[FastSlcanBus] == CYCLE[0]
 
 
 frames = st.lists(st.tuples(st.integers(0, 0x7FF), st.binary(min_size=0, max_size=8)), min_size=1, max_size=12)

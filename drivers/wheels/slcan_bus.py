@@ -5,6 +5,11 @@ each a select() and a read() underneath, so one cycle's four reply lines (~72 by
 ~150 system calls, and `_write` drains the port (tcdrain) after every frame, which blocks
 for the adapter to take the bytes. At 500 Hz that is most of a period.
 
+And `recv(timeout=0)`, the poll a loop makes between another bus's replies, gave None
+whenever the next line was an adapter's acknowledgement of a transmit ("z\r"), though the
+frames behind it had arrived: `_read` passes over those acknowledgements to the next line
+that has come.
+
 `FastSlcanBus` keeps python-can's parsing, framing, bit-rate and open/close handling, and
 replaces only those two: `_read` takes whatever has arrived in one read and splits it into
 lines itself, keeping the remainder for the next call; `_write` hands the line to the
@@ -23,10 +28,20 @@ from can.exceptions import error_check
 from drivers.transport.fd_write import write_all
 
 
+# What an adapter answers to a transmit ('t'/'T'): no frame, nothing for recv to return.
+TRANSMIT_ACKS = frozenset({"z\r", "Z\r"})
+
+
 class FastSlcanBus(slcanBus):
     """An slcan bus whose reads take whole chunks and whose writes never drain."""
 
     def _read(self, timeout: float | None) -> str | None:
+        line = self._read_line(timeout)
+        while line in TRANSMIT_ACKS:
+            line = self._read_line(0.0)  # what has come behind it; recv's own loop waits for more
+        return line
+
+    def _read_line(self, timeout: float | None) -> str | None:
         line = self._take_line()
         if line is not None:
             return line
