@@ -179,13 +179,15 @@ class Transactions:
     # --- group transactions --------------------------------------------------------------
 
     def group_read(self, operation: str, start: int, length: int, ids: Sequence[int],
-                   meanwhile: Callable[[], None] | None = None
+                   after_send: Callable[[], None] | None = None,
+                   between: Callable[[], None] | None = None
                    ) -> tuple[dict[int, tuple[bytes, int]], dict[int, CommunicationError]]:
         """({id: (data, error byte)}, {id: why it has no data}) for one block per servo.
 
-        meanwhile, if given, runs once between the first instruction and its replies: the
-        replies take their wire time whatever the host does, so work for another bus (the
-        wheels' frames) costs the cycle nothing there."""
+        The replies take their wire time whatever the host does, so work for another bus
+        costs the cycle nothing there: `after_send` runs once, when the first instruction
+        is out (another bus's request), and `between` after each status that leaves others
+        still to come (take in what the other bus has brought so far)."""
         began = self.clock()
         pending, got, crc_reported = list(ids), {}, {}
         attempt = 0
@@ -193,11 +195,11 @@ class Transactions:
             attempt += 1
             self.counters.transactions += 1
             result = self._send_group_read(operation, start, length, pending)
-            if meanwhile is not None:
-                meanwhile, run = None, meanwhile
+            if after_send is not None:
+                after_send, run = None, after_send
                 run()
             if result == COMM_SUCCESS:
-                statuses, result = self._receive(pending, length)
+                statuses, result = self._receive(pending, length, between)
             else:
                 self._count(result)
                 statuses = {}
@@ -275,8 +277,10 @@ class Transactions:
         except TransportError as e:
             raise CommunicationError(f"{operation}: the link failed: {e}", operation=operation) from e
 
-    def _receive(self, ids: Sequence[int], length: int) -> tuple[dict[int, tuple[bytes, int]], int]:
-        """Statuses in arrival order until every ID has answered or the deadline passed."""
+    def _receive(self, ids: Sequence[int], length: int, between: Callable[[], None] | None = None
+                 ) -> tuple[dict[int, tuple[bytes, int]], int]:
+        """Statuses in arrival order until every ID has answered or the deadline passed;
+        `between` runs after each one that leaves others to come."""
         statuses: dict[int, tuple[bytes, int]] = {}
         result = COMM_SUCCESS
         try:
@@ -294,6 +298,8 @@ class Transactions:
                 if sid in ids and sid not in statuses:
                     data = bytes(packet[self._data_at : self._data_at + length])
                     statuses[sid] = (data, packet[self._sdk.PKT_ERROR])
+                    if between is not None and len(statuses) < len(ids):
+                        between()
         except TransportError as e:
             raise CommunicationError(f"group read: the link failed: {e}") from e
         finally:
