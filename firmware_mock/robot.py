@@ -9,7 +9,7 @@ Two ways to advance the physics:
   `simulation.plant_max_step_s`). Each packet and timer tick here first takes in the
   latest frame (robot time, the state, due device faults) and afterwards tells the
   physics the torques the devices now produce. The servos' registers are refreshed when
-  a packet comes to read them. A packet is thus answered at once from a state at most a
+  a packet comes to read them (DynamixelBus.sample), the boards' at each packet. A packet is thus answered at once from a state at most a
   frame (plus a wake-up) old. On a thread of this process the physics held the GIL ~40%
   of the time and a Sync Read waited ~1.3 ms for its reply;
 - lock-step: the plant advances by exactly one control period once the setpoints of every
@@ -141,6 +141,11 @@ class EmulatedRobot:
         self._gave_up: set[str] = set()  # buses that waited LOCKSTEP_WAIT_S this cycle
         self.cycles = 0
         self.torque = np.zeros(5)
+        # Real time: (robot time, state, torques) of the latest frame, replaced whole under
+        # `lock` and read without it by the buses' sampling: one tuple, so never half old.
+        self._latest = (self.t, self.plant.y, self.torque)
+        if not lockstep:  # lock-step senses after each step instead
+            self.dynamixel.sample = self.sample_servos
         self.sense()
         if truth is not None:  # the start, so that row k is the state after k periods
             p = self.plant
@@ -250,21 +255,28 @@ class EmulatedRobot:
             for i, a in enumerate(self.actuators):
                 a.sense(y[2 + i], y[N + 2 + i], self.torque[2 + i])
 
-    def sample_at(self, now: float, bus: str) -> None:
-        """Real time: the bus's devices sample the robot at `now` (time.monotonic()), when
-        the request reached them, as a board latching its counter on SYNC does; not at the
-        physics' last frame, up to a frame earlier (at 12 rad/s a wheel turns 6 mrad in
-        0.5 ms, the mean age of a frame, which the host would not know of)."""
+    def _sample(self, now: float) -> tuple[np.ndarray, float, np.ndarray]:
+        """Real time: the robot at `now` (time.monotonic()), when a request reached a
+        device, as a board latching its counter on SYNC does; not at the physics' last
+        frame, up to a frame earlier (at 12 rad/s a wheel turns 6 mrad in 0.5 ms, the mean
+        age of a frame, which the host would not know of). Returns (state, age, torques)."""
+        t, y, torque = self._latest  # one frame's, whichever thread took it in
         origin = self.physics.origin if self.physics is not None else math.nan
-        age = min(max(now - origin - self.t, 0.0), MAX_SAMPLE_EXTRAPOLATION_S) if math.isfinite(origin) else 0.0
-        y = self.plant.y
-        if bus == "dynamixel":
-            with self.dynamixel.lock:
-                for i, a in enumerate(self.actuators):
-                    a.sense(y[2 + i] + age * y[N + 2 + i], y[N + 2 + i], self.torque[2 + i])
-        else:
-            for k, b in enumerate(self.boards):
-                b.set_wheel_state(y[k] + age * y[N + k], y[N + k])
+        age = min(max(now - origin - t, 0.0), MAX_SAMPLE_EXTRAPOLATION_S) if math.isfinite(origin) else 0.0
+        return y, age, torque
+
+    def sample_servos(self, now: float) -> None:
+        """The servos sample at `now`: the Dynamixel bus calls this before a packet that
+        reads them, holding its lock (so it takes no lock of the robot's: see _latest)."""
+        y, age, torque = self._sample(now)
+        for i, a in enumerate(self.actuators):
+            a.sense(y[2 + i] + age * y[N + 2 + i], y[N + 2 + i], torque[2 + i])
+
+    def sample_wheels(self, now: float) -> None:
+        """The boards sample at `now`, when a packet reaches them (a SYNC latches them)."""
+        y, age, _ = self._sample(now)
+        for k, b in enumerate(self.boards):
+            b.set_wheel_state(y[k] + age * y[N + k], y[N + k])
 
     def sense_wheels(self) -> None:
         y = self.plant.y
@@ -279,6 +291,7 @@ class EmulatedRobot:
             truth_path = self.truth.path
         with self.lock:
             self._load_torques()
+            self._latest = (self.t, self.plant.y, self.torque)
             self.physics = PhysicsProcess(PhysicsSpec(self.cfg, self.scenario, self.plant.y.copy(),
                                                       REALTIME_FRAME_S, truth_path, fifo_priority=fifo_priority))
             self.physics.command(self.torque, self.plant.holding)
@@ -303,6 +316,7 @@ class EmulatedRobot:
         p.t = t
         p.total_disturbance[:] = f[1 + 2 * N + 3:]
         self.t = t
+        self._latest = (t, p.y, self.torque)
         for hook in self.on_step:
             hook(t)
         self.sense_wheels()
@@ -317,6 +331,7 @@ class EmulatedRobot:
         if inputs == self._published_inputs:
             return
         self._load_torques()
+        self._latest = (self.t, self.plant.y, self.torque)
         self.physics.command(self.torque, self.plant.holding)
         self._published_inputs = inputs
 
@@ -399,8 +414,9 @@ class _Coupled:
         wires, and a servo's reply must not wait for the wheel boards' frames."""
         with self.robot.lock:
             self.robot.take_frame()
-            self.robot.sample_at(now, self.bus)
-        with self._bus_lock:
+            if self.bus == "can":
+                self.robot.sample_wheels(now)
+        with self._bus_lock:  # the servos are sampled by their bus, for the packets that read them
             out = self.inner.receive(data, now)
         with self.robot.lock:
             self.robot.note_traffic()

@@ -267,10 +267,12 @@ def test_the_devices_sample_the_robot_when_the_request_reaches_them(cfg, scenari
                                      for s in robot.servos], dtype=float)  # Present Position
     per_rad_wheel = cfg.actuators.wheel.encoder_counts_per_motor_rev * cfg.actuators.wheel.gear_ratio / (2 * np.pi)
     per_rad_servo = 4096 / (2 * np.pi)
+    sync_read = dxl2.encode(0xFE, dxl2.Instruction.SYNC_READ, bytes([132, 0, 4, 0, *cfg.dynamixel.ids]))
+    servos = robot.dynamixel_endpoint()
     samples = {}
     for now in (1.0, 1.0005, 1.01):
-        robot.sample_at(now, "can")
-        robot.sample_at(now, "dynamixel")
+        robot.sample_wheels(now)
+        servos.receive(sync_read, now)  # the servos sample when a packet that reads them arrives
         samples[now] = board_counts(), servo_counts()
     for later, age in ((1.0005, 0.0005), (1.01, MAX_SAMPLE_EXTRAPOLATION_S)):
         wheels = samples[later][0] - samples[1.0][0]

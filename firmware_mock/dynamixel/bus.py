@@ -110,8 +110,12 @@ class DynamixelBus:
         self.gap_drops = 0  # partial packets dropped by the byte-to-byte gap rule
         # Who hears the bus, and by which ID: asked several times per packet, and it changes
         # only with the device list or a device's registers (ID, Baud Rate).
-        self._roster_key: tuple[float, list[tuple[Mx64, int]]] | None = None
+        self._roster_key: tuple[float, list[tuple[Mx64, bytes]]] | None = None
         self._roster: tuple[list[Mx64], dict[int, list[Mx64]]] = ([], {})
+        # Called with a packet's arrival time before a read instruction runs: the devices'
+        # sensors sample then (an emulated robot in real time fills their registers here,
+        # and only for the packets that read them: a Sync Write needs no fresh sample).
+        self.sample: Callable[[float], None] | None = None
 
     @property
     def devices_by_id(self) -> dict[int, Mx64]:
@@ -143,12 +147,19 @@ class DynamixelBus:
                 continue
             for device in self.devices:
                 device.realtime_tick(now)
+            if self.sample is not None and self._reads_sensors(frame):
+                self.sample(now)
             replies = self._execute2(frame) if self.protocol == 2 else self._execute1(frame)
             out += self._schedule(replies, start, used, now)
         return out
 
     def tick(self, now: float) -> Output:
         return []  # a servo speaks only when spoken to
+
+    def _reads_sensors(self, frame) -> bool:
+        if self.protocol == 2:
+            return not frame.is_status and frame.instruction in self._reads
+        return frame.code in self._reads
 
     # -- Protocol 2.0 ----------------------------------------------------------------------
     def _execute2(self, f: dxl2.Frame) -> list[_Reply]:
@@ -297,7 +308,7 @@ class DynamixelBus:
 
     def _current_roster(self) -> tuple[list[Mx64], dict[int, list[Mx64]]]:
         """The listening devices in list order, and those of each ID (several, if IDs clash)."""
-        key = (self.baud, [(d, d.settings_version) for d in self.devices])
+        key = (self.baud, [(d, d.bus_identity) for d in self.devices])
         if key != self._roster_key:
             listening = [d for d in self.devices if baud_matches(d.baud_bps, self.baud)]
             by_id: dict[int, list[Mx64]] = {}

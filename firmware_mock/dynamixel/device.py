@@ -88,6 +88,7 @@ class Mx64:
         self.table: ControlTable = table_for(protocol)
         self._named = self.table.named
         self.memory = bytearray(self.table.end)
+        self._id_at, self._baud_at = self._named["ID"].address, self._named["Baud Rate"].address
         # Moves whenever a writable register may have changed (a host write, a reboot, a
         # shutdown); sensor updates and the tick leave it. What the motor does follows from
         # those registers alone, so a reader may keep what it derived until this moves.
@@ -123,6 +124,13 @@ class Mx64:
     @property
     def id(self) -> int:
         return self.value("ID")
+
+    @property
+    def bus_identity(self) -> bytes:
+        """The raw ID and Baud Rate registers: who the device answers to, and at what rate.
+        A bus keeps its roster while these stay (a Goal Current write moves
+        settings_version at every cycle, and leaves them)."""
+        return bytes((self.memory[self._id_at], self.memory[self._baud_at]))
 
     @property
     def baud_bps(self) -> int:
