@@ -2,20 +2,20 @@
 
     python bench/bus_cycle.py [--cycles N]
 
-A cycle is what the control loop does every period, in its order: a SYNC to the wheel
-boards, then a Sync Read of Present Current, Velocity and Position (10 bytes at 126) from
-the 3 MX-64s while the boards' 2 x 2 state frames come in on the other wire, the frames
-taken, a Sync Write of Goal Current (2 bytes at 102) and the 2 wheel setpoints. The two
-buses are two wires, so the cycle's limit is the slower one's bytes (the arm's, 1.03 ms
-at 1 Mbps), not their sum; one row runs them one after the other, as the loop once did. Measured per cycle: time (p50, p99), the host process's CPU time, and the
-emulator's (its device side: the process serving the ptys, not its physics child).
+"ours" is the control loop's own cycle: RobotHardware.read and .write, as `mobets run`
+calls them every period (the arm's Sync Read of Present Current, Velocity and Position,
+10 bytes at 126 from the 3 MX-64s; the wheels' SYNC once it is out, their 2 x 2 state
+frames taken in between the servos' statuses; then the 2 wheel setpoints and the Sync
+Write of Goal Current, 2 bytes at 102). "plain SDK" does the same transactions in the same
+order with the SDK's PortHandler and python-can's own slcan. The two buses are two wires,
+so the cycle's limit is the slower one's bytes (the arm's, 1.03 ms at 1 Mbps), not their
+sum; one row runs them one after the other. Measured per cycle: time (p50, p99), the host
+process's CPU time, and the emulator's (its device side: the process serving the ptys,
+not its physics child).
 
-Rows:
-- ours (our TransportPortHandler, and FastSlcanBus for the wheels) against the plain
-  libraries (the SDK's PortHandler, python-can's slcan), at 1 Mbps;
-- both at 1 and 4 Mbps against the bytes-on-wire limit: the emulated bus times its
-  replies by wire time at the baud and the servos' return delay (0 here, as configure
-  sets it), so a cycle can't beat the limit; the ratio says what the rest costs.
+Rows, at 1 and 4 Mbps against the bytes-on-wire limit: the emulated bus times its replies
+by wire time at the baud and the servos' return delay (0 here, as configure sets it), so
+a cycle can't beat the limit; the ratio says what the rest costs.
 The emulator runs in real time in another process, so its physics does not count against
 the host's CPU; on a 2-core VM the two still compete for the cores.
 """
@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import subprocess
@@ -40,12 +41,15 @@ from drivers.dynamixel.timing import PacketTiming
 from drivers.wheels.can_io import open_can_bus
 from drivers.wheels.client import WheelBoards
 from mobets.config import load_config
+from mobets.hardware import RobotHardware
 from mobets.loop.cpu import cpu_seconds
+from mobets.loop.realtime import enter_realtime, leave_realtime
 
 IDS = (1, 2, 3)
 # Protocol 2.0 bytes of one cycle: Sync Read 14 + N, N statuses of 11 + 10, Sync Write
 # 14 + N (1 + 2) (performance-anchors section 2).
-DXL_BYTES = (14 + 3) + 3 * (11 + 10) + (14 + 3 * 3)
+DXL_READ_BYTES = (14 + 3) + 3 * (11 + 10)
+DXL_BYTES = DXL_READ_BYTES + (14 + 3 * 3)
 # CAN bits: SYNC (1 B), 2 x ENCODER (8 B), 2 x DRIVE (4 B), 2 x SETPOINT (2 B), at
 # 47 + 8 n bits plus worst-case stuffing (docs/wheel-protocol.md).
 CAN_BITS = sum(47 + 8 * n + (34 + 8 * n - 1) // 4 for n in (1, 8, 8, 4, 4, 2, 2))
@@ -62,35 +66,14 @@ def start_emulator(baud: int) -> tuple[subprocess.Popen, dict]:
 def run(kind: str, baud: int, cycles: int, parallel: bool = True) -> dict:
     proc, ports = start_emulator(baud)
     try:
-        if kind == "ours":
-            port = TransportPortHandler.from_url(ports["dynamixel"], baud, 2.0, PacketTiming(return_delay_s=0.0))
+        cfg = load_config(overrides=(f"dynamixel.baud={baud}",))
+        emulator = Cpu(proc.pid)
+        emulator.notes = []
+        if kind == "ours" and parallel:
+            times, arm_times, failures, (cpu, wall, emulator_cpu) = _hardware_cycles(cfg, ports, cycles, emulator)
         else:
-            port = sdk.PortHandler(ports["dynamixel"])
-        port.openPort()
-        port.setBaudRate(baud)
-        ph = sdk.PacketHandler(2.0)
-        for i in IDS:  # what configure does: RDT 0, current mode
-            ph.write1ByteTxRx(port, i, 9, 0)
-            ph.write1ByteTxRx(port, i, 11, 0)
-        # ours: FastSlcanBus (drivers/wheels/slcan_bus.py); plain: python-can's own slcan
-        bus = (open_can_bus("slcan", ports["can"], 1_000_000) if kind == "ours"
-               else can.Bus(interface="slcan", channel=ports["can"], bitrate=1_000_000))
-        wheels = WheelBoards(bus, load_config().actuators.wheel)
-        wheels.configure(timeout=2.0)
-        reader = sdk.GroupSyncRead(port, ph, 126, 10)
-        writer = sdk.GroupSyncWrite(port, ph, 102, 2)
-        for i in IDS:
-            reader.addParam(i)
-            writer.addParam(i, [0, 0])
-        cpu0 = time.process_time()
-        emulator_cpu0 = cpu_seconds(proc.pid)
-        wall0 = time.perf_counter()
-        times, arm_times, failures = _cycles(reader, writer, wheels, cycles, parallel)
-        cpu = time.process_time() - cpu0
-        wall = time.perf_counter() - wall0
-        emulator_cpu1 = cpu_seconds(proc.pid)
-        bus.shutdown()
-        port.closePort()
+            times, arm_times, failures, (cpu, wall, emulator_cpu) = _library_cycles(kind, cfg, ports, cycles,
+                                                                                    parallel, emulator)
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(timeout=10)
@@ -98,42 +81,113 @@ def run(kind: str, baud: int, cycles: int, parallel: bool = True) -> dict:
     limit = max(arm_s, can_s) if parallel else arm_s + can_s
     return {
         "kind": kind if parallel else f"{kind}, one bus after the other", "baud": baud, "p50_ms": float(np.percentile(times, 50) * 1e3),
-        "p99_ms": float(np.percentile(times, 99) * 1e3), "arm_p50_ms": float(np.percentile(arm_times, 50) * 1e3),
-        "arm_limit_ms": DXL_BYTES * 10 / baud * 1e3, "cpu_ms_per_cycle": cpu / cycles * 1e3,
+        "p99_ms": float(np.percentile(times, 99) * 1e3), "read_p50_ms": float(np.percentile(arm_times, 50) * 1e3),
+        "read_limit_ms": DXL_READ_BYTES * 10 / baud * 1e3, "cpu_ms_per_cycle": cpu / cycles * 1e3,
         "cpu_over_wall": cpu / wall, "failures": failures, "limit_ms": limit * 1e3,
-        "emulator_cpu_ms_per_cycle": _per_cycle_ms(emulator_cpu0, emulator_cpu1, cycles),
+        "emulator_cpu_ms_per_cycle": emulator_cpu / cycles * 1e3, "notes": emulator.notes,
     }
 
 
+class Cpu:
+    """CPU seconds of this process and of the emulator's, and wall time, over the cycles alone."""
+
+    def __init__(self, emulator_pid: int):
+        self.pid = emulator_pid
+
+    def start(self) -> None:
+        """The cycles start: with the loop's own treatment (SCHED_FIFO above the emulator's
+        servers, the garbage collector off), as `mobets run` gives its loop."""
+        self.notes = enter_realtime()
+        self._at = (time.process_time(), time.perf_counter(), cpu_seconds(self.pid))
+
+    def stop(self) -> tuple[float, float, float]:
+        leave_realtime()
+        cpu, wall, emulator = self._at
+        emulator_now = cpu_seconds(self.pid)
+        emulator_s = math.nan if emulator is None or emulator_now is None else emulator_now - emulator
+        return time.process_time() - cpu, time.perf_counter() - wall, emulator_s
+
+
+def _hardware_cycles(cfg, ports: dict, cycles: int, cpu: Cpu) -> tuple:
+    """The loop's own cycle: RobotHardware.read then .write, each cycle's time, its read's
+    (the arm's Sync Read with the wheels' frames taken in between), the failed cycles, and
+    the CPU over the cycles."""
+    hw = RobotHardware(cfg, ports["dynamixel"], "slcan", ports["can"], rate_hz=cfg.loop.rate_hz)
+    times, arm_times = np.empty(cycles), np.empty(cycles)
+    failures = 0
+    hold = np.zeros(5)
+    try:
+        hw.configure()
+        hw.activate()
+        cpu.start()
+        for k in range(cycles):
+            t0 = time.perf_counter()
+            m = hw.read(t0, 0.0)
+            arm_times[k] = time.perf_counter() - t0
+            hw.write(t0, 0.0, hold)
+            times[k] = time.perf_counter() - t0
+            failures += not m.ok
+        spent = cpu.stop()
+    finally:
+        hw.deactivate()
+        hw.close()
+    return times, arm_times, failures, spent
+
+
+def _library_cycles(kind: str, cfg, ports: dict, cycles: int, parallel: bool, cpu: Cpu) -> tuple:
+    """The same transactions on the libraries' own classes: "plain SDK" is dynamixel-sdk's
+    PortHandler and python-can's slcan; "ours" here is our TransportPortHandler and
+    FastSlcanBus, for the row that runs the two buses one after the other."""
+    baud = cfg.dynamixel.baud
+    if kind == "ours":
+        port = TransportPortHandler.from_url(ports["dynamixel"], baud, 2.0, PacketTiming(return_delay_s=0.0))
+    else:
+        port = sdk.PortHandler(ports["dynamixel"])
+    port.openPort()
+    port.setBaudRate(baud)
+    ph = sdk.PacketHandler(2.0)
+    for i in IDS:  # what configure does: RDT 0, current mode
+        ph.write1ByteTxRx(port, i, 9, 0)
+        ph.write1ByteTxRx(port, i, 11, 0)
+    bus = (open_can_bus("slcan", ports["can"], 1_000_000) if kind == "ours"
+           else can.Bus(interface="slcan", channel=ports["can"], bitrate=1_000_000))
+    try:
+        wheels = WheelBoards(bus, cfg.actuators.wheel)
+        wheels.configure(timeout=2.0)
+        reader = sdk.GroupSyncRead(port, ph, 126, 10)
+        writer = sdk.GroupSyncWrite(port, ph, 102, 2)
+        for i in IDS:
+            reader.addParam(i)
+            writer.addParam(i, [0, 0])
+        cpu.start()
+        times, read_times, failures = _cycles(reader, writer, wheels, cycles, parallel)
+        return times, read_times, failures, cpu.stop()
+    finally:
+        bus.shutdown()
+        port.closePort()
+
+
 def _cycles(reader, writer, wheels: WheelBoards, cycles: int, parallel: bool) -> tuple[np.ndarray, np.ndarray, int]:
-    """Each cycle's time, its arm part's, and the failed cycles."""
+    """Each cycle's time, its read part's, and the failed cycles, in the loop's order."""
     times, arm_times = np.empty(cycles), np.empty(cycles)
     failures = 0
     for k in range(cycles):
         t0 = time.perf_counter()
+        ok = reader.txPacket() == sdk.COMM_SUCCESS
         if parallel:
             wheels.sync()  # the boards answer on their wire while the servos answer on theirs
-        ok = reader.txRxPacket() == sdk.COMM_SUCCESS
+        ok = ok and reader.rxPacket() == sdk.COMM_SUCCESS
         for i in IDS:
             reader.getData(i, 132, 4)
-        arm_times[k] = time.perf_counter() - t0
         if not parallel:
-            writer.txPacket()
             wheels.sync()
         reading = wheels.read(0.05)
-        if parallel:
-            writer.txPacket()
+        arm_times[k] = time.perf_counter() - t0
         wheels.write_torque(0.0, 0.0)
+        writer.txPacket()
         times[k] = time.perf_counter() - t0
         failures += (not ok) or bool(reading.missing)
     return times, arm_times, failures
-
-
-def _per_cycle_ms(before: float | None, after: float | None, cycles: int) -> float:
-    """CPU ms per cycle between two cpu_seconds readings; NaN without /proc."""
-    if before is None or after is None:
-        return float("nan")
-    return (after - before) / cycles * 1e3
 
 
 def main() -> None:
@@ -144,15 +198,17 @@ def main() -> None:
     rows = [run("ours", 1_000_000, args.cycles), run("plain SDK", 1_000_000, args.cycles),
             run("ours", 1_000_000, args.cycles, parallel=False),
             run("ours", 4_000_000, args.cycles), run("plain SDK", 4_000_000, args.cycles)]
-    print(f"| PortHandler | baud | cycle p50 ms | p99 ms | wire limit ms | p50 / limit | arm part p50 ms | "
-          f"arm wire limit ms | host CPU ms/cycle | CPU / wall | emulator CPU ms/cycle | failed cycles |  "
+    print(f"| PortHandler | baud | cycle p50 ms | p99 ms | wire limit ms | p50 / limit | read p50 ms | "
+          f"Sync Read wire ms | host CPU ms/cycle | CPU / wall | emulator CPU ms/cycle | failed cycles |  "
           f"({args.cycles} cycles each)")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['kind']} | {r['baud'] / 1e6:g} M | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} | {r['limit_ms']:.2f} | "
-              f"{r['p50_ms'] / r['limit_ms']:.2f} | {r['arm_p50_ms']:.2f} | {r['arm_limit_ms']:.2f} | "
+              f"{r['p50_ms'] / r['limit_ms']:.2f} | {r['read_p50_ms']:.2f} | {r['read_limit_ms']:.2f} | "
               f"{r['cpu_ms_per_cycle']:.2f} | {r['cpu_over_wall']:.2f} | {r['emulator_cpu_ms_per_cycle']:.2f} | "
               f"{r['failures']} |")
+    for note in sorted({n for r in rows for n in r["notes"]}):
+        print(f"note: {note}")
     ours, plain = rows[0], rows[1]
     print(f"\nAt 1 Mbps, ours / plain SDK: time {ours['p50_ms'] / plain['p50_ms']:.2f}, "
           f"CPU {ours['cpu_ms_per_cycle'] / plain['cpu_ms_per_cycle']:.2f}")
