@@ -5,14 +5,15 @@ state and enables torque; read and write run each cycle and never sleep (the whe
 replies are awaited at most `wheel_wait_s`); deactivate zeroes the torques and turns
 every motor off, trying each even when another fails.
 
-The two buses are two wires, run side by side: each read sends the arm's Sync Read, then
-the wheels' SYNC, and takes in the boards' replies as they come between the servos'
-statuses (Mx64Arm.read's `after_send` and `between`); what is still missing is waited for
-after. The Sync Read goes first because its replies are the cycle's longest wait (0.8 ms
-of wire at 1 Mbps against the boards' ~0.5 ms); the SYNC follows within tens of µs. So the
+The two buses are two wires, run side by side: each read sends the wheels' SYNC, then the
+arm's Sync Read, and takes in the boards' replies as they come between the servos'
+statuses (Mx64Arm.read's `between`); what is still missing is waited for after. So the
 wheels are sampled with the arm, not a period before (a SYNC pipelined at the previous
-write made their state a period old, and their control chattered). Each value's sample
-time is in Measurement.sampled_at.
+write made their state a period old, and their control chattered). The SYNC goes first:
+the emulator serves both buses under one GIL and stamps a packet when it gets to it, and
+a SYNC handled after the Sync Read latched the boards ~0.5 ms later than the host's stamp
+(the wheels turn 6 mrad in that time at 12 rad/s; tracking after convergence went from
+0.20 to 0.28 mm at 250 Hz). Each value's sample time is in Measurement.sampled_at.
 """
 
 from __future__ import annotations
@@ -136,11 +137,11 @@ class RobotHardware:
 
     def read(self, t: float, dt: float) -> Measurement:
         m = self.m
+        self._send_sync(t)  # before the arm's Sync Read: the boards answer while it runs
         asked = t if self.lockstep else time.monotonic()
-        # Two buses, two wires: the SYNC goes out once the Sync Read is, and the wheels'
-        # frames are taken in while the servos' replies are on theirs; the read after the
-        # arm's waits only for the rest.
-        arm = self.arm.read(after_send=lambda: self._send_sync(t), between=self.wheels.take_arrived)
+        # Two buses, two wires: the wheels' frames are taken in while the servos' replies
+        # are on theirs; the read after the arm's waits only for the rest.
+        arm = self.arm.read(between=self.wheels.take_arrived)
         wheels = self.wheels.read(self.wheel_wait_s)
         m.theta[2:] = arm.positions_rad
         m.theta_dot[2:] = arm.velocities_rad_s

@@ -446,9 +446,10 @@ def test_p2_shutdown_refuses_activate_with_the_decoded_alert(make_rig):
     assert not any(d.torque_enabled for d in rig.devices.values())
 
 
-def test_group_read_runs_after_send_once_between_the_instruction_and_its_replies(cfg):
-    """The arm's read lends its wire time to another bus: `after_send` runs once, after the
-    Sync Read is sent and before its replies are taken, even when the read is retried."""
+def test_group_read_runs_between_once_the_instruction_is_out_and_not_again_on_a_retry(cfg):
+    """The arm's read lends its wire time to another bus: `between` runs after the Sync
+    Read is sent and before its replies are taken; a retry's send does not run it again
+    (the other bus's request is not repeated)."""
     from drivers.dynamixel.transactions import Transactions
 
     order: list[str] = []
@@ -460,23 +461,24 @@ def test_group_read_runs_after_send_once_between_the_instruction_and_its_replies
     tx._receive = lambda pending, length, between: order.append("receive") or next(replies)
     tx._count = lambda *a: None
     tx._device_crc = lambda error: False
-    got, failed = tx.group_read("read", 126, 10, [1], after_send=lambda: order.append("after_send"))
-    assert order == ["send", "after_send", "receive", "send", "receive"]
+    got, failed = tx.group_read("read", 126, 10, [1], between=lambda: order.append("between"))
+    assert order == ["send", "between", "receive", "send", "receive"]
     assert list(got) == [1] and not failed
 
 
 @PROTOCOLS
 def test_read_runs_between_after_each_status_that_leaves_others_to_come(make_rig, protocol):
     """`between` takes the other bus's replies while the servos' are still on the wire:
-    it runs after the first and the second of three statuses, never after the last, so
-    the read returns as soon as the third is in."""
+    it runs once the Sync Read is out, then after the first and the second of three
+    statuses, never after the last, so the read returns as soon as the third is in."""
     rig = make_rig(protocol)
     rig.arm.configure()
     seen: list[int] = []
     port = rig.arm.port
-    state = rig.arm.read(between=lambda: seen.append(port.counters.bytes_read))
+    before = port.counters.bytes_read
+    state = rig.arm.read(between=lambda: seen.append(port.counters.bytes_read - before))
     assert not state.failed
     block = rig.arm._block[1]
     status = (11 if protocol == 2 else 6) + block  # one servo's status packet
-    assert len(seen) == 2
-    assert seen[0] >= status and seen[1] >= 2 * status
+    assert len(seen) == 3
+    assert seen[0] == 0 and seen[1] >= status and seen[2] >= 2 * status

@@ -174,16 +174,15 @@ class Mx64Arm:
 
     # --- the cycle (never sleeps) ----------------------------------------------------------
 
-    def read(self, after_send: Callable[[], None] | None = None,
-             between: Callable[[], None] | None = None) -> ArmState:
+    def read(self, between: Callable[[], None] | None = None) -> ArmState:
         """Joint angles, velocities and torques of every servo from one group read. A servo
         without a usable reply after the retries is listed in `failed` (its values NaN,
         its error in last_read_errors); a servo reporting an error raises DeviceError.
-        Another bus's work fits in the replies' wire time: `after_send` runs once the Sync
-        Read is out, `between` after each status but the last (Transactions.group_read)."""
+        Another bus's work fits in the replies' wire time: `between` runs once the Sync
+        Read is out and after each status but the last (Transactions.group_read)."""
         self._require("read", Lifecycle.INACTIVE, Lifecycle.ACTIVE)
         start, length = self._block
-        replies, failures = self.tx.group_read("read", start, length, self.ids, after_send, between)
+        replies, failures = self.tx.group_read("read", start, length, self.ids, between)
         stamp = time.monotonic()
         faults = [f for sid, (_, error) in replies.items() if (f := self.tx.fault(sid, error)) is not None]
         if faults:

@@ -179,15 +179,14 @@ class Transactions:
     # --- group transactions --------------------------------------------------------------
 
     def group_read(self, operation: str, start: int, length: int, ids: Sequence[int],
-                   after_send: Callable[[], None] | None = None,
                    between: Callable[[], None] | None = None
                    ) -> tuple[dict[int, tuple[bytes, int]], dict[int, CommunicationError]]:
         """({id: (data, error byte)}, {id: why it has no data}) for one block per servo.
 
         The replies take their wire time whatever the host does, so work for another bus
-        costs the cycle nothing there: `after_send` runs once, when the first instruction
-        is out (another bus's request), and `between` after each status that leaves others
-        still to come (take in what the other bus has brought so far)."""
+        costs the cycle nothing there: `between` runs once the instruction is out and after
+        each status that leaves others still to come (take in what the other bus has
+        brought so far)."""
         began = self.clock()
         pending, got, crc_reported = list(ids), {}, {}
         attempt = 0
@@ -195,9 +194,8 @@ class Transactions:
             attempt += 1
             self.counters.transactions += 1
             result = self._send_group_read(operation, start, length, pending)
-            if after_send is not None:
-                after_send, run = None, after_send
-                run()
+            if between is not None and attempt == 1:
+                between()
             if result == COMM_SUCCESS:
                 statuses, result = self._receive(pending, length, between)
             else:
