@@ -4,14 +4,14 @@
 
 "ours" is the control loop's own cycle: RobotHardware.read and .write, as `mobets run`
 calls them every period (the arm's Sync Read of Present Current, Velocity and Position,
-10 bytes at 126 from the 3 MX-64s; the wheels' SYNC once it is out, their 2 x 2 state
-frames taken in between the servos' statuses; then the 2 wheel setpoints and the Sync
-Write of Goal Current, 2 bytes at 102). "plain SDK" does the same transactions in the same
+10 bytes at 126 from the 3 MX-64s, after the wheels' SYNC, their 2 x 2 state frames
+taken in between the servos' statuses; then the 2 wheel setpoints and the Sync Write of
+Goal Current, 2 bytes at 102). "plain SDK" does the same transactions in the same
 order with the SDK's PortHandler and python-can's own slcan. The two buses are two wires,
 so the cycle's limit is the slower one's bytes (the arm's, 1.03 ms at 1 Mbps), not their
 sum; one row runs them one after the other. Measured per cycle: time (p50, p99), the host
-process's CPU time, and the emulator's (its device side: the process serving the ptys,
-not its physics child).
+process's CPU time, and the emulator's (its device side: the servos' process and the wheel
+boards', each serving its pty; not the physics).
 
 Rows, at 1 and 4 Mbps against the bytes-on-wire limit: the emulated bus times its replies
 by wire time at the baud and the servos' return delay (0 here, as configure sets it), so
@@ -39,7 +39,7 @@ import numpy as np
 from drivers.dynamixel.port import TransportPortHandler
 from drivers.dynamixel.timing import PacketTiming
 from drivers.wheels.can_io import open_can_bus
-from drivers.wheels.client import WheelBoards
+from drivers.wheels.client import BusSettings, WheelBoards
 from mobets.config import load_config
 from mobets.hardware import RobotHardware
 from mobets.loop.cpu import cpu_seconds
@@ -67,7 +67,7 @@ def run(kind: str, baud: int, cycles: int, parallel: bool = True) -> dict:
     proc, ports = start_emulator(baud)
     try:
         cfg = load_config(overrides=(f"dynamixel.baud={baud}",))
-        emulator = Cpu(proc.pid)
+        emulator = Cpu(proc.pid, ports.get("wheels_pid"))
         emulator.notes = []
         if kind == "ours" and parallel:
             times, arm_times, failures, (cpu, wall, emulator_cpu) = _hardware_cycles(cfg, ports, cycles, emulator)
@@ -89,23 +89,26 @@ def run(kind: str, baud: int, cycles: int, parallel: bool = True) -> dict:
 
 
 class Cpu:
-    """CPU seconds of this process and of the emulator's, and wall time, over the cycles alone."""
+    """CPU seconds of this process and of the emulator's device side (the servos' process
+    and the wheel boards'), and wall time, over the cycles alone."""
 
-    def __init__(self, emulator_pid: int):
-        self.pid = emulator_pid
+    def __init__(self, *emulator_pids: int | None):
+        self.pids = [p for p in emulator_pids if p is not None]
+
+    def _emulator_s(self) -> float:
+        seconds = [cpu_seconds(p) for p in self.pids]
+        return math.nan if any(s is None for s in seconds) else sum(seconds)
 
     def start(self) -> None:
         """The cycles start: with the loop's own treatment (SCHED_FIFO above the emulator's
         servers, the garbage collector off), as `mobets run` gives its loop."""
         self.notes = enter_realtime()
-        self._at = (time.process_time(), time.perf_counter(), cpu_seconds(self.pid))
+        self._at = (time.process_time(), time.perf_counter(), self._emulator_s())
 
     def stop(self) -> tuple[float, float, float]:
         leave_realtime()
         cpu, wall, emulator = self._at
-        emulator_now = cpu_seconds(self.pid)
-        emulator_s = math.nan if emulator is None or emulator_now is None else emulator_now - emulator
-        return time.process_time() - cpu, time.perf_counter() - wall, emulator_s
+        return time.process_time() - cpu, time.perf_counter() - wall, self._emulator_s() - emulator
 
 
 def _hardware_cycles(cfg, ports: dict, cycles: int, cpu: Cpu) -> tuple:
@@ -152,7 +155,9 @@ def _library_cycles(kind: str, cfg, ports: dict, cycles: int, parallel: bool, cp
     bus = (open_can_bus("slcan", ports["can"], 1_000_000) if kind == "ours"
            else can.Bus(interface="slcan", channel=ports["can"], bitrate=1_000_000))
     try:
-        wheels = WheelBoards(bus, cfg.actuators.wheel)
+        # python-can's slcan writes through pyserial, which can report a timeout for a frame
+        # that went out (drivers/transport/fd_write.py): a generous one keeps it running.
+        wheels = WheelBoards(bus, cfg.actuators.wheel, BusSettings(send_timeout_s=0.5))
         wheels.configure(timeout=2.0)
         reader = sdk.GroupSyncRead(port, ph, 126, 10)
         writer = sdk.GroupSyncWrite(port, ph, 102, 2)
@@ -173,10 +178,9 @@ def _cycles(reader, writer, wheels: WheelBoards, cycles: int, parallel: bool) ->
     failures = 0
     for k in range(cycles):
         t0 = time.perf_counter()
-        ok = reader.txPacket() == sdk.COMM_SUCCESS
         if parallel:
             wheels.sync()  # the boards answer on their wire while the servos answer on theirs
-        ok = ok and reader.rxPacket() == sdk.COMM_SUCCESS
+        ok = reader.txRxPacket() == sdk.COMM_SUCCESS
         for i in IDS:
             reader.getData(i, 132, 4)
         if not parallel:

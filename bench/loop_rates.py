@@ -25,7 +25,7 @@ from pathlib import Path
 DXL_CYCLE_BYTES = (14 + 3) + 3 * (11 + 10) + (14 + 3 * 3)
 BAUD = 1_000_000
 LIMIT_HZ = BAUD / (10 * DXL_CYCLE_BYTES)
-PROCESSES = ("loop", "emulator", "physics", "parent")
+PROCESSES = ("loop", "emulator", "wheels", "physics", "parent")
 
 
 def one(rate: float, duration: float | None, lockstep: bool, wire_time: bool, controller: str = "eso-nftsm",

@@ -12,14 +12,22 @@ any Dynamixel tool can be pointed at the "dynamixel" port.
 from __future__ import annotations
 
 import math
+import multiprocessing as mp
 from dataclasses import dataclass
 from pathlib import Path
 
-from firmware_mock.faults import BUS_KINDS, DeviceFaults, FaultSpecError, FaultyLink, parse_fault
+from firmware_mock.faults import (
+    BUS_KINDS,
+    DeviceFaults,
+    FaultSpecError,
+    FaultyLink,
+    parse_fault,
+)
 from firmware_mock.links import XbeeLink, XbeeLinkConfig
 from firmware_mock.pty_link import PtyLink
 from firmware_mock.robot import Delays, EmulatedRobot
 from firmware_mock.truth import TruthFile
+from firmware_mock.wheels_process import WHEELS, WheelsProcess, WheelsSpec
 from mobets.config import ConfigError, MobetsConfig, ScenarioConfig
 
 
@@ -70,7 +78,14 @@ class Emulator:
             device_faults.apply(0.0)  # those due at t = 0 hold before the first step
         clock = self.robot.fault_time  # fault windows count from the first control cycle
         endpoints = {"dynamixel": self.robot.dynamixel_endpoint(), "can": self.robot.can_endpoint()}
-        self.links: dict[str, PtyLink] = {}
+        self.links: dict[str, PtyLink | WheelsProcess] = {}
+        self.wheels: WheelsProcess | None = None
+        if not options.lockstep:  # the boards get a process of their own at start (wheels_process.py)
+            del endpoints["can"]
+            self.robot.shared_origin = mp.get_context("spawn").RawArray("d", [math.nan])
+            self._wheels_spec = WheelsSpec(cfg, scenario, tuple(spec for spec, f in zip(options.faults, faults)
+                                                                if f.kind in BUS_KINDS and f.bus == "can"),
+                                           options.fifo_priority)
         for name, endpoint in endpoints.items():
             bus_faults = [f for f in faults if f.kind in BUS_KINDS and f.bus == name]
             if bus_faults:
@@ -99,7 +114,8 @@ class Emulator:
         physics = self.robot.physics
         if physics is None or physics.clock is None:
             return {}
-        return {"clock": physics.clock.name, "physics_pid": physics.pid}
+        return {"clock": physics.clock.name, "physics_pid": physics.pid,
+                "wheels_pid": self.wheels.pid if self.wheels is not None else None}
 
     def scheduling_notes(self) -> set[str]:
         """What the OS refused the pty servers (SCHED_FIFO), once their threads have asked."""
@@ -109,8 +125,25 @@ class Emulator:
         for link in self.links.values():
             link.start()
         if not self.options.lockstep:
-            self.robot.start_clock(self.options.physics_fifo_priority)
+            physics = self.robot.prepare_clock(self.options.physics_fifo_priority)
+            self.wheels = WheelsProcess(self._wheels_spec, physics, self.robot.shared_origin).spawn()
+            physics.start()  # the two children start side by side
+            self.links["can"] = self.wheels.start()
         return self
+
+    def torque_states(self) -> dict[str, bool]:
+        """Which motors could produce torque now, as seen from the devices' side."""
+        states = self.robot.torque_states()
+        if self.wheels is not None:
+            states.update(self.wheels.states())
+        return states
+
+    def applied_torque(self) -> list[float]:
+        """[tau_R, tau_L, tau_1, tau_2, tau_3] that the devices produce now."""
+        tau = list(self.robot.applied_torque())
+        if self.wheels is not None:
+            tau[:WHEELS] = self.wheels.wheels()[:WHEELS]
+        return tau
 
     def stop(self) -> None:
         # The links first: the packets they still hold (the host's last torque off) are

@@ -8,7 +8,9 @@ by a sequence count (a seqlock: the writer makes the count odd while it writes, 
 retries until it reads the same even count before and after):
 
 - the command, written by the devices: the torque each motor produces and the holding
-  friction of the unpowered ones;
+  friction of the unpowered ones; in real time the wheel boards run in a process of their
+  own (wheels_process.py) and write their two wheels' part to a block of their own
+  (torque, holding, enabled: WHEELS_SIZE), which overrides the command's once written;
 - the state, written by the physics after every frame: robot time, the plant's state, and
   the total disturbance f over the frame.
 
@@ -43,6 +45,8 @@ STATE_SIZE = 1 + (2 * N + 3) + N  # t, y = [theta, theta_dot, pose], f
 # starved process, on purpose: the `stall` fault)
 COMMAND_SIZE = 2 * N + 2
 STALL_AT, STALL_S = 2 * N, 2 * N + 1
+WHEELS = 2  # the platform's two wheels: joints 0 and 1
+WHEELS_SIZE = 3 * WHEELS  # their torque, holding and enabled flags, from the wheel boards' process
 STARTED, STOP = 0, 1  # the flags' slots
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 START_TIMEOUT_S = 60.0  # the child imports pinocchio, builds two models and loads the compiled plant
@@ -98,11 +102,11 @@ class PhysicsSpec:
     fifo_priority: int | None = None  # SCHED_FIFO for the frame loop, if permitted
 
 
-def _die_with_parent() -> None:
-    """A physics left running by a killed emulator holds the emulator's stdout and stderr
-    (whoever waits for their end waits for ever) and a core. Linux sends it SIGKILL when
-    the emulator dies; the frame loop also checks its parent, for other systems. Its
-    stdout was never its own: it prints nothing."""
+def die_with_parent() -> None:
+    """A child (the physics, the wheel boards) left running by a killed emulator holds the
+    emulator's stdout and stderr (whoever waits for their end waits for ever) and a core.
+    Linux sends it SIGKILL when the emulator dies; its loop also checks its parent, for
+    other systems. Its stdout was never its own: it prints nothing."""
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
@@ -127,12 +131,13 @@ def _enter_fifo(priority: int | None) -> None:
 class _FrameLoop:
     """The child's state: the plant, the command it holds, the frame it publishes."""
 
-    def __init__(self, spec: PhysicsSpec, command: Seqlock, state: Seqlock, flags, truth):
+    def __init__(self, spec: PhysicsSpec, command: Seqlock, wheels: Seqlock, state: Seqlock, flags, truth):
         self.plant = Plant.from_config(spec.cfg, spec.scenario)
         self.plant.y = np.array(spec.y0, dtype=float)
-        self.command, self.state, self.flags, self.truth = command, state, flags, truth
+        self.command, self.wheels, self.state, self.flags, self.truth = command, wheels, state, flags, truth
         self.h = spec.frame_s
         self.cmd, self.scratch = np.zeros(COMMAND_SIZE), np.zeros(COMMAND_SIZE)
+        self.wheel_cmd, self.wheel_scratch = np.zeros(WHEELS_SIZE), np.zeros(WHEELS_SIZE)
         self.cmd[STALL_AT] = math.inf
         self.out = np.empty(STATE_SIZE)
         self.stalled = False
@@ -142,6 +147,10 @@ class _FrameLoop:
         if self.command.written() and self.command.read(self.scratch):
             self.cmd[:] = self.scratch  # else the devices' side died mid-write: keep the last
         plant, cmd, out = self.plant, self.cmd, self.out
+        if self.wheels.written():  # the boards' own process commands the wheels
+            if self.wheels.read(self.wheel_scratch):  # as above: if it died mid-write, the last whole one stands
+                self.wheel_cmd[:] = self.wheel_scratch
+            cmd[:WHEELS], cmd[N:N + WHEELS] = self.wheel_cmd[:WHEELS], self.wheel_cmd[WHEELS:2 * WHEELS]
         if not self.stalled and k * self.h >= cmd[STALL_AT]:
             self.stalled = True
             time.sleep(cmd[STALL_S])
@@ -170,12 +179,12 @@ class _FrameLoop:
                 meter.frame(time.monotonic(), t)
 
 
-def _serve(spec: PhysicsSpec, command: Seqlock, state: Seqlock, flags) -> None:
-    _die_with_parent()
+def _serve(spec: PhysicsSpec, command: Seqlock, wheels: Seqlock, state: Seqlock, flags) -> None:
+    die_with_parent()
     truth = RawTruth(spec.truth_path) if spec.truth_path is not None else None
     block = ClockBlock.attach(spec.clock_name, foreign=False) if spec.clock_name is not None else None
     try:
-        frames = _FrameLoop(spec, command, state, flags, truth)
+        frames = _FrameLoop(spec, command, wheels, state, flags, truth)
         _enter_fifo(spec.fifo_priority)
         if block is not None:
             block[PID] = os.getpid()
@@ -202,11 +211,13 @@ class PhysicsProcess:
         self.truth_path = spec.truth_path
         spec = replace(spec, clock_name=self.clock.name)
         self.command_block = Seqlock(ctx, COMMAND_SIZE)
+        self.wheels_block = Seqlock(ctx, WHEELS_SIZE)  # written by the wheel boards' process, if any
         self.state_block = Seqlock(ctx, STATE_SIZE)
         # Plain shared flags, not multiprocessing Events: a child killed inside Event.wait
         # leaves the Event's condition waiting for it, and the next set() hangs.
         self._flags = ctx.RawArray("i", 2)
-        self._proc = ctx.Process(target=_serve, args=(spec, self.command_block, self.state_block, self._flags),
+        self._proc = ctx.Process(target=_serve, args=(spec, self.command_block, self.wheels_block, self.state_block,
+                                                      self._flags),
                                  name="emulator-physics", daemon=True)
         self._command = np.zeros(COMMAND_SIZE)
         self._command[STALL_AT] = math.inf

@@ -1,7 +1,10 @@
 """The emulated robot: the true robot's physics behind three MX-64s and two wheel boards.
 
 Both buses are endpoints a PtyLink serves, each on its own thread; one lock makes each
-call (a host packet arriving, a timer tick) see the devices and the physics together.
+call (a host packet arriving, a timer tick) see the devices and the physics together. In
+real time the Emulator serves the wheel boards from a process of their own
+(wheels_process.py, with an EmulatedRobot of its own for their side): two wires, no GIL
+between them.
 
 Two ways to advance the physics:
 - real time: the physics runs in a process of its own (physics_process.py), on a fixed
@@ -111,7 +114,7 @@ class EmulatedRobot:
 
     def __init__(self, cfg: MobetsConfig, scenario: ScenarioConfig, *, lockstep: bool = False,
                  period_s: float | None = None, truth: TruthFile | None = None, protocol: int | None = None,
-                 delays: Delays = Delays()):
+                 delays: Delays = Delays(), shared_origin=None):
         self.cfg = cfg
         self.scenario = scenario
         self.lockstep = lockstep
@@ -136,6 +139,9 @@ class EmulatedRobot:
         self.stall: tuple[float, float] | None = None  # (at, seconds): the physics stops, on purpose
         self.delays = delays
         self.control_origin: float | None = None  # robot time of the first control cycle
+        # Real time with the wheel boards in a process of their own: a shared double (NaN
+        # until then) through which the servos' side tells it that time (the fault clock).
+        self.shared_origin = shared_origin
         self._frame = np.empty(STATE_SIZE)
         self._cycle_marks = self._setpoint_marks()
         self._gave_up: set[str] = set()  # buses that waited LOCKSTEP_WAIT_S this cycle
@@ -235,12 +241,17 @@ class EmulatedRobot:
         first group write of setpoints), 0 before it. In lock-step that is robot time; in
         real time the emulator runs for seconds while the host starts and sets up, and a
         `from=4` meant from that moment would fire during configure."""
-        return 0.0 if self.control_origin is None else self.t - self.control_origin
+        origin = self.control_origin
+        if origin is None and self.shared_origin is not None and not math.isnan(self.shared_origin[0]):
+            origin = self.shared_origin[0]
+        return 0.0 if origin is None else self.t - origin
 
     def note_traffic(self) -> None:
         """After each packet: the first group write of setpoints starts the fault clock."""
         if self.control_origin is None and any(d.goal_writes for d in self.servos):
             self.control_origin = self.t
+            if self.shared_origin is not None:
+                self.shared_origin[0] = self.t
             if self.stall is not None and self.physics is not None:
                 at, seconds = self.stall
                 self.physics.stall(self.control_origin + at, seconds)
@@ -285,6 +296,11 @@ class EmulatedRobot:
 
     def start_clock(self, fifo_priority: int | None = None) -> None:
         """Real time: start the physics process; robot time 0 is when it is up."""
+        self.prepare_clock(fifo_priority).start()
+
+    def prepare_clock(self, fifo_priority: int | None = None) -> PhysicsProcess:
+        """Real time: the physics process, made but not started (its shared blocks exist,
+        for another process to be given them first)."""
         truth_path = None
         if self.truth is not None:  # the physics writes the rows from here on
             self.truth.close()
@@ -295,7 +311,7 @@ class EmulatedRobot:
             self.physics = PhysicsProcess(PhysicsSpec(self.cfg, self.scenario, self.plant.y.copy(),
                                                       REALTIME_FRAME_S, truth_path, fifo_priority=fifo_priority))
             self.physics.command(self.torque, self.plant.holding)
-        self.physics.start()
+        return self.physics
 
     def stop_clock(self) -> None:
         if self.physics is not None:

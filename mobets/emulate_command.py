@@ -50,7 +50,7 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, protocol: int | Non
                 return 1
     finally:
         emulator.stop()
-    states = emulator.robot.torque_states()
+    states = emulator.torque_states()
     on = [k for k, v in states.items() if v]
     if status_path is not None:
         physics = emulator.robot.physics

@@ -123,6 +123,7 @@ class Emulator:
         self.ports = json.loads(line)
         self.clock: str | None = self.ports.get("clock")  # real time: its physics' ClockBlock
         self.physics_pid: int | None = self.ports.get("physics_pid")
+        self.wheels_pid: int | None = self.ports.get("wheels_pid")  # real time: the wheel boards' process
 
     def stop(self) -> dict:
         if self.proc.poll() is None:
@@ -235,6 +236,7 @@ def run(cfg: MobetsConfig, req: RunRequest) -> int:
     watch = EmulatorWatch(emulator.clock, cfg.emulator.max_lag_ms) \
         if emulator is not None and emulator.clock is not None else None
     cpu = CpuWindow({"loop": loop.proc.pid, "emulator": emulator.proc.pid if emulator else None,
+                     "wheels": emulator.wheels_pid if emulator else None,
                      "physics": emulator.physics_pid if emulator else None, "parent": os.getpid()})
     tty = sys.stdout.isatty()
     drain = Drain(ring, loop, telemetry, LoopMonitor(req.rate_hz, n), watch, cpu, tty)

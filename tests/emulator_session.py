@@ -137,7 +137,7 @@ def read_ports_line(proc: subprocess.Popen, timeout: float = 20.0) -> dict[str, 
         raise AssertionError(f"mobets emulate exited {proc.returncode}: {proc.stderr.read()}")
     ports = json.loads(line)
     # in real time also where a host finds the physics' clock (firmware_mock/clock.py)
-    assert set(ports) - {"clock", "physics_pid"} == {"dynamixel", "can"}
+    assert set(ports) - {"clock", "physics_pid", "wheels_pid"} == {"dynamixel", "can"}
     for path in (ports["dynamixel"], ports["can"]):
         assert path.startswith("/dev/pts/") and os.path.exists(path)
     return ports

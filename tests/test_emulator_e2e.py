@@ -173,11 +173,15 @@ def test_wheel_setpoint_turns_the_encoder(cfg, scenario):
         for _ in range(8):
             wb.write_torque(0.2, 0.2)
             # the count latched at SYNC lies between the true angles just before and after
+            # (the boards serve from a process of their own: the physics' latest frame is taken
+            # here, not left to the servos' traffic)
             with em.robot.lock:
+                em.robot.take_frame()
                 lo = em.robot.plant.theta[:2].copy()
             wb.sync()
             r = wb.read(0.5)
             with em.robot.lock:  # the board samples at SYNC, up to two frames past the latest one
+                em.robot.take_frame()
                 hi = em.robot.plant.theta[:2] + MAX_SAMPLE_EXTRAPOLATION_S * em.robot.plant.theta_dot[:2]
             assert r.complete and not r.faults, (r.missing, r.faults)
             for side, state, a, b in (("right", r.right, lo[0], hi[0]), ("left", r.left, lo[1], hi[1])):

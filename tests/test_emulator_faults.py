@@ -134,14 +134,14 @@ def test_host_disable_leaves_no_motor_with_torque(cfg, scenario):
         wb.write_torque(0.1, 0.1)
         wb.sync()
         assert wb.read(0.5).complete  # the boards have taken everything before the SYNC
-        assert all(em.robot.torque_states().values()), em.robot.torque_states()
+        assert all(em.torque_states().values()), em.torque_states()
         for i in IDS:
             assert ph.write1ByteTxRx(port, i, TORQUE_ENABLE, 0) == OK
         wb.disable()
         wb.sync()
         assert wb.read(0.5).complete
-        states = em.robot.torque_states()
+        states = em.torque_states()
         assert set(states) == {"servo_1", "servo_2", "servo_3", "wheel_1", "wheel_2"}
         assert not any(states.values()), states
         time.sleep(0.02)
-        assert not any(em.robot.applied_torque()), em.robot.applied_torque()
+        assert not any(em.applied_torque()), em.applied_torque()

@@ -329,7 +329,7 @@ def test_realtime_run_reports_the_loop_and_the_bus(batch, work):
     assert 0 < lag["p50"] <= lag["p99"] <= lag["max"] <= m["emulator"]["max_lag_ms"] == 5.0
     assert lag["frames"] >= 900  # every millisecond of control: 1 s and the approach
     cpu = m["cpu_percent_by_process"]
-    assert set(cpu) == {"loop", "emulator", "physics", "parent"}
+    assert set(cpu) == {"loop", "emulator", "wheels", "physics", "parent"}
     assert all(isinstance(v, float) and 0 < v < 200 for v in cpu.values()), cpu
 
 
