@@ -31,13 +31,13 @@ from drivers.dynamixel import units
 from drivers.dynamixel.errors import (CommunicationError, ConfigurationError, DeviceError, DynamixelError,
                                       LifecycleError, ServoErrors, raise_collected)
 from drivers.dynamixel.port import TransportPortHandler
+from drivers.dynamixel.settings import ServoActuator, ServoBus
 from drivers.dynamixel.state import ArmState, Lifecycle, ServoInfo
 from drivers.dynamixel.tables import (MODEL_NUMBER, P1_HARDWARE_BITS, P2_OPERATING_MODE_CURRENT,
                                       STATUS_RETURN_ALL, HardwareError, model_name, table_for)
 from drivers.dynamixel.transactions import Transactions
 from drivers.dynamixel.units import Joint
 from drivers.transport import TransportError
-from mobets.config import ArmActuatorConfig, DynamixelBusConfig
 
 # One missed reply costs a packet timeout (wire time + link latency + return delay + the
 # 3 ms default margin, ~4 ms at 1 Mbps): 10 ms allows about two retries and bounds what a
@@ -51,7 +51,7 @@ __all__ = ["ArmState", "Lifecycle", "Mx64Arm", "ServoInfo"]
 
 
 class Mx64Arm:
-    def __init__(self, port: TransportPortHandler, bus: DynamixelBusConfig, actuator: ArmActuatorConfig, *,
+    def __init__(self, port: TransportPortHandler, bus: ServoBus, actuator: ServoActuator, *,
                  retries: int = 2, retry_budget_s: float = DEFAULT_RETRY_BUDGET_S,
                  gear_ratios: Sequence[float] = (1.0, 1.0, 1.0), reboot_timeout_s: float = 2.0):
         self.port, self.bus, self.actuator = port, bus, actuator

@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from typing import Protocol
 
 import can
 
@@ -21,15 +22,29 @@ from drivers.wheels import frames as f
 from drivers.wheels.can_io import from_can_message, to_can_message
 from drivers.wheels.errors import BoardFault, BoardMissing, ProtocolMismatch
 from drivers.wheels.unwrap import CounterUnwrapper
-from mobets.config import WheelActuatorConfig
 
 SIDES = ("right", "left")  # the order of theta: theta_R, theta_L
+
+
+class WheelDrive(Protocol):
+    """What the host needs of a wheel's motor and gear, as read-only attributes: any object
+    that has them will do (mobets passes its `WheelActuatorConfig`)."""
+
+    @property
+    def gear_ratio(self) -> float: ...  # motor turns per wheel turn
+    @property
+    def counts_per_wheel_rev(self) -> float: ...
+    @property
+    def motor_torque_constant_nm_per_a(self) -> float: ...
+    @property
+    def current_limit_a(self) -> float: ...
+
 _LATE_DRAIN = 64  # frames still taken after a deadline, so a flooded bus cannot hold read()
 
 
 @dataclass(frozen=True)
 class BusSettings:
-    """How the host runs the boards; the motor itself is in WheelActuatorConfig."""
+    """How the host runs the boards; the motor itself is a WheelDrive."""
 
     right_node: int = 1
     left_node: int = 2
@@ -127,7 +142,7 @@ class WheelBoards:
     :param clock: monotonic seconds, for deadlines and heartbeat ages.
     """
 
-    def __init__(self, bus: can.BusABC, config: WheelActuatorConfig, settings: BusSettings = BusSettings(),
+    def __init__(self, bus: can.BusABC, config: WheelDrive, settings: BusSettings = BusSettings(),
                  clock: Callable[[], float] = time.monotonic):
         self.bus = bus
         self.config = config

@@ -20,7 +20,7 @@ import math
 import threading
 from dataclasses import dataclass, replace
 
-from drivers.wheels import frames as f
+import drivers.wheels.frames as f
 from mobets.config import WheelActuatorConfig
 
 Output = list[tuple[float, f.RawFrame]]
