@@ -24,13 +24,11 @@ from pydantic import (
 )
 
 from mobets.config_messages import describe_errors
+from mobets.errors import ConfigError as ConfigError  # defined there (overrides need it too), re-exported
+from mobets.overrides import apply_overrides
 
 N_JOINTS = 5  # theta = [theta_R, theta_L, theta_1, theta_2, theta_3]
 N_ARM = 3
-
-
-class ConfigError(ValueError):
-    """A configuration that cannot be used; the message names key, value and rule."""
 
 
 class Frozen(BaseModel):
@@ -443,7 +441,6 @@ DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "mobets.to
 
 def load_config(path: str | Path | None = None, overrides: tuple[str, ...] = ()) -> MobetsConfig:
     """The configuration at path (the shipped one by default), with `--set` overrides."""
-    from mobets.overrides import apply_overrides
 
     path = Path(path) if path is not None else DEFAULT_CONFIG
     data = apply_overrides(_read_toml(path), overrides)
