@@ -35,11 +35,11 @@ from pathlib import Path
 import can
 import dynamixel_sdk as sdk
 import numpy as np
+from mobets.drivers.dynamixel.port import TransportPortHandler
+from mobets.drivers.dynamixel.timing import PacketTiming
+from mobets.drivers.wheels.can_io import open_can_bus
+from mobets.drivers.wheels.client import BusSettings, WheelBoards
 
-from drivers.dynamixel.port import TransportPortHandler
-from drivers.dynamixel.timing import PacketTiming
-from drivers.wheels.can_io import open_can_bus
-from drivers.wheels.client import BusSettings, WheelBoards
 from mobets.config import load_config
 from mobets.hardware import RobotHardware
 from mobets.loop.cpu import cpu_seconds

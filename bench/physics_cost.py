@@ -19,11 +19,11 @@ import math
 import time
 
 import numpy as np
+from mobets.firmware_mock.clock import ROBOT_TIME, WATCH
+from mobets.firmware_mock.physics_process import PhysicsProcess, PhysicsSpec
+from mobets.firmware_mock.plant import ExternalTorque, Friction, N
+from mobets.firmware_mock.robot import REALTIME_FRAME_S, build_plant
 
-from firmware_mock.clock import ROBOT_TIME, WATCH
-from firmware_mock.physics_process import PhysicsProcess, PhysicsSpec
-from firmware_mock.plant import ExternalTorque, Friction, N
-from firmware_mock.robot import REALTIME_FRAME_S, build_plant
 from mobets.config import load_config, load_scenario, scenario_path
 from mobets.model import nominal_robot, true_robot
 from mobets.model.dynamics import ReducedDynamics

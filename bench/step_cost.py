@@ -13,6 +13,7 @@ import gc
 import time
 
 import numpy as np
+from mobets.firmware_mock.plant import Plant
 
 from mobets.config import load_config, load_scenario, scenario_path
 from mobets.control.eso import EsoParams, eso_step
@@ -20,7 +21,6 @@ from mobets.control.law import make_controller
 from mobets.model import nominal_robot
 from mobets.model.dynamics import ReducedDynamics
 from mobets.model.kinematics import Kinematics
-from firmware_mock.plant import Plant
 
 
 def measure(fn, calls: int) -> tuple[float, float]:

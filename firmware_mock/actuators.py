@@ -20,8 +20,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from mobets.firmware_mock.dynamixel import Mx64, OperatingMode
+
 from mobets.config import ArmActuatorConfig
-from firmware_mock.dynamixel import Mx64, OperatingMode
 
 P2_CURRENT_A = 3.36e-3
 P1_CURRENT_A = 4.5e-3

@@ -16,18 +16,19 @@ import multiprocessing as mp
 from dataclasses import dataclass
 from pathlib import Path
 
-from firmware_mock.faults import (
+from mobets.firmware_mock.faults import (
     BUS_KINDS,
     DeviceFaults,
     FaultSpecError,
     FaultyLink,
     parse_fault,
 )
-from firmware_mock.links import XbeeLink, XbeeLinkConfig
-from firmware_mock.pty_link import PtyLink
-from firmware_mock.robot import Delays, EmulatedRobot
-from firmware_mock.truth import TruthFile
-from firmware_mock.wheels_process import WHEELS, WheelsProcess, WheelsSpec
+from mobets.firmware_mock.links import XbeeLink, XbeeLinkConfig
+from mobets.firmware_mock.pty_link import PtyLink
+from mobets.firmware_mock.robot import Delays, EmulatedRobot
+from mobets.firmware_mock.truth import TruthFile
+from mobets.firmware_mock.wheels_process import WHEELS, WheelsProcess, WheelsSpec
+
 from mobets.config import ConfigError, MobetsConfig, ScenarioConfig
 
 

@@ -21,8 +21,9 @@ import math
 import random
 from dataclasses import dataclass, field
 
-from firmware_mock.dynamixel import HardwareError
-from firmware_mock.pty_link import Endpoint, Output
+from mobets.firmware_mock.dynamixel import HardwareError
+from mobets.firmware_mock.pty_link import Endpoint, Output
+
 from mobets.config import ConfigError
 
 BUS_KINDS = ("drop", "corrupt", "delay", "noise")

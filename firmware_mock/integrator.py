@@ -19,10 +19,16 @@ import math
 
 import numpy as np
 
-from mobets.model.compiled import cholesky_solve, invalidate_cache_of, jit, reduced_terms, scratch_for
-from mobets.model.multibody import N, MobileManipulator
+from mobets.model.compiled import (
+    cholesky_solve,
+    invalidate_cache_of,
+    jit,
+    reduced_terms,
+    scratch_for,
+)
+from mobets.model.multibody import MobileManipulator, N
 
-invalidate_cache_of(__file__)  # the model's kernels are compiled into this module's cache
+invalidate_cache_of(__file__, __name__)  # the model's kernels are compiled into this module's cache
 
 STATE = 2 * N + 3  # y = [theta, theta_dot, x, y, phi]
 

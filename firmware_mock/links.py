@@ -13,7 +13,7 @@ from __future__ import annotations
 import random
 from dataclasses import dataclass
 
-from firmware_mock.pty_link import Endpoint, Output
+from mobets.firmware_mock.pty_link import Endpoint, Output
 
 
 @dataclass(frozen=True)

@@ -34,10 +34,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
+from mobets.firmware_mock.clock import ORIGIN, PID, ClockBlock, LagMeter
+from mobets.firmware_mock.plant import N, Plant
+from mobets.firmware_mock.truth import RawTruth, append_raw_rows
 
-from firmware_mock.clock import ORIGIN, PID, ClockBlock, LagMeter
-from firmware_mock.plant import N, Plant
-from firmware_mock.truth import RawTruth, append_raw_rows
 from mobets.config import MobetsConfig, ScenarioConfig
 
 STATE_SIZE = 1 + (2 * N + 3) + N  # t, y = [theta, theta_dot, pose], f

@@ -17,8 +17,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from mobets.firmware_mock import integrator
 
-from firmware_mock import integrator
 from mobets.config import MobetsConfig, ScenarioConfig, SineDisturbance, StepDisturbance
 from mobets.model import nominal_robot, true_robot
 from mobets.model.compiled import kernel_model

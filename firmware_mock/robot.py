@@ -36,14 +36,14 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+from mobets.firmware_mock.actuators import Mount, Mx64Actuator
+from mobets.firmware_mock.dynamixel import DynamixelBus, Mx64
+from mobets.firmware_mock.physics_process import STATE_SIZE, PhysicsProcess, PhysicsSpec
+from mobets.firmware_mock.plant import N, Plant, offset_start
+from mobets.firmware_mock.pty_link import Output
+from mobets.firmware_mock.truth import TruthFile
+from mobets.firmware_mock.wheels import BoardConfig, SlcanAdapter, WheelBoard
 
-from firmware_mock.actuators import Mount, Mx64Actuator
-from firmware_mock.dynamixel import DynamixelBus, Mx64
-from firmware_mock.physics_process import STATE_SIZE, PhysicsProcess, PhysicsSpec
-from firmware_mock.plant import N, Plant, offset_start
-from firmware_mock.pty_link import Output
-from firmware_mock.truth import TruthFile
-from firmware_mock.wheels import BoardConfig, SlcanAdapter, WheelBoard
 from mobets.config import MobetsConfig, ScenarioConfig
 from mobets.model import nominal_robot
 from mobets.reference import start_of_path

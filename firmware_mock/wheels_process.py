@@ -29,10 +29,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-
-from firmware_mock.clock import ORIGIN, ClockBlock
-from firmware_mock.faults import FaultyLink, parse_fault
-from firmware_mock.physics_process import (
+from mobets.firmware_mock.clock import ORIGIN, ClockBlock
+from mobets.firmware_mock.faults import FaultyLink, parse_fault
+from mobets.firmware_mock.physics_process import (
     START_TIMEOUT_S,
     WHEELS,
     WHEELS_SIZE,
@@ -40,8 +39,9 @@ from firmware_mock.physics_process import (
     Seqlock,
     die_with_parent,
 )
-from firmware_mock.pty_link import PtyLink
-from firmware_mock.robot import EmulatedRobot
+from mobets.firmware_mock.pty_link import PtyLink
+from mobets.firmware_mock.robot import EmulatedRobot
+
 from mobets.config import MobetsConfig, ScenarioConfig
 
 STOP = 0  # the flag's slot

@@ -9,7 +9,13 @@ from pathlib import Path
 
 import click
 
-from mobets.config import DEFAULT_CONFIG, ConfigError, load_config, load_scenario, scenario_path
+from mobets.config import (
+    DEFAULT_CONFIG,
+    ConfigError,
+    load_config,
+    load_scenario,
+    scenario_path,
+)
 from mobets.control.law import CONTROLLERS
 
 EXIT_OK = 0
@@ -139,7 +145,8 @@ def run(config_path, emulate, port, can_spec, scenario_file, controller, duratio
         protocol, link, no_wire_time, latency_ms, viewer, overrides):
     """Run the hard-timed control loop on the emulator (--emulate) or on the robot (--port)."""
     from mobets.outputs import default_out_dir
-    from mobets.run_command import RunRequest, default_rate, run as run_loop
+    from mobets.run_command import RunRequest, default_rate
+    from mobets.run_command import run as run_loop
 
     if emulate == (port is not None):
         raise click.UsageError("give exactly one of --emulate or --port DEV")

@@ -24,7 +24,9 @@ from pydantic import (
 )
 
 from mobets.config_messages import describe_errors
-from mobets.errors import ConfigError as ConfigError  # defined there (overrides need it too), re-exported
+from mobets.errors import (
+    ConfigError as ConfigError,  # defined there (overrides need it too), re-exported
+)
 from mobets.overrides import apply_overrides
 
 N_JOINTS = 5  # theta = [theta_R, theta_L, theta_1, theta_2, theta_3]
@@ -436,7 +438,15 @@ def parse_scenario(data: dict, source: str = "scenario") -> ScenarioConfig:
     return _validate(ScenarioConfig, data, source)
 
 
-DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "mobets.toml"
+def _configs_folder() -> Path:
+    """configs/: beside the package in the source tree, inside it once installed (the
+    wheel maps it to mobets/configs: pyproject's package-dir)."""
+    here = Path(__file__).resolve().parent
+    installed = here / "configs"
+    return installed if installed.is_dir() else here.parent / "configs"
+
+
+DEFAULT_CONFIG = _configs_folder() / "mobets.toml"
 
 
 def load_config(path: str | Path | None = None, overrides: tuple[str, ...] = ()) -> MobetsConfig:

@@ -8,10 +8,9 @@ import sys
 import threading
 from pathlib import Path
 
-from firmware_mock.emulator import Emulator, EmulatorOptions
-from firmware_mock.robot import Delays
 from mobets.config import MobetsConfig, ScenarioConfig
-
+from mobets.firmware_mock.emulator import Emulator, EmulatorOptions
+from mobets.firmware_mock.robot import Delays
 
 SERVER_FIFO_PRIORITY = 40  # below the control loop's 50: the host's deadline comes first
 PHYSICS_FIFO_PRIORITY = 45  # above the servers: a frame costs ~25 µs, a server's packet ~0.5 ms

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from firmware_mock.clock import PEAK, WATCH, ClockBlock
+from mobets.firmware_mock.clock import PEAK, WATCH, ClockBlock
 
 WATCHING, DONE = 1.0, 2.0  # values of the block's WATCH slot
 

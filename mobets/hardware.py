@@ -24,13 +24,13 @@ import time
 import can
 import numpy as np
 
-from drivers.dynamixel.mx64 import Mx64Arm
-from drivers.dynamixel.port import TransportPortHandler
-from drivers.dynamixel.timing import PacketTiming
-from drivers.wheels.can_io import open_can_bus
-from drivers.wheels.client import BusSettings, WheelBoards
-from drivers.wheels.frames import Fault
 from mobets.config import ConfigError, MobetsConfig
+from mobets.drivers.dynamixel.mx64 import Mx64Arm
+from mobets.drivers.dynamixel.port import TransportPortHandler
+from mobets.drivers.dynamixel.timing import PacketTiming
+from mobets.drivers.wheels.can_io import open_can_bus
+from mobets.drivers.wheels.client import BusSettings, WheelBoards
+from mobets.drivers.wheels.frames import Fault
 from mobets.loop.hardware import Measurement
 
 RETURN_DELAY_S = 0.0  # configure sets Return Delay Time 0

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from firmware_mock.links import XbeeLinkConfig
 from mobets.config import ConfigError, MobetsConfig
 from mobets.emulator_watch import EmulatorWatch, lag_over_control
+from mobets.firmware_mock.links import XbeeLinkConfig
 from mobets.loop.cpu import CpuWindow
 from mobets.loop.monitor import LoopMonitor
 from mobets.loop.process import LoopSpec, start_loop
@@ -31,7 +31,12 @@ from mobets.model.kinematics import Kinematics
 from mobets.outputs import prepare_out_dir, write_metrics, write_run
 from mobets.run_drain import Drain
 from mobets.summary import summary_table
-from mobets.telemetry.live import close_into, close_telemetry, hold_serving, open_telemetry
+from mobets.telemetry.live import (
+    close_into,
+    close_telemetry,
+    hold_serving,
+    open_telemetry,
+)
 from mobets.telemetry.ring import TelemetryRing
 from mobets.telemetry.viewer import ViewerSpec
 from mobets.timeseries import Timeseries
@@ -345,7 +350,7 @@ def _interrupt(signum, frame):
 
 
 def _read_truth(emulator: Emulator) -> dict | None:
-    from firmware_mock.truth import read_truth
+    from mobets.firmware_mock.truth import read_truth
 
     return read_truth(emulator.truth) if emulator.truth.exists() and emulator.truth.stat().st_size else None
 

@@ -13,13 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from firmware_mock.plant import Plant, offset_start
-from firmware_mock.sensors import SensorModel
 from mobets.config import MobetsConfig, ScenarioConfig
 from mobets.control.law import make_controller
+from mobets.firmware_mock.plant import Plant, offset_start
+from mobets.firmware_mock.sensors import SensorModel
+from mobets.loop.pose_feedback import Odometry, pose_feedback
 from mobets.model import nominal_robot
 from mobets.model.dynamics import ReducedDynamics
-from mobets.loop.pose_feedback import Odometry, pose_feedback
 from mobets.model.kinematics import Kinematics
 from mobets.reference import Reference, build_reference
 from mobets.timeseries import Timeseries

@@ -17,10 +17,9 @@ from digi.xbee.packets.base import XBeePacket
 from digi.xbee.packets.common import ReceivePacket, TransmitPacket, TransmitStatusPacket
 from digi.xbee.packets.factory import build_frame
 from dynamixel_sdk import PortHandler
-
-from drivers.dynamixel import PacketTiming, TransportPortHandler
-from drivers.protocol import dxl1, dxl2
-from firmware_mock.pty_link import PtyLink
+from mobets.drivers.dynamixel import PacketTiming, TransportPortHandler
+from mobets.drivers.protocol import dxl1, dxl2
+from mobets.firmware_mock.pty_link import PtyLink
 
 REMOTE = "0013A20012345678"
 OTHER = "0013A200DEADBEEF"

@@ -18,10 +18,15 @@ from contextlib import ExitStack, contextmanager
 from pathlib import Path
 
 import can
-from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS, GroupSyncWrite, PacketHandler, PortHandler
-
-from drivers.wheels import BusSettings
-from firmware_mock.emulator import Emulator, EmulatorOptions
+from dynamixel_sdk import (
+    COMM_RX_TIMEOUT,
+    COMM_SUCCESS,
+    GroupSyncWrite,
+    PacketHandler,
+    PortHandler,
+)
+from mobets.drivers.wheels import BusSettings
+from mobets.firmware_mock.emulator import Emulator, EmulatorOptions
 from sdk_patience import TRIES, Patient, drain
 
 ROOT = Path(__file__).resolve().parents[1]

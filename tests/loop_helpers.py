@@ -20,9 +20,9 @@ import time
 from collections import Counter
 
 import numpy as np
+from mobets.firmware_mock.plant import Plant, offset_start
+from mobets.firmware_mock.sensors import SensorModel
 
-from firmware_mock.plant import Plant, offset_start
-from firmware_mock.sensors import SensorModel
 from mobets.config import MobetsConfig, ScenarioConfig
 from mobets.loop.hardware import Measurement
 from mobets.model import nominal_robot

@@ -211,7 +211,7 @@ def test_timeseries_columns_and_rows(completed):
 # the reference grows with the horizon: ~10 s for 60 s on a slow machine).
 _RUN_WITH_MARKER = """
 import sys
-import firmware_mock.plant as plant
+import mobets.firmware_mock.plant as plant
 advance = plant.Plant.advance
 def marked(self, *args, **kwargs):
     if not getattr(marked, "done", False):

@@ -9,11 +9,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
+from mobets.firmware_mock.plant import ExternalTorque, Friction, Plant
+from mobets.firmware_mock.sensors import SensorModel
 
-from firmware_mock.plant import ExternalTorque, Friction, Plant
-from firmware_mock.sensors import SensorModel
 from mobets import metrics
-from mobets.config import DEFAULT_CONFIG, SineDisturbance, StepDisturbance, load_scenario, parse_scenario
+from mobets.config import (
+    DEFAULT_CONFIG,
+    SineDisturbance,
+    StepDisturbance,
+    load_scenario,
+    parse_scenario,
+)
 from mobets.model.dynamics import ReducedDynamics
 from mobets.simulate import Simulation
 

@@ -15,8 +15,8 @@ import pinocchio as pin
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from mobets.firmware_mock.plant import Plant, offset_start
 
-from firmware_mock.plant import Plant, offset_start
 from mobets.control.law import make_controller
 from mobets.model.compiled import CompiledDynamics, kernel_model
 from mobets.model.dynamics import ReducedDynamics
@@ -118,3 +118,7 @@ def test_a_dependent_modules_cache_goes_when_the_model_kernels_change(tmp_path, 
     changed.write_text(compiled.Path(compiled.__file__).read_text() + "\n# an edit\n")
     monkeypatch.setattr(compiled, "__file__", str(changed))
     assert compiled.invalidate_cache_of(str(module)) and not entry.exists()
+    entry.write_bytes(b"index")
+    assert not compiled.invalidate_cache_of(str(module)) and entry.exists()
+    # the same file under another import name (a package moved): its pickled cache would not load
+    assert compiled.invalidate_cache_of(str(module), "moved.dependent") and not entry.exists()

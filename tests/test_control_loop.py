@@ -14,8 +14,8 @@ import signal
 
 import numpy as np
 import pytest
-
 from loop_helpers import PlantHardware, SpyController
+
 from mobets.control.law import make_controller
 from mobets.loop.control_loop import ControlLoop, FaultBudget
 from mobets.loop.pose_feedback import pose_feedback

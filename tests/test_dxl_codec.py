@@ -10,8 +10,7 @@ from __future__ import annotations
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
-
-from drivers.protocol import dxl1, dxl2
+from mobets.drivers.protocol import dxl1, dxl2
 
 
 def h(text: str) -> bytes:

@@ -8,12 +8,17 @@ import threading
 import pytest
 from _link_peers import DxlDevice, PortFactory, Servo, XBeeRadio, serving
 from digi.xbee.models.status import TransmitStatus
-from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupSyncRead, PacketHandler
-
-from drivers.dynamixel import BulkRead, PacketTiming, TransportPortHandler
-from drivers.protocol import dxl2
-from drivers.transport import XBeeDeliveryError, make_transport
-from firmware_mock.pty_link import PtyLink
+from dynamixel_sdk import (
+    COMM_RX_CORRUPT,
+    COMM_RX_TIMEOUT,
+    COMM_SUCCESS,
+    GroupSyncRead,
+    PacketHandler,
+)
+from mobets.drivers.dynamixel import BulkRead, PacketTiming, TransportPortHandler
+from mobets.drivers.protocol import dxl2
+from mobets.drivers.transport import XBeeDeliveryError, make_transport
+from mobets.firmware_mock.pty_link import PtyLink
 
 TIMING = PacketTiming(margin_s=0.25)  # see test_sdk_port_fixes: the VM stalls at times
 PRESENT_POSITION = 132
@@ -55,8 +60,8 @@ def test_rx_packets_arriving_a_byte_at_a_time(ports):
 
 
 def test_framer_fed_byte_by_byte_gives_what_it_gives_whole():
-    from drivers.dynamixel.counters import PortCounters
-    from drivers.dynamixel.framing import Dxl1RxFramer, Dxl2RxFramer
+    from mobets.drivers.dynamixel.counters import PortCounters
+    from mobets.drivers.dynamixel.framing import Dxl1RxFramer, Dxl2RxFramer
 
     stream = (b"\x00\xff" + dxl2.encode_status(1, 0, SDK_LOSES) + b"\xff\xff"
               + dxl2.encode_status(2, 0, b"\x01\x02") + b"\xff")

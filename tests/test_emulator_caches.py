@@ -12,16 +12,22 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
-
-from drivers.protocol import dxl2
-from drivers.wheels import frames as f
-from firmware_mock.actuators import Mount, Mx64Actuator
-from firmware_mock.dynamixel import DynamixelBus, HardwareError, Mx64
-from firmware_mock.dynamixel.control_table import Access, baud_matches
-from firmware_mock.physics_process import STATE_SIZE
-from firmware_mock.robot import MAX_SAMPLE_EXTRAPOLATION_S, EmulatedRobot
-from firmware_mock.wheels.canbus import (BusFrame, _crc15_int, _stuff_count_int, crc15, frame_bits,
-                                         reference_frame_bits, stuff_count)
+from mobets.drivers.protocol import dxl2
+from mobets.drivers.wheels import frames as f
+from mobets.firmware_mock.actuators import Mount, Mx64Actuator
+from mobets.firmware_mock.dynamixel import DynamixelBus, HardwareError, Mx64
+from mobets.firmware_mock.dynamixel.control_table import Access, baud_matches
+from mobets.firmware_mock.physics_process import STATE_SIZE
+from mobets.firmware_mock.robot import MAX_SAMPLE_EXTRAPOLATION_S, EmulatedRobot
+from mobets.firmware_mock.wheels.canbus import (
+    BusFrame,
+    _crc15_int,
+    _stuff_count_int,
+    crc15,
+    frame_bits,
+    reference_frame_bits,
+    stuff_count,
+)
 
 # -- CAN frame lengths -------------------------------------------------------------------------
 

@@ -10,13 +10,22 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from mobets.firmware_mock.clock import (
+    FINAL,
+    LAG,
+    PEAK,
+    ROBOT_TIME,
+    WATCH,
+    WATCHED_FROM,
+    ClockBlock,
+    LagHistogram,
+    LagMeter,
+)
+from mobets.firmware_mock.faults import FaultSpecError, parse_fault
+from mobets.firmware_mock.physics_process import PhysicsProcess, PhysicsSpec
+from mobets.firmware_mock.robot import REALTIME_FRAME_S, build_plant
+from mobets.firmware_mock.truth import TruthFile, raw_path, read_truth
 
-from firmware_mock.clock import (FINAL, LAG, PEAK, ROBOT_TIME, WATCH, WATCHED_FROM, ClockBlock, LagHistogram,
-                                 LagMeter)
-from firmware_mock.faults import FaultSpecError, parse_fault
-from firmware_mock.physics_process import PhysicsProcess, PhysicsSpec
-from firmware_mock.robot import REALTIME_FRAME_S, build_plant
-from firmware_mock.truth import TruthFile, raw_path, read_truth
 from mobets.emulator_watch import EmulatorWatch, lag_over_control
 
 lags = st.lists(st.floats(0.0, 0.5, allow_nan=False), min_size=1, max_size=300)

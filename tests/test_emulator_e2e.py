@@ -28,23 +28,49 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from dynamixel_sdk import (COMM_RX_TIMEOUT, COMM_SUCCESS, GroupSyncRead, GroupSyncWrite, PacketHandler,
-                           PortHandler)
-
-from drivers.protocol import dxl2
-from drivers.wheels import WheelBoards
-from firmware_mock.actuators import P2_CURRENT_A
-from firmware_mock.emulator import Emulator, EmulatorOptions
-from firmware_mock.links import XbeeLinkConfig
-from firmware_mock.robot import MAX_SAMPLE_EXTRAPOLATION_S, REALTIME_FRAME_S
-from firmware_mock.truth import read_truth
+from dynamixel_sdk import (
+    COMM_RX_TIMEOUT,
+    COMM_SUCCESS,
+    GroupSyncRead,
+    GroupSyncWrite,
+    PacketHandler,
+    PortHandler,
+)
+from emulator_session import (
+    BAUD,
+    GOAL_CURRENT,
+    IDS,
+    JOINT_NAMES,
+    MOBETS,
+    OK,
+    OPERATING_MODE,
+    ROOT,
+    SETTINGS,
+    STATE_ADDR,
+    STATE_LEN,
+    TORQUE_ENABLE,
+    ZERO,
+    counts,
+    current_mode_torque_on,
+    read_ports_line,
+    read_positions,
+    s16,
+    s32,
+    session,
+    spawn,
+    stop_process,
+    sync_read,
+    u16,
+    wait_for,
+)
+from mobets.drivers.protocol import dxl2
+from mobets.drivers.wheels import WheelBoards
+from mobets.firmware_mock.actuators import P2_CURRENT_A
+from mobets.firmware_mock.emulator import Emulator, EmulatorOptions
+from mobets.firmware_mock.links import XbeeLinkConfig
+from mobets.firmware_mock.robot import MAX_SAMPLE_EXTRAPOLATION_S, REALTIME_FRAME_S
+from mobets.firmware_mock.truth import read_truth
 from sdk_patience import Patient
-
-from emulator_session import (BAUD, GOAL_CURRENT, IDS, JOINT_NAMES, MOBETS, OK, OPERATING_MODE, ROOT,
-                              SETTINGS, STATE_ADDR, STATE_LEN, TORQUE_ENABLE, ZERO, counts,
-                              current_mode_torque_on, read_ports_line, read_positions, s16, s32, session,
-                              spawn, stop_process, sync_read, u16, wait_for)
-
 
 # -- 1. the command, its ports and its signals -------------------------------------------------
 

@@ -11,12 +11,21 @@ import time
 
 import pytest
 from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS, GroupSyncWrite
-
-from drivers.protocol import dxl2
-from drivers.wheels import WheelBoards
-from emulator_session import (HW_ERROR, IDS, OK, SETTINGS, TORQUE_ENABLE, current_mode_torque_on, session,
-                              u16, wait_for, wait_robot_time, zero_goals)
-
+from emulator_session import (
+    HW_ERROR,
+    IDS,
+    OK,
+    SETTINGS,
+    TORQUE_ENABLE,
+    current_mode_torque_on,
+    session,
+    u16,
+    wait_for,
+    wait_robot_time,
+    zero_goals,
+)
+from mobets.drivers.protocol import dxl2
+from mobets.drivers.wheels import WheelBoards
 
 # -- faults ----------------------------------------------------------------------------------------
 

@@ -20,11 +20,9 @@ import can
 import pytest
 import serial
 import serial.serialutil
-
-from drivers.transport import WriteStalled, make_transport
-from drivers.transport import fd_write
-from drivers.transport.fd_write import write_all
-from drivers.wheels.slcan_bus import FastSlcanBus
+from mobets.drivers.transport import WriteStalled, fd_write, make_transport
+from mobets.drivers.transport.fd_write import write_all
+from mobets.drivers.wheels.slcan_bus import FastSlcanBus
 
 
 @pytest.fixture
@@ -112,7 +110,7 @@ def test_write_all_waits_for_room_and_reports_what_did_not_go_out(pty_pair):
 
 def test_the_servos_transport_raises_write_stalled_when_the_device_takes_nothing(pty_pair, monkeypatch):
     master, path = pty_pair
-    monkeypatch.setattr("drivers.transport.serial_port.WRITE_TIMEOUT_S", 0.05)
+    monkeypatch.setattr("mobets.drivers.transport.serial_port.WRITE_TIMEOUT_S", 0.05)
     transport = make_transport("pty://" + path, 1_000_000)
     transport.open()
     try:

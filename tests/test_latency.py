@@ -15,8 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from firmware_mock.robot import Delays, EmulatedRobot
+from mobets.firmware_mock.robot import Delays, EmulatedRobot
 
 MOBETS = Path(sys.executable).parent / "mobets"
 PERIOD = 0.004

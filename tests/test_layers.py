@@ -1,9 +1,10 @@
 """The house's import rules, read from every module's own imports (ast), function-local
 ones included (docs/architecture.md, "Layers"):
 
-- `drivers/` stands alone: nothing of `mobets` or `firmware_mock`;
+- `drivers/` (installed as `mobets.drivers`) stands alone: nothing else of `mobets`;
 - the core (configuration, errors, model, controllers, reference) imports nothing above it;
-- `firmware_mock/` (the device side) imports only the core and the drivers' codecs;
+- `firmware_mock/` (`mobets.firmware_mock`, the device side) imports only the core and
+  the drivers' codecs;
 - no two files import each other, directly or round a longer circle.
 """
 
@@ -15,15 +16,17 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("mobets", "drivers", "firmware_mock")
+# The folders and the names they install under (pyproject's package-dir)
+FOLDERS = {"mobets": "mobets", "drivers": "mobets.drivers", "firmware_mock": "mobets.firmware_mock"}
+DRIVERS, DEVICE_SIDE = "mobets.drivers", "mobets.firmware_mock"
 CORE = ("mobets.errors", "mobets.config", "mobets.config_messages", "mobets.overrides", "mobets.model",
         "mobets.control", "mobets.reference")
-CODECS = ("drivers.protocol", "drivers.wheels.frames", "drivers.wheels.can_io")
+CODECS = ("mobets.drivers.protocol", "mobets.drivers.wheels.frames", "mobets.drivers.wheels.can_io")
 
 
 def module_name(path: Path) -> str:
-    name = ".".join(path.relative_to(ROOT).with_suffix("").parts)
-    return name.removesuffix(".__init__")
+    folder, *rest = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join([FOLDERS[folder], *rest]).removesuffix(".__init__")
 
 
 def imports_of(path: Path) -> set[str]:
@@ -35,11 +38,11 @@ def imports_of(path: Path) -> set[str]:
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             found.add(node.module)
             found.update(f"{node.module}.{alias.name}" for alias in node.names)  # a submodule by name
-    return {name for name in found if name.split(".")[0] in PACKAGES}
+    return {name for name in found if name.split(".")[0] == "mobets"}
 
 
 def project_imports() -> dict[str, set[str]]:
-    modules = {module_name(p): p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")}
+    modules = {module_name(p): p for folder in FOLDERS for p in (ROOT / folder).rglob("*.py")}
     graph = {}
     for name, path in modules.items():
         # `from pkg import name` names a module only if there is one: keep those that exist
@@ -59,7 +62,7 @@ def broken(rule) -> list[str]:
 
 
 def test_the_drivers_stand_alone():
-    assert broken(lambda m, i: not within(m, ("drivers",)) or within(i, ("drivers",))) == []
+    assert broken(lambda m, i: not within(m, (DRIVERS,)) or within(i, (DRIVERS,))) == []
 
 
 def test_the_core_imports_nothing_above_it():
@@ -67,7 +70,7 @@ def test_the_core_imports_nothing_above_it():
 
 
 def test_the_device_side_uses_the_core_and_the_codecs_only():
-    rule = lambda m, i: not within(m, ("firmware_mock",)) or within(i, ("firmware_mock",) + CORE + CODECS)  # noqa: E731
+    rule = lambda m, i: not within(m, (DEVICE_SIDE,)) or within(i, (DEVICE_SIDE,) + CORE + CODECS)  # noqa: E731
     assert broken(rule) == []
 
 
@@ -108,9 +111,9 @@ def test_no_file_circle():
 
 
 @pytest.mark.parametrize("forbidden, rule", [
-    (("drivers.dynamixel.mx64", "mobets.config"), test_the_drivers_stand_alone),
+    (("mobets.drivers.dynamixel.mx64", "mobets.config"), test_the_drivers_stand_alone),
     (("mobets.model.dynamics", "mobets.loop.control_loop"), test_the_core_imports_nothing_above_it),
-    (("firmware_mock.robot", "mobets.run_command"), test_the_device_side_uses_the_core_and_the_codecs_only),
+    (("mobets.firmware_mock.robot", "mobets.run_command"), test_the_device_side_uses_the_core_and_the_codecs_only),
 ])
 def test_each_rule_fails_on_a_forbidden_import(forbidden, rule, monkeypatch):
     module, target = forbidden

@@ -8,10 +8,16 @@ Reply times are checked arithmetically against the wire model, never against a c
 from __future__ import annotations
 
 import pytest
-
-from drivers.protocol import dxl1, dxl2
-from firmware_mock.dynamixel import MX64_P1, MX64_P2, DynamixelBus, HardwareError, Mx64, OperatingMode
-from firmware_mock.dynamixel.control_table import Access, Area
+from mobets.drivers.protocol import dxl1, dxl2
+from mobets.firmware_mock.dynamixel import (
+    MX64_P1,
+    MX64_P2,
+    DynamixelBus,
+    HardwareError,
+    Mx64,
+    OperatingMode,
+)
+from mobets.firmware_mock.dynamixel.control_table import Access, Area
 
 BAUD = 1_000_000
 BYTE_S = 10 / BAUD

@@ -4,7 +4,7 @@ Every lifecycle test runs on both firmwares: P2 (model 311, Sync Read at 126, Go
 and P1 (model 310, Bulk Read at 36, Goal Torque). The servos are firmware_mock's Mx64s on
 a DynamixelBus served by PtyLink; the driver reaches them through TransportPortHandler on
 a pty:// URL, exactly as it would a U2D2. Expected values are computed here from the
-e-manual's units, not from drivers.dynamixel.units, so a wrong conversion fails.
+e-manual's units, not from mobets.drivers.dynamixel.units, so a wrong conversion fails.
 """
 
 from __future__ import annotations
@@ -14,15 +14,20 @@ from dataclasses import dataclass
 
 import pytest
 from dynamixel_sdk import COMM_RX_TIMEOUT
+from mobets.drivers.dynamixel import PacketTiming, TransportPortHandler
+from mobets.drivers.dynamixel.errors import (
+    CommunicationError,
+    ConfigurationError,
+    DeviceError,
+    LifecycleError,
+    ServoErrors,
+)
+from mobets.drivers.dynamixel.mx64 import Lifecycle, Mx64Arm
+from mobets.drivers.dynamixel.tables import HardwareError, table_for
+from mobets.firmware_mock.dynamixel import DynamixelBus, Mx64
+from mobets.firmware_mock.emulator import Emulator, EmulatorOptions
+from mobets.firmware_mock.pty_link import PtyLink
 
-from drivers.dynamixel import PacketTiming, TransportPortHandler
-from drivers.dynamixel.errors import (CommunicationError, ConfigurationError, DeviceError, LifecycleError,
-                                      ServoErrors)
-from drivers.dynamixel.mx64 import Lifecycle, Mx64Arm
-from drivers.dynamixel.tables import HardwareError, table_for
-from firmware_mock.dynamixel import DynamixelBus, Mx64
-from firmware_mock.emulator import Emulator, EmulatorOptions
-from firmware_mock.pty_link import PtyLink
 from mobets.config import DynamixelBusConfig, load_config
 
 BAUD = 1_000_000
@@ -450,7 +455,7 @@ def test_group_read_runs_between_once_the_instruction_is_out_and_not_again_on_a_
     """The arm's read lends its wire time to another bus: `between` runs after the Sync
     Read is sent and before its replies are taken; a retry's send does not run it again
     (the other bus's request is not repeated)."""
-    from drivers.dynamixel.transactions import Transactions
+    from mobets.drivers.dynamixel.transactions import Transactions
 
     order: list[str] = []
     tx = Transactions.__new__(Transactions)

@@ -10,12 +10,17 @@ import math
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from drivers.dynamixel import units
-from drivers.dynamixel.errors import ServoFault
-from drivers.dynamixel.tables import MX64_P1, MX64_P2, Encoding, HardwareError, table_for
-from drivers.dynamixel.units import Joint
-from firmware_mock.dynamixel import control_table as mock_tables
+from mobets.drivers.dynamixel import units
+from mobets.drivers.dynamixel.errors import ServoFault
+from mobets.drivers.dynamixel.tables import (
+    MX64_P1,
+    MX64_P2,
+    Encoding,
+    HardwareError,
+    table_for,
+)
+from mobets.drivers.dynamixel.units import Joint
+from mobets.firmware_mock.dynamixel import control_table as mock_tables
 
 KT, LIMIT_A = 1.46, 4.1  # the MX-64's torque constant (N m/A) and current limit (A) in configs/mobets.toml
 RPM = 2 * math.pi / 60

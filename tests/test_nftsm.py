@@ -17,7 +17,13 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from mobets.control.law import CONTROLLERS, EsoNftsmController, NftsmController, gains_from_config, make_controller
+from mobets.control.law import (
+    CONTROLLERS,
+    EsoNftsmController,
+    NftsmController,
+    gains_from_config,
+    make_controller,
+)
 from mobets.control.nftsm import (
     equivalent_acceleration,
     implicit_decay,

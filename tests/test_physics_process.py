@@ -7,11 +7,15 @@ import multiprocessing as mp
 import time
 
 import numpy as np
-
-from firmware_mock.emulator import Emulator, EmulatorOptions
-from firmware_mock.physics_process import STATE_SIZE, PhysicsProcess, PhysicsSpec, Seqlock
-from firmware_mock.robot import REALTIME_FRAME_S, build_plant
-from firmware_mock.truth import TruthFile, read_truth
+from mobets.firmware_mock.emulator import Emulator, EmulatorOptions
+from mobets.firmware_mock.physics_process import (
+    STATE_SIZE,
+    PhysicsProcess,
+    PhysicsSpec,
+    Seqlock,
+)
+from mobets.firmware_mock.robot import REALTIME_FRAME_S, build_plant
+from mobets.firmware_mock.truth import TruthFile, read_truth
 
 SIZE = 64
 WRITES = 20_000

@@ -7,8 +7,8 @@ import math
 
 import numpy as np
 import pytest
-
 from loop_helpers import PlantHardware
+
 from mobets.control.law import make_controller
 from mobets.loop.control_loop import ControlLoop
 from mobets.loop.pose_feedback import Odometry, PoseFeedback

@@ -6,7 +6,7 @@ import os
 import threading
 import time
 
-from firmware_mock.pty_link import PtyLink
+from mobets.firmware_mock.pty_link import PtyLink
 
 
 class GatedDevice:

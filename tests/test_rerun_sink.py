@@ -10,6 +10,7 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
+import rerun as rr  # noqa: E402 - after rerun_sink, which keeps analytics off first
 
 from mobets.loop import rows as ring
 from mobets.model.kinematics import Kinematics
@@ -17,11 +18,19 @@ from mobets.simulate import Simulation
 from mobets.telemetry import layout, rerun_sink, viewer
 from mobets.telemetry.rerun_sink import RerunTelemetry
 from mobets.telemetry.robot_geometry import (
-    decimated, ee_poses, robot_frames, robot_shapes, tick_numbers, yaw_quaternions,
+    decimated,
+    ee_poses,
+    robot_frames,
+    robot_shapes,
+    tick_numbers,
+    yaw_quaternions,
 )
-from mobets.telemetry.viewer import ViewerSpec, default_viewer, parse_viewer, quiet_analytics
-
-import rerun as rr  # noqa: E402 - after rerun_sink, which keeps analytics off first
+from mobets.telemetry.viewer import (
+    ViewerSpec,
+    default_viewer,
+    parse_viewer,
+    quiet_analytics,
+)
 
 SIM_S = 0.5
 

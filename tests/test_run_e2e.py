@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mobets.drivers.wheels import BusSettings, WheelBoards
+from mobets.drivers.wheels.can_io import open_can_bus
+from mobets.drivers.wheels.frames import Fault
 
-from drivers.wheels import BusSettings, WheelBoards
-from drivers.wheels.can_io import open_can_bus
-from drivers.wheels.frames import Fault
 from mobets.config import load_config
 from mobets.timeseries import read_csv
 

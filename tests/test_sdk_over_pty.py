@@ -13,12 +13,18 @@ protocol-facts section 4, hazard 4), so that test calls ph.bulkReadTx + ph.readR
 from __future__ import annotations
 
 import pytest
-from dynamixel_sdk import (COMM_RX_TIMEOUT, COMM_SUCCESS, GroupBulkRead, GroupSyncRead, GroupSyncWrite,
-                           PacketHandler, PortHandler)
-
-from drivers.protocol import dxl1, dxl2
-from firmware_mock.dynamixel import DynamixelBus, HardwareError, Mx64
-from firmware_mock.pty_link import PtyLink
+from dynamixel_sdk import (
+    COMM_RX_TIMEOUT,
+    COMM_SUCCESS,
+    GroupBulkRead,
+    GroupSyncRead,
+    GroupSyncWrite,
+    PacketHandler,
+    PortHandler,
+)
+from mobets.drivers.protocol import dxl1, dxl2
+from mobets.firmware_mock.dynamixel import DynamixelBus, HardwareError, Mx64
+from mobets.firmware_mock.pty_link import PtyLink
 from sdk_patience import Patient
 
 BAUD = 1_000_000

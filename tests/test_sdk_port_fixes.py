@@ -15,10 +15,9 @@ from unittest import mock
 import pytest
 from _link_peers import PortFactory, Servo, serving
 from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS, GroupBulkRead, PacketHandler
-
-from drivers.dynamixel import BulkRead, PacketTiming, TransportPortHandler
-from drivers.protocol import dxl1, dxl2
-from drivers.transport import make_transport
+from mobets.drivers.dynamixel import BulkRead, PacketTiming, TransportPortHandler
+from mobets.drivers.protocol import dxl1, dxl2
+from mobets.drivers.transport import make_transport
 
 # This VM stalls for tens of ms at times (performance-anchors intro); a reply must not lose
 # a race against such a stall, so tests wait generously. The SDK's own wait is 34 ms.

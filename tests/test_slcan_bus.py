@@ -14,9 +14,8 @@ import pytest
 from can.interfaces.slcan import slcanBus
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from drivers.wheels.can_io import open_can_bus
-from drivers.wheels.slcan_bus import FastSlcanBus
+from mobets.drivers.wheels.can_io import open_can_bus
+from mobets.drivers.wheels.slcan_bus import FastSlcanBus
 
 
 def line(arbitration_id: int, data: bytes) -> bytes:

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
 from loop_helpers import PlantHardware, ring_child
+
 from mobets.control.law import make_controller
 from mobets.loop.control_loop import ControlLoop
 from mobets.loop.rows import SLICES, WIDTH

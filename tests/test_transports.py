@@ -19,8 +19,7 @@ from digi.xbee.models.status import TransmitStatus
 from digi.xbee.packets.base import XBeePacket
 from digi.xbee.packets.common import TransmitPacket
 from digi.xbee.packets.factory import build_frame
-
-from drivers.transport import (
+from mobets.drivers.transport import (
     InvalidTransportUrl,
     PortBusy,
     PortNotFound,
@@ -34,12 +33,16 @@ from drivers.transport import (
     port_error,
     register_url_handlers,
 )
-from drivers.transport.serial_port import PtyTransport, SerialConfig, SerialTransport
-from drivers.transport.spy import SpyTransport
-from drivers.transport.urlhandler import TransportSerial
-from drivers.transport.xbee import XBeeApiTransport, XBeeTransparentTransport
-from drivers.transport.xbee_frames import ApiFrameReader
-from firmware_mock.pty_link import PtyLink
+from mobets.drivers.transport.serial_port import (
+    PtyTransport,
+    SerialConfig,
+    SerialTransport,
+)
+from mobets.drivers.transport.spy import SpyTransport
+from mobets.drivers.transport.urlhandler import TransportSerial
+from mobets.drivers.transport.xbee import XBeeApiTransport, XBeeTransparentTransport
+from mobets.drivers.transport.xbee_frames import ApiFrameReader
+from mobets.firmware_mock.pty_link import PtyLink
 
 
 @pytest.fixture()
@@ -404,7 +407,7 @@ def test_spy_hexdumps_both_directions_and_passes_data(pty_pair, tmp_path):
 def test_serial_for_url_opens_xbee_after_registration():
     register_url_handlers()
     register_url_handlers()  # twice is harmless
-    assert serial.protocol_handler_packages.count("drivers.transport.urlhandler") == 1
+    assert serial.protocol_handler_packages.count("mobets.drivers.transport.urlhandler") == 1
     radio = XBeeRadio(device=lambda data: data.upper(), escaped=True)
     with PtyLink(radio) as link:
         ser = serial.serial_for_url(api_url(link.path, escaped=True), baudrate=115200, timeout=2.0)

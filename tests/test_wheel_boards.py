@@ -8,13 +8,18 @@ import uuid
 
 import can
 import pytest
-
-from drivers.wheels import BoardFault, BoardMissing, BusSettings, WheelBoards
-from drivers.wheels import frames as f
-from drivers.wheels.can_io import from_can_message
-from firmware_mock.pty_link import PtyLink
-from firmware_mock.wheels import BoardConfig, BoardsOnBus, BusFrame, SlcanAdapter, WheelBoard
-from firmware_mock.wheels.canbus import frame_bits
+from mobets.drivers.wheels import BoardFault, BoardMissing, BusSettings, WheelBoards
+from mobets.drivers.wheels import frames as f
+from mobets.drivers.wheels.can_io import from_can_message
+from mobets.firmware_mock.pty_link import PtyLink
+from mobets.firmware_mock.wheels import (
+    BoardConfig,
+    BoardsOnBus,
+    BusFrame,
+    SlcanAdapter,
+    WheelBoard,
+)
+from mobets.firmware_mock.wheels.canbus import frame_bits
 
 READ = 0.5  # bounded wait for frames that are already on the virtual bus
 

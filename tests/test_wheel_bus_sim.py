@@ -6,10 +6,15 @@ from __future__ import annotations
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
-
-from firmware_mock.wheels import BoardConfig, BusFrame, SimulatedBus, SlcanAdapter, WheelBoard
-from firmware_mock.wheels.canbus import crc15, frame_bits
-from firmware_mock.wheels.slcan import btr_bitrate
+from mobets.firmware_mock.wheels import (
+    BoardConfig,
+    BusFrame,
+    SimulatedBus,
+    SlcanAdapter,
+    WheelBoard,
+)
+from mobets.firmware_mock.wheels.canbus import crc15, frame_bits
+from mobets.firmware_mock.wheels.slcan import btr_bitrate
 
 
 class Recorder:

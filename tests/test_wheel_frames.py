@@ -7,10 +7,9 @@ import can
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from drivers.wheels import frames as f
-from drivers.wheels.can_io import from_can_message, to_can_message
-from drivers.wheels.unwrap import CounterUnwrapper, to_signed, wrapped_delta
+from mobets.drivers.wheels import frames as f
+from mobets.drivers.wheels.can_io import from_can_message, to_can_message
+from mobets.drivers.wheels.unwrap import CounterUnwrapper, to_signed, wrapped_delta
 
 # --- golden vectors: bytes written out by hand from the tables in docs/wheel-protocol.md --------
 

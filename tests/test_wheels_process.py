@@ -12,8 +12,8 @@ import os
 import threading
 import time
 
-from drivers.wheels import WheelBoards
 from emulator_session import SETTINGS, session, wait_for, zero_goals
+from mobets.drivers.wheels import WheelBoards
 
 
 def test_the_boards_answer_while_the_servos_side_is_busy(cfg, scenario):

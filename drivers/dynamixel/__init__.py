@@ -6,9 +6,9 @@
     value, result, error = ph.read4ByteTxRx(port, 1, 132)
 """
 
-from drivers.dynamixel.bulk_read import BulkRead
-from drivers.dynamixel.counters import PortCounters
-from drivers.dynamixel.port import TransportPortHandler
-from drivers.dynamixel.timing import PacketTiming
+from mobets.drivers.dynamixel.bulk_read import BulkRead
+from mobets.drivers.dynamixel.counters import PortCounters
+from mobets.drivers.dynamixel.port import TransportPortHandler
+from mobets.drivers.dynamixel.timing import PacketTiming
 
 __all__ = ["BulkRead", "PacketTiming", "PortCounters", "TransportPortHandler"]

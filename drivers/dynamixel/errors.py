@@ -17,8 +17,16 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from drivers.dynamixel.tables import (P1_HARDWARE_BITS, P2_ALERT, P2_ERROR_NUMBER_MASK, P2_ERROR_NUMBERS,
-                                      HARDWARE_ERROR_TEXT, HardwareError, hardware_names, p1_error_names)
+from mobets.drivers.dynamixel.tables import (
+    HARDWARE_ERROR_TEXT,
+    P1_HARDWARE_BITS,
+    P2_ALERT,
+    P2_ERROR_NUMBER_MASK,
+    P2_ERROR_NUMBERS,
+    HardwareError,
+    hardware_names,
+    p1_error_names,
+)
 
 
 def servo_label(servo_id: int, joint: int | None) -> str:

@@ -17,9 +17,8 @@ by running the SDK's removeStuffing, so a hand-over is right by construction.
 from __future__ import annotations
 
 from dynamixel_sdk.protocol2_packet_handler import Protocol2PacketHandler
-
-from drivers.dynamixel.counters import PortCounters
-from drivers.protocol import dxl1, dxl2
+from mobets.drivers.dynamixel.counters import PortCounters
+from mobets.drivers.protocol import dxl1, dxl2
 
 FF, FD = 0xFF, 0xFD
 _MARK = b"\xff\xff\xfd"

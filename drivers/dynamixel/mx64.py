@@ -26,18 +26,31 @@ import time
 from collections.abc import Callable, Sequence
 
 from dynamixel_sdk import COMM_RX_CORRUPT, COMM_RX_TIMEOUT
-
-from drivers.dynamixel import units
-from drivers.dynamixel.errors import (CommunicationError, ConfigurationError, DeviceError, DynamixelError,
-                                      LifecycleError, ServoErrors, raise_collected)
-from drivers.dynamixel.port import TransportPortHandler
-from drivers.dynamixel.settings import ServoActuator, ServoBus
-from drivers.dynamixel.state import ArmState, Lifecycle, ServoInfo
-from drivers.dynamixel.tables import (MODEL_NUMBER, P1_HARDWARE_BITS, P2_OPERATING_MODE_CURRENT,
-                                      STATUS_RETURN_ALL, HardwareError, model_name, table_for)
-from drivers.dynamixel.transactions import Transactions
-from drivers.dynamixel.units import Joint
-from drivers.transport import TransportError
+from mobets.drivers.dynamixel import units
+from mobets.drivers.dynamixel.errors import (
+    CommunicationError,
+    ConfigurationError,
+    DeviceError,
+    DynamixelError,
+    LifecycleError,
+    ServoErrors,
+    raise_collected,
+)
+from mobets.drivers.dynamixel.port import TransportPortHandler
+from mobets.drivers.dynamixel.settings import ServoActuator, ServoBus
+from mobets.drivers.dynamixel.state import ArmState, Lifecycle, ServoInfo
+from mobets.drivers.dynamixel.tables import (
+    MODEL_NUMBER,
+    P1_HARDWARE_BITS,
+    P2_OPERATING_MODE_CURRENT,
+    STATUS_RETURN_ALL,
+    HardwareError,
+    model_name,
+    table_for,
+)
+from mobets.drivers.dynamixel.transactions import Transactions
+from mobets.drivers.dynamixel.units import Joint
+from mobets.drivers.transport import TransportError
 
 # One missed reply costs a packet timeout (wire time + link latency + return delay + the
 # 3 ms default margin, ~4 ms at 1 Mbps): 10 ms allows about two retries and bounds what a

@@ -19,11 +19,15 @@ from __future__ import annotations
 import time
 
 from dynamixel_sdk import PortHandler
-
-from drivers.dynamixel.counters import PortCounters
-from drivers.dynamixel.framing import Dxl1RxFramer, Dxl2RxFramer, replies_expected, restuff
-from drivers.dynamixel.timing import PacketTiming
-from drivers.transport import Transport, TransportError, make_transport
+from mobets.drivers.dynamixel.counters import PortCounters
+from mobets.drivers.dynamixel.framing import (
+    Dxl1RxFramer,
+    Dxl2RxFramer,
+    replies_expected,
+    restuff,
+)
+from mobets.drivers.dynamixel.timing import PacketTiming
+from mobets.drivers.transport import Transport, TransportError, make_transport
 
 # The SDK's list, plus the Dynamixel rates it leaves out: P2 code 7 (4.5M), and the P1
 # MX values 2M/(v+1) for v = 9, 7, 4 and 250 (200k, 250k, 400k, 2.25M).

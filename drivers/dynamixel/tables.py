@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from enum import Enum, IntFlag
 from types import MappingProxyType
 
-from drivers.protocol import dxl1
+from mobets.drivers.protocol import dxl1
 
 
 class Encoding(Enum):

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from drivers.transport.base import BITS_PER_BYTE
+from mobets.drivers.transport.base import BITS_PER_BYTE
 
 
 @dataclass(frozen=True)

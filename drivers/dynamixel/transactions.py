@@ -21,18 +21,38 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import TypeVar
 
-from dynamixel_sdk import (BROADCAST_ID, COMM_PORT_BUSY, COMM_RX_CORRUPT, COMM_RX_TIMEOUT, COMM_SUCCESS,
-                           COMM_TX_FAIL, INST_PING, GroupSyncRead, GroupSyncWrite, PacketHandler)
+from dynamixel_sdk import (
+    BROADCAST_ID,
+    COMM_PORT_BUSY,
+    COMM_RX_CORRUPT,
+    COMM_RX_TIMEOUT,
+    COMM_SUCCESS,
+    COMM_TX_FAIL,
+    INST_PING,
+    GroupSyncRead,
+    GroupSyncWrite,
+    PacketHandler,
+)
 from dynamixel_sdk import protocol1_packet_handler as sdk_p1
 from dynamixel_sdk import protocol2_packet_handler as sdk_p2
-
-from drivers.dynamixel.bulk_read import BulkRead
-from drivers.dynamixel.errors import CommunicationError, DeviceError, ServoFault, servo_label
-from drivers.dynamixel.port import TransportPortHandler
-from drivers.dynamixel.tables import (P1_HARDWARE_BITS, P2_ALERT, P2_CRC_ERROR, P2_ERROR_NUMBER_MASK,
-                                      P1StatusError, table_for)
-from drivers.dynamixel.units import decode, encode_bytes
-from drivers.transport import TransportError
+from mobets.drivers.dynamixel.bulk_read import BulkRead
+from mobets.drivers.dynamixel.errors import (
+    CommunicationError,
+    DeviceError,
+    ServoFault,
+    servo_label,
+)
+from mobets.drivers.dynamixel.port import TransportPortHandler
+from mobets.drivers.dynamixel.tables import (
+    P1_HARDWARE_BITS,
+    P2_ALERT,
+    P2_CRC_ERROR,
+    P2_ERROR_NUMBER_MASK,
+    P1StatusError,
+    table_for,
+)
+from mobets.drivers.dynamixel.units import decode, encode_bytes
+from mobets.drivers.transport import TransportError
 
 T = TypeVar("T")
 

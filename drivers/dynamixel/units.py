@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from drivers.dynamixel.tables import Encoding, Register
+from mobets.drivers.dynamixel.tables import Encoding, Register
 
 TWO_PI = 2.0 * math.pi
 RPM_TO_RAD_S = TWO_PI / 60.0

@@ -5,8 +5,8 @@ so moving from the emulator to hardware is a change of string. `register_url_han
 makes the same URLs work in pyserial's serial_for_url, so python-can's slcan rides them.
 """
 
-from drivers.transport.base import Transport
-from drivers.transport.errors import (
+from mobets.drivers.transport.base import Transport
+from mobets.drivers.transport.errors import (
     InvalidTransportUrl,
     PortBusy,
     PortDisconnected,
@@ -18,10 +18,10 @@ from drivers.transport.errors import (
     XBeeDeliveryError,
     port_error,
 )
-from drivers.transport.ftdi import ftdi_latency_warning, read_latency_timer
-from drivers.transport.registry import make_transport, open_transport
-from drivers.transport.url import TransportUrl, parse_url
-from drivers.transport.urlhandler import register_url_handlers
+from mobets.drivers.transport.ftdi import ftdi_latency_warning, read_latency_timer
+from mobets.drivers.transport.registry import make_transport, open_transport
+from mobets.drivers.transport.url import TransportUrl, parse_url
+from mobets.drivers.transport.urlhandler import register_url_handlers
 
 __all__ = [
     "InvalidTransportUrl",

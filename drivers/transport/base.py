@@ -11,7 +11,7 @@ from __future__ import annotations
 import abc
 from collections.abc import Iterable
 
-from drivers.transport.errors import TransportClosed
+from mobets.drivers.transport.errors import TransportClosed
 
 BITS_PER_BYTE = 10  # 8N1: start + 8 data + stop
 

@@ -9,18 +9,18 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable
 
-from drivers.transport.base import Transport
-from drivers.transport.errors import InvalidTransportUrl
-from drivers.transport.url import TransportUrl, parse_url
+from mobets.drivers.transport.base import Transport
+from mobets.drivers.transport.errors import InvalidTransportUrl
+from mobets.drivers.transport.url import TransportUrl, parse_url
 
 DEFAULT_BAUD = 1_000_000
 
 BACKENDS: dict[str, tuple[str, str]] = {
-    "serial": ("drivers.transport.serial_port", "SerialTransport.from_url"),
-    "pty": ("drivers.transport.serial_port", "PtyTransport.from_url"),
-    "xbee": ("drivers.transport.xbee", "from_url"),
-    "spy": ("drivers.transport.spy", "SpyTransport.from_url"),
-    "tap": ("drivers.transport.spy", "SpyTransport.from_url"),  # spy's name in pyserial
+    "serial": ("mobets.drivers.transport.serial_port", "SerialTransport.from_url"),
+    "pty": ("mobets.drivers.transport.serial_port", "PtyTransport.from_url"),
+    "xbee": ("mobets.drivers.transport.xbee", "from_url"),
+    "spy": ("mobets.drivers.transport.spy", "SpyTransport.from_url"),
+    "tap": ("mobets.drivers.transport.spy", "SpyTransport.from_url"),  # spy's name in pyserial
 }
 
 

@@ -14,12 +14,16 @@ import select
 from dataclasses import dataclass
 
 import serial
-
-from drivers.transport.base import Transport
-from drivers.transport.errors import PortDisconnected, TransportError, WriteStalled, port_error
-from drivers.transport.fd_write import write_all
-from drivers.transport.ftdi import ftdi_latency_warning, read_latency_timer
-from drivers.transport.url import TransportUrl, flag, number
+from mobets.drivers.transport.base import Transport
+from mobets.drivers.transport.errors import (
+    PortDisconnected,
+    TransportError,
+    WriteStalled,
+    port_error,
+)
+from mobets.drivers.transport.fd_write import write_all
+from mobets.drivers.transport.ftdi import ftdi_latency_warning, read_latency_timer
+from mobets.drivers.transport.url import TransportUrl, flag, number
 
 LOG = logging.getLogger(__name__)
 

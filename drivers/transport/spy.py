@@ -16,10 +16,9 @@ import sys
 import time
 from typing import TextIO
 
+from mobets.drivers.transport.base import Transport
+from mobets.drivers.transport.url import TransportUrl
 from serial.urlhandler.protocol_spy import hexdump
-
-from drivers.transport.base import Transport
-from drivers.transport.url import TransportUrl
 
 SPY_OPTIONS = {"file"}
 
@@ -36,7 +35,7 @@ class SpyTransport(Transport):
 
     @classmethod
     def from_url(cls, url: TransportUrl, baud: int) -> SpyTransport:
-        from drivers.transport.registry import make_transport
+        from mobets.drivers.transport.registry import make_transport
 
         inner = make_transport(url.without(SPY_OPTIONS).inner(), baud)
         return cls(inner, url.option("file"), url.text)

@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from urllib.parse import parse_qsl, urlencode
 
-from drivers.transport.errors import InvalidTransportUrl
+from mobets.drivers.transport.errors import InvalidTransportUrl
 
 
 @dataclass(frozen=True)

@@ -22,12 +22,15 @@ from typing import Literal
 from digi.xbee.models.address import XBee64BitAddress
 from digi.xbee.models.status import TransmitStatus
 from digi.xbee.packets.common import ReceivePacket, TransmitStatusPacket
-
-from drivers.transport.base import BITS_PER_BYTE, Transport
-from drivers.transport.errors import InvalidTransportUrl, XBeeDeliveryError
-from drivers.transport.serial_port import SERIAL_OPTIONS, SerialConfig, SerialTransport
-from drivers.transport.url import TransportUrl, flag, number
-from drivers.transport.xbee_frames import ApiFrameReader, chunks, transmit_frame
+from mobets.drivers.transport.base import BITS_PER_BYTE, Transport
+from mobets.drivers.transport.errors import InvalidTransportUrl, XBeeDeliveryError
+from mobets.drivers.transport.serial_port import (
+    SERIAL_OPTIONS,
+    SerialConfig,
+    SerialTransport,
+)
+from mobets.drivers.transport.url import TransportUrl, flag, number
+from mobets.drivers.transport.xbee_frames import ApiFrameReader, chunks, transmit_frame
 
 XBEE_OPTIONS = SERIAL_OPTIONS | {"mode", "remote", "escaped", "hops", "ro", "max_payload", "remote_baud", "tx_options"}
 TX_REQUEST_OVERHEAD = 18  # 7E, length(2), type, frame ID, dest64(8), dest16(2), radius, options, checksum

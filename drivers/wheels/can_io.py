@@ -5,8 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import can
-
-from drivers.wheels.frames import RawFrame, UnknownFrame
+from mobets.drivers.wheels.frames import RawFrame, UnknownFrame
 
 
 def to_can_message(frame: RawFrame) -> can.Message:
@@ -31,7 +30,7 @@ def open_can_bus(interface: str, channel: str, bitrate: int, **kwargs: Any) -> c
     drain after every write (drivers/wheels/slcan_bus.py); any other interface is
     python-can's own."""
     if interface == "slcan":
-        from drivers.wheels.slcan_bus import FastSlcanBus
+        from mobets.drivers.wheels.slcan_bus import FastSlcanBus
 
         return FastSlcanBus(channel=channel, bitrate=bitrate, **kwargs)
     return can.Bus(interface=interface, channel=channel, bitrate=bitrate, **kwargs)

@@ -17,11 +17,10 @@ from types import MappingProxyType
 from typing import Protocol
 
 import can
-
-from drivers.wheels import frames as f
-from drivers.wheels.can_io import from_can_message, to_can_message
-from drivers.wheels.errors import BoardFault, BoardMissing, ProtocolMismatch
-from drivers.wheels.unwrap import CounterUnwrapper
+from mobets.drivers.wheels import frames as f
+from mobets.drivers.wheels.can_io import from_can_message, to_can_message
+from mobets.drivers.wheels.errors import BoardFault, BoardMissing, ProtocolMismatch
+from mobets.drivers.wheels.unwrap import CounterUnwrapper
 
 SIDES = ("right", "left")  # the order of theta: theta_R, theta_L
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from drivers.wheels.frames import Fault
+from mobets.drivers.wheels.frames import Fault
 
 
 class WheelBusError(Exception):

@@ -22,11 +22,9 @@ report a timeout for a line that went out). Register name: `interface="mobets-sl
 from __future__ import annotations
 
 import serial
-from can.interfaces.slcan import slcanBus
 from can.exceptions import error_check
-
-from drivers.transport.fd_write import write_all
-
+from can.interfaces.slcan import slcanBus
+from mobets.drivers.transport.fd_write import write_all
 
 # What an adapter answers to a transmit ('t'/'T'): no frame, nothing for recv to return.
 TRANSMIT_ACKS = frozenset({"z\r", "Z\r"})

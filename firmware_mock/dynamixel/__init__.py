@@ -5,9 +5,15 @@
 so the unmodified dynamixel-sdk can talk to them over a pseudo-terminal.
 """
 
-from firmware_mock.dynamixel.bus import DynamixelBus, reply_schedule
-from firmware_mock.dynamixel.control_table import MX64_P1, MX64_P2, ControlTable, Item, OperatingMode
-from firmware_mock.dynamixel.device import Fault, HardwareError, Mx64, Present
+from mobets.firmware_mock.dynamixel.bus import DynamixelBus, reply_schedule
+from mobets.firmware_mock.dynamixel.control_table import (
+           MX64_P1,
+           MX64_P2,
+           ControlTable,
+           Item,
+           OperatingMode,
+)
+from mobets.firmware_mock.dynamixel.device import Fault, HardwareError, Mx64, Present
 
 __all__ = ["DynamixelBus", "reply_schedule", "MX64_P1", "MX64_P2", "ControlTable", "Item", "OperatingMode",
            "Fault", "HardwareError", "Mx64", "Present"]

@@ -37,9 +37,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Callable
 
-from drivers.protocol import dxl1, dxl2
-from firmware_mock.dynamixel.control_table import baud_matches
-from firmware_mock.dynamixel.device import Fault, Mx64
+from mobets.drivers.protocol import dxl1, dxl2
+from mobets.firmware_mock.dynamixel.control_table import baud_matches
+from mobets.firmware_mock.dynamixel.device import Fault, Mx64
 
 BITS_PER_BYTE = 10  # start + 8 data + stop
 P2_BYTE_GAP_S = 1.5e-3

@@ -21,9 +21,18 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import Enum, IntFlag
 
-from firmware_mock.dynamixel.control_table import (Access, Area, ControlTable, Item, LimitKind,
-                                                   OperatingMode, baud_bps, baud_code, p1_operating_mode,
-                                                   table_for)
+from mobets.firmware_mock.dynamixel.control_table import (
+    Access,
+    Area,
+    ControlTable,
+    Item,
+    LimitKind,
+    OperatingMode,
+    baud_bps,
+    baud_code,
+    p1_operating_mode,
+    table_for,
+)
 
 RDT_UNIT_S = 2e-6
 TICK_MODULO = 32768  # Realtime Tick counts milliseconds, 0..32767

@@ -6,9 +6,9 @@ slcan.py: an SLCAN USB adapter in front of that bus, for firmware_mock.pty_link.
 virtual.py: boards on a python-can bus (the virtual one), without timing.
 """
 
-from firmware_mock.wheels.board import BoardConfig, WheelBoard
-from firmware_mock.wheels.canbus import BusFrame, SimulatedBus, frame_bits
-from firmware_mock.wheels.slcan import SlcanAdapter
-from firmware_mock.wheels.virtual import BoardsOnBus
+from mobets.firmware_mock.wheels.board import BoardConfig, WheelBoard
+from mobets.firmware_mock.wheels.canbus import BusFrame, SimulatedBus, frame_bits
+from mobets.firmware_mock.wheels.slcan import SlcanAdapter
+from mobets.firmware_mock.wheels.virtual import BoardsOnBus
 
 __all__ = ["BoardConfig", "BoardsOnBus", "BusFrame", "SimulatedBus", "SlcanAdapter", "WheelBoard", "frame_bits"]

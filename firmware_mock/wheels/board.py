@@ -20,7 +20,8 @@ import math
 import threading
 from dataclasses import dataclass, replace
 
-import drivers.wheels.frames as f
+import mobets.drivers.wheels.frames as f
+
 from mobets.config import WheelActuatorConfig
 
 Output = list[tuple[float, f.RawFrame]]

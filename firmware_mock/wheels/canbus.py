@@ -15,12 +15,11 @@ bus-off: the emulated nodes never corrupt a frame.
 from __future__ import annotations
 
 import functools
-
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
-from drivers.wheels.frames import RawFrame
+from mobets.drivers.wheels.frames import RawFrame
 
 HOST = -1  # the source index of frames from outside the nodes (the adapter's host)
 _TAIL_BITS = 13  # CRC delimiter, ACK slot and delimiter, 7 EOF, 3 intermission: never stuffed

@@ -15,7 +15,13 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Sequence
 
-from firmware_mock.wheels.canbus import HOST, BusFrame, CanNode, Delivery, SimulatedBus
+from mobets.firmware_mock.wheels.canbus import (
+    HOST,
+    BusFrame,
+    CanNode,
+    Delivery,
+    SimulatedBus,
+)
 
 Output = list[tuple[float, bytes]]
 

@@ -16,10 +16,9 @@ import time
 from collections.abc import Callable, Sequence
 
 import can
-
-from drivers.wheels.can_io import from_can_message, to_can_message
-from drivers.wheels.frames import RawFrame, UnknownFrame
-from firmware_mock.wheels.canbus import CanNode
+from mobets.drivers.wheels.can_io import from_can_message, to_can_message
+from mobets.drivers.wheels.frames import RawFrame, UnknownFrame
+from mobets.firmware_mock.wheels.canbus import CanNode
 
 
 class BoardsOnBus:

@@ -28,10 +28,16 @@ import numpy as np
 
 from mobets.control.eso import EsoParams
 from mobets.control.nftsm import NEWTON_STEPS, NftsmGains
-from mobets.model.compiled import cholesky_solve, invalidate_cache_of, kernel_model, reduced_terms, scratch_for
-from mobets.model.multibody import N, MobileManipulator
+from mobets.model.compiled import (
+    cholesky_solve,
+    invalidate_cache_of,
+    kernel_model,
+    reduced_terms,
+    scratch_for,
+)
+from mobets.model.multibody import MobileManipulator, N
 
-invalidate_cache_of(__file__)  # the model's kernels are compiled into this module's cache
+invalidate_cache_of(__file__, __name__)  # the model's kernels are compiled into this module's cache
 
 # error_model="numpy": a division by zero gives inf or NaN, as in the numpy definitions,
 # instead of raising ZeroDivisionError; no fastmath, which would reorder the arithmetic.

@@ -22,7 +22,12 @@ import numpy as np
 from mobets.config import MobetsConfig
 from mobets.control import compiled as kernel
 from mobets.control.eso import EsoParams, eso_step
-from mobets.control.nftsm import NftsmGains, equivalent_acceleration, reaching_acceleration, sliding_surface
+from mobets.control.nftsm import (
+    NftsmGains,
+    equivalent_acceleration,
+    reaching_acceleration,
+    sliding_surface,
+)
 from mobets.model.dynamics import ReducedDynamics
 
 N = 5

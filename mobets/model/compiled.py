@@ -26,12 +26,12 @@ import numpy as np
 import pinocchio as pin
 
 from mobets.model.description import ACTUATED_JOINTS
-from mobets.model.multibody import N, MobileManipulator
+from mobets.model.multibody import MobileManipulator, N
 
 jit = numba.njit(cache=True, nogil=True)
 
 
-def invalidate_cache_of(module_file: str) -> bool:
+def invalidate_cache_of(module_file: str, module_name: str = "") -> bool:
     """Make numba recompile the module at module_file if this module changed since.
 
     numba keys a cached function on the file it is defined in alone, and a module that
@@ -40,9 +40,11 @@ def invalidate_cache_of(module_file: str) -> bool:
     before compiling anything: a stamp of this file's source beside its cache says which
     version its cache was built against, and a different one removes the cache. Returns
     whether it did. (Only numba's default cache place, __pycache__ beside the source;
-    with NUMBA_CACHE_DIR set, clear that by hand after an edit.)"""
+    with NUMBA_CACHE_DIR set, clear that by hand after an edit.) The caller's import name
+    is part of the stamp: the cache pickles it, and one built as `firmware_mock.integrator`
+    fails to load once the same file is `mobets.firmware_mock.integrator`."""
     here = Path(__file__)
-    stamp = hashlib.sha1(here.read_bytes()).hexdigest()
+    stamp = hashlib.sha1(here.read_bytes()).hexdigest() + (f" {module_name}" if module_name else "")
     module = Path(module_file)
     cache = module.parent / "__pycache__"
     marker = cache / f"{module.stem}.depends-on-{here.stem}"

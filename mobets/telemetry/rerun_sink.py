@@ -23,8 +23,17 @@ from urllib.parse import quote
 
 import numpy as np
 
-from mobets.telemetry.viewer import (GRPC_PORT, VIEWER_MODES, WEB_PORT, ViewerSpec, free_port, has_display,
-                                     quiet_analytics, reachable, viewer_executable)
+from mobets.telemetry.viewer import (
+    GRPC_PORT,
+    VIEWER_MODES,
+    WEB_PORT,
+    ViewerSpec,
+    free_port,
+    has_display,
+    quiet_analytics,
+    reachable,
+    viewer_executable,
+)
 
 quiet_analytics()  # before rerun is imported, so nothing of it starts with analytics on
 # The SDK logs a lost viewer as ERROR lines of its own; mobets says it once, in its words
@@ -56,7 +65,12 @@ from mobets.model import nominal_robot  # noqa: E402
 from mobets.model.kinematics import Kinematics  # noqa: E402
 from mobets.telemetry import layout  # noqa: E402
 from mobets.telemetry.robot_geometry import (  # noqa: E402
-    decimated, live_timeseries, rgba8, robot_frames, robot_shapes, tick_numbers,
+    decimated,
+    live_timeseries,
+    rgba8,
+    robot_frames,
+    robot_shapes,
+    tick_numbers,
 )
 from mobets.timeseries import Timeseries  # noqa: E402
 

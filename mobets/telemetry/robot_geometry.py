@@ -18,7 +18,12 @@ import numpy as np
 import pinocchio as pin
 
 from mobets.loop import rows as ring
-from mobets.model.description import ACTUATED_JOINTS, ARM_JOINTS, TOOL_FRAME, WHEEL_JOINTS
+from mobets.model.description import (
+    ACTUATED_JOINTS,
+    ARM_JOINTS,
+    TOOL_FRAME,
+    WHEEL_JOINTS,
+)
 from mobets.model.kinematics import Kinematics
 from mobets.model.multibody import MobileManipulator
 from mobets.timeseries import Timeseries

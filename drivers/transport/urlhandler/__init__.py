@@ -13,7 +13,13 @@ reads underneath.
 from __future__ import annotations
 
 import serial
-from serial.serialutil import PortNotOpenError, SerialBase, SerialException, Timeout, to_bytes
+from serial.serialutil import (
+    PortNotOpenError,
+    SerialBase,
+    SerialException,
+    Timeout,
+    to_bytes,
+)
 
 PACKAGE = __name__
 
@@ -34,7 +40,7 @@ class TransportSerial(SerialBase):
         return self._transport
 
     def open(self) -> None:
-        from drivers.transport.registry import open_transport
+        from mobets.drivers.transport.registry import open_transport
 
         if self._port is None:
             raise SerialException("Port must be configured before it can be used.")

@@ -1,5 +1,5 @@
 # URL format: xbee://<device>?mode=transparent|api[&remote=<16 hex>][&escaped=1][...]
 # See drivers/transport/xbee.py for the options.
-from drivers.transport.urlhandler import TransportSerial as Serial
+from mobets.drivers.transport.urlhandler import TransportSerial as Serial
 
 __all__ = ["Serial"]
