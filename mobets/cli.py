@@ -17,11 +17,9 @@ from mobets.config import (
     scenario_path,
 )
 from mobets.control.law import CONTROLLERS
+from mobets.exits import Exit
 
-EXIT_OK = 0
-EXIT_FAILURE = 1
-EXIT_BAD_INPUT = 2
-EXIT_INTERRUPTED = 130
+EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_INTERRUPTED = Exit.OK, Exit.FAILURE, Exit.BAD_INPUT, Exit.INTERRUPTED
 
 
 class _Terminated(KeyboardInterrupt):

@@ -20,8 +20,10 @@ import numpy as np
 
 from mobets.config import ConfigError, MobetsConfig
 from mobets.emulator_watch import EmulatorWatch, lag_over_control
+from mobets.exits import Exit
 from mobets.firmware_mock.links import XbeeLinkConfig
 from mobets.loop.cpu import CpuWindow
+from mobets.loop.failure import LoopFailure
 from mobets.loop.monitor import LoopMonitor
 from mobets.loop.process import LoopSpec, start_loop
 from mobets.loop.rows import WIDTH, columns, loop_health
@@ -41,9 +43,7 @@ from mobets.telemetry.ring import TelemetryRing
 from mobets.telemetry.viewer import ViewerSpec
 from mobets.timeseries import Timeseries
 
-EXIT_SAFE_STOP = 3
-EXIT_LOOP_ERROR = 4
-EXIT_EMULATOR_LAG = 5
+EXIT_SAFE_STOP, EXIT_LOOP_ERROR, EXIT_EMULATOR_LAG = Exit.SAFE_STOP, Exit.LOOP_ERROR, Exit.EMULATOR_LAG
 RING_SECONDS = 2.0  # the consumer may fall this far behind before the loop drops rows
 
 
@@ -283,17 +283,16 @@ def _judge_lag(result: dict, watch: EmulatorWatch | None, lag: dict | None) -> d
     return {**result, "exit": "emulator_lag", "exit_reason": watch.message(lag)}
 
 
-def _loop_failed(req: RunRequest, telemetry, error: str) -> int:
+def _loop_failed(req: RunRequest, telemetry, failure: LoopFailure) -> int:
+    """The loop's process could not start: the reason on stderr and in metrics.json (no
+    tick ran, no motor was enabled), and the exit code its type chose."""
     close_telemetry(telemetry)
-    print(f"mobets: error: {error}", file=sys.stderr)
-    # What there is to keep is the reason: no tick ran, and no motor was enabled.
+    print(f"mobets: error: {failure.line}", file=sys.stderr)
     (req.out_dir / "metrics.json").write_text(json.dumps({
         "controller": req.controller, "mode": "emulate" if req.emulate else "robot",
-        "rate_hz": float(req.rate_hz), "duration_s": float(req.duration_s), "exit": "safe_stop",
-        "exit_reason": error, "loop": {"ticks": 0}}, indent=2) + "\n")
-    bad_input = error.startswith(("ConfigError", "PortNotFound", "PortBusy", "PortPermissionDenied",
-                                  "InvalidTransportUrl"))
-    return 2 if bad_input else EXIT_LOOP_ERROR
+        "rate_hz": float(req.rate_hz), "duration_s": float(req.duration_s), "exit": failure.outcome,
+        "exit_reason": failure.line, "exit_code": int(failure.exit_code), "loop": {"ticks": 0}}, indent=2) + "\n")
+    return failure.exit_code
 
 
 def _finish(cfg: MobetsConfig, req: RunRequest, result: dict, rows: np.ndarray, truth: dict | None,

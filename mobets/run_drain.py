@@ -15,6 +15,7 @@ import numpy as np
 
 from mobets.emulator_watch import EmulatorWatch
 from mobets.loop.cpu import CpuWindow
+from mobets.loop.failure import LoopFailure
 from mobets.loop.monitor import LoopMonitor
 from mobets.loop.process import LoopHandle
 from mobets.loop.rows import WIDTH
@@ -40,7 +41,7 @@ class Drain:
         self.watch, self.cpu, self.tty = watch, cpu, tty
         self.chunks: list[np.ndarray] = []
         self.result: dict | None = None
-        self.error: str | None = None
+        self.error: LoopFailure | None = None
         self._last_progress = 0.0
         self._stop_sent = False
 

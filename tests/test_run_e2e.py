@@ -511,6 +511,36 @@ def _one_clear_line(r: subprocess.CompletedProcess, prefix: str) -> str:
     return lines[0]
 
 
+def test_a_port_that_is_not_there_is_bad_input_with_its_reason_kept(work):
+    out = work / "no-port"
+    r = _run(["run", "--port", "/dev/ttyMOBETS-NOPE", "--can", "slcan:/dev/ttyMOBETS-NOPE2", "--duration", "1",
+              "--out", out], cwd=work)
+    line = _one_clear_line(r, "mobets: error: ")
+    assert line.startswith("mobets: error: PortNotFound: ") and "/dev/ttyMOBETS-NOPE" in line
+    m = json.loads((out / "metrics.json").read_text())
+    assert (m["exit"], m["exit_code"], m["loop"]["ticks"]) == ("bad_input", 2, 0)
+
+
+def test_a_port_with_no_servo_behind_it_is_a_loop_that_could_not_start(work):
+    """A pty nobody answers on: the port opens, configure hears no servo. Exit 4, chosen by
+    the error's type in the loop's process (the driver's ConfigurationError, not a
+    ConfigError of ours), with metrics.json saying so."""
+    master, slave = os.openpty()
+    try:
+        out = work / "no-servo"
+        r = _run(["run", "--port", f"pty://{os.ttyname(slave)}", "--can", "slcan:/dev/ttyMOBETS-NOPE",
+                  "--duration", "1", "--out", out], cwd=work)
+        assert r.returncode == 4, (r.returncode, r.stderr)
+        _assert_no_traceback(r.stderr)
+        (line,) = [x for x in r.stderr.splitlines() if x.startswith("mobets: error: ")]
+        assert line.startswith("mobets: error: ConfigurationError: ") and "did not answer" in line
+        m = json.loads((out / "metrics.json").read_text())
+        assert (m["exit"], m["exit_code"]) == ("start_failed", 4)
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
 @pytest.mark.parametrize("args", [[], ["--emulate", "--port", "/dev/ttyUSB0", "--can", "slcan:/dev/ttyACM0"]],
                          ids=["neither", "both"])
 def test_run_needs_exactly_one_of_emulate_and_port(work, args):

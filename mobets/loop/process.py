@@ -16,6 +16,7 @@ import numpy as np
 from mobets.config import MobetsConfig
 from mobets.control.law import make_controller
 from mobets.loop.control_loop import ControlLoop, FaultBudget, ignore_signal
+from mobets.loop.failure import LoopFailure
 from mobets.loop.pose_feedback import pose_feedback
 from mobets.loop.realtime import enter_realtime, leave_realtime
 from mobets.loop.rows import WIDTH
@@ -110,8 +111,8 @@ def _child(spec: LoopSpec, conn, stop_request) -> None:
     except KeyboardInterrupt:
         conn.send(("result", {"exit": "interrupted", "exit_reason": "interrupted before the loop started",
                               "ticks": 0, "missed": 0}))
-    except Exception as e:  # noqa: BLE001 - reported to the parent as one line
-        conn.send(("error", f"{type(e).__name__}: {e}"))
+    except Exception as e:  # noqa: BLE001 - reported to the parent, classified by its type
+        conn.send(("error", LoopFailure.of(e)))
     finally:
         if hardware is not None:
             hardware.close()
