@@ -90,7 +90,7 @@ class RunRequest:
         return read / 1e3, write / 1e3, (wheels[0] if wheels else read) / 1e3
 
 
-class Emulator:
+class EmulatorProcess:
     """`mobets emulate` as a child process, for --emulate."""
 
     def __init__(self, req: RunRequest, cfg_path: Path | None, out_dir: Path):
@@ -206,7 +206,7 @@ def _timeseries(rows: np.ndarray, truth: dict | None, lockstep: bool, kin: Kinem
 XBEE_CYCLE_PACKET_BYTES = 3 * (11 + 10)
 
 
-def _links(req: RunRequest, emulator: Emulator | None) -> tuple[str, str, str]:
+def _links(req: RunRequest, emulator: EmulatorProcess | None) -> tuple[str, str, str]:
     """(the servos' port, the CAN interface, its channel)."""
     if emulator is not None:
         dxl = emulator.ports["dynamixel"]
@@ -225,7 +225,7 @@ def _links(req: RunRequest, emulator: Emulator | None) -> tuple[str, str, str]:
 
 def run(cfg: MobetsConfig, req: RunRequest) -> int:
     prepare_out_dir(req.out_dir)
-    emulator = Emulator(req, req.config_path, req.out_dir) if req.emulate else None
+    emulator = EmulatorProcess(req, req.config_path, req.out_dir) if req.emulate else None
     dxl_url, can_if, can_ch = _links(req, emulator)
     n = int(math.floor(req.duration_s * req.rate_hz + 1e-9)) + 1
     ring = TelemetryRing.create(max(256, int(RING_SECONDS * req.rate_hz)), WIDTH)
@@ -348,7 +348,7 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt
 
 
-def _read_truth(emulator: Emulator) -> dict | None:
+def _read_truth(emulator: EmulatorProcess) -> dict | None:
     from mobets.firmware_mock.truth import read_truth
 
     return read_truth(emulator.truth) if emulator.truth.exists() and emulator.truth.stat().st_size else None
