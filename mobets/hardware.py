@@ -27,6 +27,7 @@ import numpy as np
 from mobets.config import ConfigError, MobetsConfig
 from mobets.drivers.dynamixel.mx64 import Mx64Arm
 from mobets.drivers.dynamixel.port import TransportPortHandler
+from mobets.drivers.dynamixel.state import Lifecycle
 from mobets.drivers.dynamixel.timing import PacketTiming
 from mobets.drivers.wheels.can_io import open_can_bus
 from mobets.drivers.wheels.client import BusSettings, WheelBoards
@@ -41,7 +42,16 @@ LOCKSTEP_PATIENCE_S = 0.25  # lock-step: how long a reply or a write may take (n
 SETUP_MARGIN_S = 0.05
 
 
+class HardwareStateError(RuntimeError):
+    """A lifecycle step out of order (a read before configure, a write before activate)."""
+
+
 class RobotHardware:
+    """The lifecycle is ros2_control's: UNCONFIGURED -configure-> INACTIVE -activate->
+    ACTIVE -deactivate-> INACTIVE, and close() -> FINALIZED from anywhere. Each step says
+    which states it needs; deactivate and close run from any, so every way out turns the
+    motors off."""
+
     def __init__(self, cfg: MobetsConfig, dynamixel_url: str, can_interface: str, can_channel: str, *,
                  rate_hz: float, lockstep: bool = False, delays_s: tuple[float, float, float] = (0.0, 0.0, 0.0)):
         self.cfg = cfg
@@ -69,9 +79,16 @@ class RobotHardware:
         # Lock-step playing a real-time loop's delays: the emulator samples the servos and
         # the boards this long before each tick (firmware_mock.robot.Delays).
         self._lockstep_age = (delays_s[0], delays_s[2])
+        self.state = Lifecycle.UNCONFIGURED
+
+    def _require(self, step: str, *allowed: Lifecycle) -> None:
+        if self.state not in allowed:
+            raise HardwareStateError(f"RobotHardware.{step}() needs it {' or '.join(s.value for s in allowed)}, "
+                                     f"but it is {self.state.value}")
 
     # -- lifecycle -------------------------------------------------------------------------
     def configure(self) -> list[str]:
+        self._require("configure", Lifecycle.UNCONFIGURED)
         bus = self.cfg.dynamixel
         # Lock-step: the servos' replies wait for the emulator's physics step, which on a
         # loaded host can take longer than a reply's 3 ms margin; a timed-out read retried
@@ -84,7 +101,7 @@ class RobotHardware:
                                                   self._setup_timing)
         if not self.port.openPort():
             raise ConfigError(f"{self.dynamixel_url}: could not open the servos' port")
-        notes = list(getattr(self.port.transport, "warnings", []) or [])
+        notes = list(self.port.transport.warnings)
         self.arm = Mx64Arm(self.port, bus, self.cfg.actuators.arm)
         self.arm.configure()
         try:
@@ -99,6 +116,7 @@ class RobotHardware:
                                                                              watchdog_s=self.watchdog_s, **send))
         beats = self.wheels.configure()
         notes += self._clear_stale_watchdog(beats)
+        self.state = Lifecycle.INACTIVE
         return notes
 
     def _clear_stale_watchdog(self, beats) -> list[str]:
@@ -118,6 +136,7 @@ class RobotHardware:
                 "last session stopped sending setpoints"]
 
     def activate(self) -> Measurement:
+        self._require("activate", Lifecycle.INACTIVE)
         # No deadline yet: the first state may take longer than a cycle's wait (a reply held
         # up for a few ms must not stop the run before it starts), so wait longer, and ask
         # again a few times; each read is a new SYNC and a new group read.
@@ -133,9 +152,12 @@ class RobotHardware:
             self.arm.activate()
             self.wheels.enable()
             self.port.timing = self._cycle_timing  # from here on, each cycle keeps its deadline
+            self.state = Lifecycle.ACTIVE
         return m
 
     def read(self, t: float, dt: float) -> Measurement:
+        if self.state is not Lifecycle.ACTIVE:  # activate reads while INACTIVE
+            self._require("read", Lifecycle.INACTIVE, Lifecycle.ACTIVE)
         m = self.m
         self._send_sync(t)  # before the arm's Sync Read: the boards answer while it runs
         asked = t if self.lockstep else time.monotonic()
@@ -170,6 +192,8 @@ class RobotHardware:
         return m
 
     def write(self, t: float, dt: float, tau: np.ndarray) -> None:
+        if self.state is not Lifecycle.ACTIVE:
+            self._require("write", Lifecycle.ACTIVE)
         # The wheels first: the emulator (or an adapter) handles their frames while the
         # arm's Sync Write is on the wire, rather than when the next Sync Read arrives.
         self.wheels.write_torque(float(tau[0]), float(tau[1]))
@@ -195,6 +219,8 @@ class RobotHardware:
                 self.arm.deactivate()
             except Exception as e:  # noqa: BLE001
                 errors.append(f"arm: {type(e).__name__}: {e}")
+        if self.state is Lifecycle.ACTIVE:
+            self.state = Lifecycle.INACTIVE
         return errors
 
     def close(self) -> None:
@@ -205,6 +231,7 @@ class RobotHardware:
                 pass
         if self.can_bus is not None:
             self.can_bus.shutdown()
+        self.state = Lifecycle.FINALIZED
 
     def counters(self) -> dict:
         arm = self.arm.counters if self.arm is not None else {}
