@@ -44,10 +44,12 @@ class PlantHardware:
         self.calls: Counter[str] = Counter()
         self.log: list[tuple[str, float]] = []  # (call, t): the order of reads and writes
         self.true_theta: list[np.ndarray] = []  # the plant's state at each read
+        self.true_pose: list[np.ndarray] = []  # and its platform's pose (x, y, phi)
         self.applied: list[np.ndarray] = []  # the torque each write held over its period
         # faults, switched by the test
         self.fail_reads_from: int | None = None  # read call index (0: the first cycle read) ...
         self.fail_reads_count = 0  # ... and how many reads from there fail
+        self.fail_reads_at: set[int] = set()  # and these read call indices as well
         self.fail_sleep_s = 0.0  # a failing read takes this long (a timeout, in wall time)
         self.fail_error = fail_error
         self.raise_on_read: dict[int, BaseException] = {}  # read call index -> raised there
@@ -85,9 +87,11 @@ class PlantHardware:
         if i in self.raise_on_read:
             raise self.raise_on_read[i]
         self.true_theta.append(self.plant.theta.copy())
+        self.true_pose.append(self.plant.pose.copy())
         if i in self.slow_reads:
             time.sleep(self.slow_reads[i])
-        if self.fail_reads_from is not None and self.fail_reads_from <= i < self.fail_reads_from + self.fail_reads_count:
+        window = self.fail_reads_from is not None and self.fail_reads_from <= i < self.fail_reads_from + self.fail_reads_count
+        if window or i in self.fail_reads_at:
             if self.fail_sleep_s:
                 time.sleep(self.fail_sleep_s)
             m = self.m

@@ -124,21 +124,24 @@ def test_lockstep_run_completes_and_reproduces_the_in_process_simulation(cfg, sc
 
 
 def test_odometry_in_the_rows_follows_the_wheels(cfg, scenario, rig, robot):
-    from mobets.model.multibody import integrate_platform
-
+    """The loop's odometry against what it did not compute: the plant's own platform pose
+    (integrated by its dynamics, the rolling constraint inside the pinocchio model), and
+    the heading in closed form, r / 2l times the wheels' turned difference, which no
+    integration scheme may drift from."""
     r = rig(50)
     r.run()
     c = columns(r.rows)
     theta = c["theta_meas"]
-    # it starts where the wheels place the platform (lock-step: the first tick reads the
-    # activation's state), theta_d(0)'s wheel angles being the path's start pose
-    d0 = theta[0] - r.reference.theta[0]
-    pose = integrate_platform(r.reference.pose[0], (d0[0], d0[1]), robot)
-    np.testing.assert_allclose(c["pose_odom"][0], pose, atol=1e-12)
-    assert abs(pose[2] - r.reference.pose[0][2]) > 0.05  # the scenario's wheel offsets turned it
-    for k in range(1, 50):
-        pose = integrate_platform(pose, (theta[k, 0] - theta[k - 1, 0], theta[k, 1] - theta[k - 1, 1]), robot)
-        np.testing.assert_allclose(c["pose_odom"][k], pose, atol=1e-12)
+    true_pose = np.array(r.hw.true_pose)
+    assert abs(true_pose[0, 2] - r.reference.pose[0][2]) > 0.05  # the scenario's wheel offsets turned it
+    # each wheel read to one encoder count: the pose to a few times that over the wheel radius
+    count = 2 * np.pi / (cfg.actuators.wheel.encoder_counts_per_motor_rev * cfg.actuators.wheel.gear_ratio)
+    np.testing.assert_allclose(c["pose_odom"][:, :2], true_pose[:, :2], rtol=0, atol=5 * count * robot.wheel_radius)
+    k = robot.wheel_radius / (2 * robot.half_track)
+    turned = (theta[:, 0] - theta[0, 0]) - (theta[:, 1] - theta[0, 1])
+    np.testing.assert_allclose(c["pose_odom"][:, 2] - c["pose_odom"][0, 2], k * turned, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(c["pose_odom"][:, 2], true_pose[:, 2], rtol=0, atol=5 * count * k)
+    assert np.ptp(true_pose[:, 0]) > 10 * count * robot.wheel_radius  # the platform did move
 
 
 # -- failed reads -----------------------------------------------------------------------------
@@ -183,9 +186,17 @@ def test_n_consecutive_failed_reads_end_in_a_safe_stop_naming_them(rig):
 
 
 def test_two_failures_then_a_good_read_reset_the_count(rig):
+    """Budget 3 in a row: failures at reads 10, 11, 13 and 14 (four, but never three in a
+    row) complete; 10, 11 and 12 stop."""
     r = rig(60, budget=FaultBudget(max_consecutive_failures=3, max_stale_s=10.0))
-    r.hw.fail_reads_from, r.hw.fail_reads_count = 10, 2
-    assert r.run().exit == "completed"
+    r.hw.fail_reads_at = {10, 11, 13, 14}
+    res = r.run()
+    assert res.exit == "completed", res.exit_reason
+    assert r.ctl.fresh.count(False) == 4
+    r.assert_shut_down()
+    r = rig(60, budget=FaultBudget(max_consecutive_failures=3, max_stale_s=10.0))
+    r.hw.fail_reads_at = {10, 11, 12}
+    assert r.run().exit == "safe_stop"
     r.assert_shut_down()
 
 

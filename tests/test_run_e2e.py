@@ -492,8 +492,13 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
     assert m["tracking_source"] == "measured (sensors and odometry)"
     assert m["tracking"]["ee_rms_mm"] is not None and m["tracking"]["ee_rms_mm"] >= 0
     assert "emulator" not in m
+    # What the sensors say must be tracking: the arm's measured joints on theta_d over the
+    # last 0.3 s (converged by ~0.35 s; 2-3 mrad RMS), the wheels within 0.1 rad of theirs.
     ts = read_csv(out / "timeseries.csv")
-    np.testing.assert_array_equal(ts["theta"], ts["theta_meas"])
+    late = ts.time >= ts.time[-1] - 0.3
+    error = np.abs(ts["theta_meas"][late] - ts["theta_d"][late])
+    assert error[:, 2:].max() < 0.02, error[:, 2:].max(axis=0)
+    assert error[:, :2].max() < 0.1, error[:, :2].max(axis=0)
     # The emulator saw every motor switched off when the run ended.
     assert emu_rc == 0, emu_err
     assert "torque on: none" in emu_err
