@@ -21,8 +21,8 @@ import time
 import numpy as np
 from mobets.firmware_mock.clock import ROBOT_TIME, WATCH
 from mobets.firmware_mock.physics_process import PhysicsProcess, PhysicsSpec
-from mobets.firmware_mock.plant import ExternalTorque, Friction, N
-from mobets.firmware_mock.robot import REALTIME_FRAME_S, build_plant
+from mobets.firmware_mock.plant import ExternalTorque, Friction, N, Plant
+from mobets.firmware_mock.robot import REALTIME_FRAME_S
 
 from mobets.config import load_config, load_scenario, scenario_path
 from mobets.model import nominal_robot, true_robot
@@ -78,7 +78,7 @@ def per_frame_cpu_us(plant, frames: int) -> tuple[float, float]:
 
 
 def realtime_process(cfg, scenario, seconds: float) -> dict:
-    plant = build_plant(cfg, scenario)
+    plant = Plant.at_start(cfg, scenario)
     physics = PhysicsProcess(PhysicsSpec(cfg, scenario, plant.y.copy(), REALTIME_FRAME_S, None,
                                          fifo_priority=45)).start()
     try:
@@ -99,7 +99,7 @@ def main() -> None:
     args = ap.parse_args()
     cfg = load_config()
     scenario = load_scenario(scenario_path(cfg))
-    compiled = build_plant(cfg, scenario)
+    compiled = Plant.at_start(cfg, scenario)
     python = PythonPlant(cfg, scenario, compiled.y.copy())
     rows = [("compiled (firmware_mock/plant.py)", *per_frame_cpu_us(compiled, args.frames)),
             ("Python over pinocchio's bindings (before)", *per_frame_cpu_us(python, max(200, args.frames // 10)))]

@@ -35,12 +35,12 @@ from pathlib import Path
 
 import numpy as np
 from mobets.firmware_mock.clock import ORIGIN, PID, ClockBlock, LagMeter
-from mobets.firmware_mock.plant import N, Plant
+from mobets.firmware_mock.plant import FRAME_SIZE, N, Plant
 from mobets.firmware_mock.truth import RawTruth, append_raw_rows
 
 from mobets.config import MobetsConfig, ScenarioConfig
 
-STATE_SIZE = 1 + (2 * N + 3) + N  # t, y = [theta, theta_dot, pose], f
+STATE_SIZE = FRAME_SIZE  # the state block holds one frame: t, y = [theta, theta_dot, pose], f
 # torque, holding, and a stall: at robot time STALL_AT the process stops for STALL_S (a
 # starved process, on purpose: the `stall` fault)
 COMMAND_SIZE = 2 * N + 2
@@ -157,7 +157,7 @@ class _FrameLoop:
         plant.holding[:] = cmd[N:2 * N]
         plant.advance(self.h, cmd[:N])
         t = (k + 1) * self.h
-        out[0], out[1:1 + 2 * N + 3], out[1 + 2 * N + 3:] = t, plant.y, plant.total_disturbance
+        plant.to_frame(t, out)
         self.state.write(out)
         if self.truth is not None:
             self.truth(t, plant.y, plant.applied_torque, plant.total_disturbance)

@@ -23,8 +23,12 @@ from mobets.config import MobetsConfig, ScenarioConfig, SineDisturbance, StepDis
 from mobets.model import nominal_robot, true_robot
 from mobets.model.compiled import kernel_model
 from mobets.model.multibody import MobileManipulator, integrate_platform
+from mobets.reference import start_of_path
 
 N = 5
+# One frame of the true robot, as the physics process publishes it (physics_process.py):
+# robot time, the state y = [theta, theta_dot, pose], and the total disturbance f.
+FRAME_SIZE = 1 + integrator.STATE + N
 
 
 class ExternalTorque:
@@ -101,6 +105,26 @@ class Plant:
         """The scenario's true robot against the configuration's nominal one."""
         return cls(true_robot(cfg, scenario), nominal_robot(cfg), scenario, np.array(cfg.joint_torque_limits),
                    cfg.simulation.plant_max_step_s if max_step is None else max_step)
+
+    @classmethod
+    def at_start(cls, cfg: MobetsConfig, scenario: ScenarioConfig) -> Plant:
+        """The true robot at the scenario's start: `initial_offset` away from the path's start."""
+        nominal = nominal_robot(cfg)
+        plant = cls.from_config(cfg, scenario)
+        pose_d0, theta_d0 = start_of_path(cfg, nominal)
+        plant.reset(*offset_start(pose_d0, theta_d0, np.array(cfg.initial_offset.theta_rad), nominal))
+        return plant
+
+    def to_frame(self, t: float, out: np.ndarray) -> None:
+        """Write the frame (FRAME_SIZE) at robot time t into out."""
+        out[0], out[1:1 + integrator.STATE], out[1 + integrator.STATE:] = t, self._y, self.total_disturbance
+
+    def load_frame(self, frame: np.ndarray) -> float:
+        """Take a frame's state and disturbance; returns its robot time."""
+        self.t = t = float(frame[0])
+        self._y[:] = frame[1:1 + integrator.STATE]
+        self.total_disturbance[:] = frame[1 + integrator.STATE:]
+        return t
 
     def reset(self, theta: np.ndarray, theta_dot: np.ndarray, pose: np.ndarray, t: float = 0.0) -> None:
         self.t = t

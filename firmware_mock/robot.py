@@ -39,14 +39,12 @@ import numpy as np
 from mobets.firmware_mock.actuators import Mount, Mx64Actuator
 from mobets.firmware_mock.dynamixel import DynamixelBus, Mx64
 from mobets.firmware_mock.physics_process import STATE_SIZE, PhysicsProcess, PhysicsSpec
-from mobets.firmware_mock.plant import N, Plant, offset_start
+from mobets.firmware_mock.plant import N, Plant
 from mobets.firmware_mock.pty_link import Output
 from mobets.firmware_mock.truth import TruthFile
 from mobets.firmware_mock.wheels import BoardConfig, SlcanAdapter, WheelBoard
 
 from mobets.config import MobetsConfig, ScenarioConfig
-from mobets.model import nominal_robot
-from mobets.reference import start_of_path
 
 GOAL_ADDRESS = {2: 102, 1: 71}  # Goal Current (P2), Goal Torque (P1)
 REALTIME_FRAME_S = 0.001  # the physics' frame in real time: the devices sample between frames
@@ -56,15 +54,6 @@ REALTIME_FRAME_S = 0.001  # the physics' frame in real time: the devices sample 
 MAX_SAMPLE_EXTRAPOLATION_S = 2 * REALTIME_FRAME_S
 LOCKSTEP_WAIT_S = 1.0  # past this a bus stops waiting for the other (a host using only one)
 
-
-
-def build_plant(cfg: MobetsConfig, scenario: ScenarioConfig) -> Plant:
-    """The true robot's plant at the scenario's start: offset from the path's start."""
-    nominal = nominal_robot(cfg)
-    plant = Plant.from_config(cfg, scenario)
-    pose_d0, theta_d0 = start_of_path(cfg, nominal)
-    plant.reset(*offset_start(pose_d0, theta_d0, np.array(cfg.initial_offset.theta_rad), nominal))
-    return plant
 
 
 class _PhysicalMx64(Mx64):
@@ -122,7 +111,7 @@ class EmulatedRobot:
         self.truth = truth
         self.lock = threading.RLock()
         self._cycle_done = threading.Condition(self.lock)
-        self.plant = build_plant(cfg, scenario)
+        self.plant = Plant.at_start(cfg, scenario)
 
         bus_cfg = cfg.dynamixel
         self.protocol = protocol if protocol is not None else bus_cfg.protocol
@@ -149,7 +138,7 @@ class EmulatedRobot:
         self.torque = np.zeros(5)
         # Real time: (robot time, state, torques) of the latest frame, replaced whole under
         # `lock` and read without it by the buses' sampling: one tuple, so never half old.
-        self._latest = (self.t, self.plant.y, self.torque)
+        self._note_latest()
         if not lockstep:  # lock-step senses after each step instead
             self.dynamixel.sample = self.sample_servos
         self.sense()
@@ -266,6 +255,11 @@ class EmulatedRobot:
             for i, a in enumerate(self.actuators):
                 a.sense(y[2 + i], y[N + 2 + i], self.torque[2 + i])
 
+    def _note_latest(self) -> None:
+        """The snapshot the buses sample from, replaced whole (y copied: the plant rewrites
+        its state in place)."""
+        self._latest = (self.t, self.plant.y.copy(), self.torque)
+
     def _sample(self, now: float) -> tuple[np.ndarray, float, np.ndarray]:
         """Real time: the robot at `now` (time.monotonic()), when a request reached a
         device, as a board latching its counter on SYNC does; not at the physics' last
@@ -307,7 +301,7 @@ class EmulatedRobot:
             truth_path = self.truth.path
         with self.lock:
             self._load_torques()
-            self._latest = (self.t, self.plant.y, self.torque)
+            self._note_latest()
             self.physics = PhysicsProcess(PhysicsSpec(self.cfg, self.scenario, self.plant.y.copy(),
                                                       REALTIME_FRAME_S, truth_path, fifo_priority=fifo_priority))
             self.physics.command(self.torque, self.plant.holding)
@@ -323,16 +317,11 @@ class EmulatedRobot:
         """Real time: take in the physics' latest frame, if there is a new one."""
         if self.physics is None or not self.physics.read(self._frame):
             return
-        f = self._frame
-        t = float(f[0])
-        if t == self.t:
+        if float(self._frame[0]) == self.t:
             return
         p = self.plant
-        p.y = f[1:1 + 2 * N + 3].copy()
-        p.t = t
-        p.total_disturbance[:] = f[1 + 2 * N + 3:]
-        self.t = t
-        self._latest = (t, p.y, self.torque)
+        self.t = t = p.load_frame(self._frame)
+        self._note_latest()
         for hook in self.on_step:
             hook(t)
         self.sense_wheels()
@@ -347,7 +336,7 @@ class EmulatedRobot:
         if inputs == self._published_inputs:
             return
         self._load_torques()
-        self._latest = (self.t, self.plant.y, self.torque)
+        self._note_latest()
         self.physics.command(self.torque, self.plant.holding)
         self._published_inputs = inputs
 

@@ -20,13 +20,11 @@ import time
 from collections import Counter
 
 import numpy as np
-from mobets.firmware_mock.plant import Plant, offset_start
+from mobets.firmware_mock.plant import Plant
 from mobets.firmware_mock.sensors import SensorModel
 
 from mobets.config import MobetsConfig, ScenarioConfig
 from mobets.loop.hardware import Measurement
-from mobets.model import nominal_robot
-from mobets.reference import start_of_path
 from mobets.telemetry.ring import TelemetryRing
 
 MOTORS = ("wheel_R", "wheel_L", "servo_1", "servo_2", "servo_3")
@@ -34,11 +32,8 @@ MOTORS = ("wheel_R", "wheel_L", "servo_1", "servo_2", "servo_3")
 
 class PlantHardware:
     def __init__(self, cfg: MobetsConfig, scenario: ScenarioConfig, *, fail_error: str = "servo(s) 2 did not answer"):
-        nominal = nominal_robot(cfg)
-        self.plant = Plant.from_config(cfg, scenario)
+        self.plant = Plant.at_start(cfg, scenario)
         self.sensors = SensorModel.from_config(cfg)
-        pose_d0, theta_d0 = start_of_path(cfg, nominal)
-        self.plant.reset(*offset_start(pose_d0, theta_d0, np.array(cfg.initial_offset.theta_rad), nominal))
         self.torque_on = dict.fromkeys(MOTORS, False)
         self.m = Measurement()
         self.calls: Counter[str] = Counter()

@@ -23,7 +23,8 @@ from mobets.firmware_mock.clock import (
 )
 from mobets.firmware_mock.faults import FaultSpecError, parse_fault
 from mobets.firmware_mock.physics_process import PhysicsProcess, PhysicsSpec
-from mobets.firmware_mock.robot import REALTIME_FRAME_S, build_plant
+from mobets.firmware_mock.plant import Plant
+from mobets.firmware_mock.robot import REALTIME_FRAME_S
 from mobets.firmware_mock.truth import TruthFile, raw_path, read_truth
 
 from mobets.emulator_watch import EmulatorWatch, lag_over_control
@@ -104,7 +105,7 @@ def test_a_stalled_physics_falls_behind_by_the_stall_and_says_so(cfg, scenario, 
     are published ~40 ms late, the meter sees it, and the truth's CSV still gets every frame."""
     path = tmp_path / "truth.csv"
     TruthFile(path).close()
-    plant = build_plant(cfg, scenario)
+    plant = Plant.at_start(cfg, scenario)
     physics = PhysicsProcess(PhysicsSpec(cfg, scenario, plant.y.copy(), REALTIME_FRAME_S, path)).start()
     try:
         physics.clock[WATCH] = 1.0

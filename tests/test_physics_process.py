@@ -14,7 +14,8 @@ from mobets.firmware_mock.physics_process import (
     PhysicsSpec,
     Seqlock,
 )
-from mobets.firmware_mock.robot import REALTIME_FRAME_S, build_plant
+from mobets.firmware_mock.plant import Plant
+from mobets.firmware_mock.robot import REALTIME_FRAME_S
 from mobets.firmware_mock.truth import TruthFile, read_truth
 
 SIZE = 64
@@ -71,7 +72,7 @@ def test_the_commanded_torque_is_what_the_physics_integrates(cfg, scenario, tmp_
     show them applied from the frame after they were published; time runs in frames."""
     path = tmp_path / "truth.csv"
     TruthFile(path).close()  # the header, as the emulator's start row would leave it
-    plant = build_plant(cfg, scenario)
+    plant = Plant.at_start(cfg, scenario)
     physics = PhysicsProcess(PhysicsSpec(cfg, scenario, plant.y.copy(), REALTIME_FRAME_S, path)).start()
     tau = np.array([0.05, -0.05, 0.0, 0.3, -0.1])
     frame = np.empty(STATE_SIZE)
