@@ -47,7 +47,7 @@ from mobets.loop.realtime import enter_realtime, leave_realtime
 
 IDS = (1, 2, 3)
 # Protocol 2.0 bytes of one cycle: Sync Read 14 + N, N statuses of 11 + 10, Sync Write
-# 14 + N (1 + 2) (performance-anchors section 2).
+# 14 + N (1 + 2) (docs/performance-notes.md §2).
 DXL_READ_BYTES = (14 + 3) + 3 * (11 + 10)
 DXL_BYTES = DXL_READ_BYTES + (14 + 3 * 3)
 # CAN bits: SYNC (1 B), 2 x ENCODER (8 B), 2 x DRIVE (4 B), 2 x SETPOINT (2 B), at

@@ -2,8 +2,8 @@
 
 A direct serial link needs nothing here: the Dynamixel bus already times its replies by
 wire time at the baud and each servo's return delay, and the SLCAN adapter by CAN bit
-time. A Zigbee (XBee) link adds what the radios do (protocol-facts section 6,
-performance-anchors section 2): each direction waits for the radio's packetization and
+time. A Zigbee (XBee) link adds what the radios do (docs/protocol-facts.md §6,
+docs/performance-notes.md §2): each direction waits for the radio's packetization and
 the air (a fixed latency), carries at most the measured throughput, and may lose a
 frame outright.
 """

@@ -8,7 +8,7 @@ time and return delays. `endpoint.tick(now)` is polled for output nobody asked f
 
 The pty is set raw at once, and the link keeps its own slave fd open: otherwise bytes
 written before the client opens are echoed in cooked mode, and the master reads EIO once
-the client closes (protocol-facts section 8).
+the client closes (docs/protocol-facts.md §8).
 """
 
 from __future__ import annotations

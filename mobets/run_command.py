@@ -48,7 +48,7 @@ RING_SECONDS = 2.0  # the consumer may fall this far behind before the loop drop
 
 
 # One Sync Read takes ~32-37 ms over the emulated Zigbee link (6 ms each way plus 35 kbps:
-# performance-anchors section 2): at 30 Hz 12 % of the deadlines went, at 25 Hz none.
+# docs/performance-notes.md §2): at 30 Hz 12 % of the deadlines went, at 25 Hz none.
 XBEE_RATE_HZ = 25.0
 
 

@@ -301,7 +301,7 @@ def test_sensor_quanta(cfg):
     arm_rate = 0.229 * 2 * math.pi / 60
     wheel_rate = wheel / cfg.actuators.wheel.velocity_window_s
     np.testing.assert_allclose(s.velocity_quantum, [wheel_rate, wheel_rate, arm_rate, arm_rate, arm_rate], rtol=1e-15)
-    # NOTES.md: one MX-64 count is 1.53 mrad
+    # docs/paper-notes.md: one MX-64 count is 1.53 mrad
     assert arm == pytest.approx(1.534e-3, rel=1e-3)
 
 

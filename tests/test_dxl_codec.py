@@ -46,7 +46,7 @@ P2_GOLDEN = [
     ("bulk write", "FFFFFD00 FE 1000 93 0120000200A000 021F00010050 B768", 0xFE, 0x93,
      "0120000200A000021F00010050", None),
     # The e-manual prints CRC 20 F2 here (copied from the Fast Sync Read example); the real
-    # CRC is DA 2D, which is also what the SDK emits (protocol-facts section 1).
+    # CRC is DA 2D, which is also what the SDK emits (docs/protocol-facts.md §1).
     ("fast bulk read", "FFFFFD00 FE 1200 9A 0384000400 077C000200 0492000100 DA2D", 0xFE, 0x9A,
      "0384000400077C0002000492000100", None),
     ("fast bulk read status", "FFFFFD00 FE 1400 55 00 03A6000000 67A4 00 07A501 2474 00 041F D9C1",

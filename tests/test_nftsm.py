@@ -192,7 +192,7 @@ def test_explicit_equivalent_acceleration_matches_hand_formula(gains, e1, e2, f,
     got = equivalent_acceleration(e1, e2, f, acc_d, g, dt=0.0)
     want = np.empty(N)
     for i in range(N):
-        # eq. (19) with ([e2]^(sigma2-1))^-1 e2 written as sign(e2) |e2|^(2 - sigma2) (NOTES.md)
+        # eq. (19) with ([e2]^(sigma2-1))^-1 e2 written as sign(e2) |e2|^(2 - sigma2) (docs/paper-notes.md)
         gain = (1.0 + g.k1[i] * g.sigma1 * abs(e1[i]) ** (g.sigma1 - 1.0)) / (g.sigma2 * g.k2[i])
         want[i] = -math.copysign(1.0, e2[i]) * abs(e2[i]) ** (2.0 - g.sigma2) * gain - f[i] + acc_d[i]
     # The terms are summed in a different order, so allow rounding on the largest of them.

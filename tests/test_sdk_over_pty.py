@@ -7,7 +7,7 @@ and the SRL 0 write wait that long here.
 
 P1 bulk read: GroupBulkRead.txPacket() raises TypeError on Protocol 1.0 in SDK 4.1.0 (it
 passes four arguments to Protocol1PacketHandler.bulkReadTx, which takes three;
-protocol-facts section 4, hazard 4), so that test calls ph.bulkReadTx + ph.readRx itself.
+docs/protocol-facts.md §4, hazard 4), so that test calls ph.bulkReadTx + ph.readRx itself.
 """
 
 from __future__ import annotations

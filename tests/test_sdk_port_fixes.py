@@ -19,8 +19,9 @@ from mobets.drivers.dynamixel import BulkRead, PacketTiming, TransportPortHandle
 from mobets.drivers.protocol import dxl1, dxl2
 from mobets.drivers.transport import make_transport
 
-# This VM stalls for tens of ms at times (performance-anchors intro); a reply must not lose
-# a race against such a stall, so tests wait generously. The SDK's own wait is 34 ms.
+# This VM stalls for tens of ms at times (docs/performance-notes.md, introduction): a reply
+# must not lose a race against such a stall, so tests wait generously. The SDK's own wait
+# is 34 ms.
 TIMING = PacketTiming(margin_s=0.25)
 PRESENT_POSITION = 132
 GOAL_POSITION = 116
@@ -70,7 +71,7 @@ def check_rx(port, data: bytes) -> None:
     assert bytes(got) == data, f"read {bytes(got).hex(' ')}"
 
 
-SDK_LOSES = bytes.fromhex("FF FF FD FF FD FD")  # protocol-facts section 4, hazard 3
+SDK_LOSES = bytes.fromhex("FF FF FD FF FD FD")  # docs/protocol-facts.md §4, hazard 3
 
 
 @pytest.mark.parametrize(

@@ -2,7 +2,7 @@
 
 In dynamixel-sdk 4.1.0, GroupBulkRead.txPacket passes a fourth argument (fast_option) to
 Protocol1PacketHandler.bulkReadTx, which takes three, so every P1 bulk read raises
-TypeError (protocol-facts section 4, hazard 4). The parameters it builds for P1,
+TypeError (docs/protocol-facts.md §4, hazard 4). The parameters it builds for P1,
 [len, id, addr] per device, are right; only the call is wrong.
 """
 

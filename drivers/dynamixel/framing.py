@@ -1,4 +1,4 @@
-"""Byte-level repairs between dynamixel-sdk 4.1.0 and the wire (protocol-facts section 4).
+"""Byte-level repairs between dynamixel-sdk 4.1.0 and the wire (docs/protocol-facts.md §4).
 
 TX: `txPacket` throws away `addStuffing`'s result, so a packet whose INST..PARAMS hold
 FF FF FD goes out unstuffed with the wrong LENGTH and CRC. `restuff` re-frames it.

@@ -1,7 +1,7 @@
 """TransportPortHandler: dynamixel-sdk's PortHandler on any Transport, with its bugs fixed.
 
 The packet handlers touch a port only through is_using, clearPort, writePort, readPort,
-setPacketTimeout(Millis), isPacketTimeout and getBaudRate (protocol-facts section 4), so
+setPacketTimeout(Millis), isPacketTimeout and getBaudRate (docs/protocol-facts.md §4), so
 those are what this class redefines:
 
 - the clock is time.monotonic(), so an NTP step neither fires nor stalls a timeout;
@@ -138,7 +138,7 @@ class TransportPortHandler(PortHandler):
             return False
         if not self._fired:
             # Like the SDK, stay expired until re-armed: later readRx calls of the same
-            # sync read then time out at once (protocol-facts section 4, hazard 6).
+            # sync read then time out at once (docs/protocol-facts.md §4, hazard 6).
             self._fired = True
             self.packet_timeout = 0
             self.counters.timeouts += 1

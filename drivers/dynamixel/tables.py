@@ -1,6 +1,6 @@
 """The MX-64 control tables as the host driver sees them: data, no I/O.
 
-Two firmwares, two tables (protocol-facts section 3): model 311, MX-64(2.0), speaks
+Two firmwares, two tables (docs/protocol-facts.md §3): model 311, MX-64(2.0), speaks
 Protocol 2.0; model 310, the stock MX-64T/AT, speaks Protocol 1.0. Only the items the
 driver touches are listed, each as a frozen `Register(name, address, size, ...)`, and a
 table maps name -> register and address -> name (lerobot's `{name: (address, size)}`

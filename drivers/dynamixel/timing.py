@@ -21,8 +21,8 @@ from mobets.drivers.transport.base import BITS_PER_BYTE
 class PacketTiming:
     # Return Delay Time: register 9 (P2) / 5 (P1), 2 us per unit; MX-64 ships with 250.
     return_delay_s: float = 500e-6
-    # Sleep/wake jitter is ~0.1 ms p50 and ~1 ms p99 under SCHED_OTHER (performance-anchors
-    # section 3); raise this on a loaded or virtualised host.
+    # Sleep/wake jitter is ~0.1 ms p50 and ~1 ms p99 under SCHED_OTHER (docs/performance-notes.md
+    # §3); raise this on a loaded or virtualised host.
     margin_s: float = 3e-3
 
     def __post_init__(self) -> None:

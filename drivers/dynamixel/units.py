@@ -7,7 +7,7 @@ rad, rad/s and N m. Between them sit two things this module keeps apart:
 - the joint's calibration (`Joint`): the servo's count at joint angle 0, whether the
   servo counts the joint's way, and the gear ratio from servo to joint.
 
-Units (protocol-facts section 3): position 4096 counts per servo revolution; velocity
+Units (docs/protocol-facts.md §3): position 4096 counts per servo revolution; velocity
 0.229 rpm (P2) or 0.114 rpm (P1); current 3.36 mA (P2 Present/Goal Current) or 4.5 mA
 (P1 Goal Torque, and Current(68) = 2048 + I / 4.5 mA); P1 Present Load 0.1 % of the
 servo's maximum torque.

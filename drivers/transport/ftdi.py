@@ -3,8 +3,8 @@
 An FTDI chip forwards received bytes to the host when its buffer fills or its latency
 timer (default 16 ms) runs out. A Dynamixel status packet never fills the buffer, so every
 reply waits the full timer: 16 ms caps a bus at about 55 Hz, 1 ms lets it reach 450-700 Hz
-(performance-anchors section 2). The kernel shows the timer in sysfs (protocol-facts
-section 5); the sysfs root is a parameter so that a test can stand in a directory of its own.
+(docs/performance-notes.md §2). The kernel shows the timer in sysfs (docs/protocol-facts.md
+§5); the sysfs root is a parameter so that a test can stand in a directory of its own.
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 pyserial opens and configures the tty (raw mode, baud, the exclusive flock); reads go
 straight to the fd with select() + os.read, so a wait costs no CPU and returns with the
 first byte. A pty takes any baud and moves bytes at memory speed: its wire time is not
-real and has to be modelled by whoever plays the device (protocol-facts section 8).
+real and has to be modelled by whoever plays the device (docs/protocol-facts.md §8).
 """
 
 from __future__ import annotations

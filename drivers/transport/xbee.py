@@ -40,10 +40,10 @@ TX_REQUEST_OVERHEAD = 18  # 7E, length(2), type, frame ID, dest64(8), dest16(2),
 class XBeeLinkModel:
     """What one direction of a radio hop costs beyond the host UART's own wire time.
 
-    The air figures are arithmetic from the 802.15.4 PHY (performance-anchors section 2):
+    The air figures are arithmetic from the 802.15.4 PHY (docs/performance-notes.md §2):
     per frame ~33 B of PHY..APS headers, the MAC ACK and a mean CSMA backoff, about 2.8 ms,
     plus 32 us per payload byte at 250 kbps. No measured per-hop latency was found
-    (protocol-facts section 6), so treat this as an estimate and override latency_ms once
+    (docs/protocol-facts.md §6), so treat this as an estimate and override latency_ms once
     the link has been measured.
     """
 

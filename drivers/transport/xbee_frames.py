@@ -1,6 +1,6 @@
 """XBee API frames on a byte stream: cutting the stream into frames, and building them.
 
-digi-xbee's packet classes build, check and parse one frame (protocol-facts section 6);
+digi-xbee's packet classes build, check and parse one frame (docs/protocol-facts.md §6);
 what they do not do is find frames in a stream. `ApiFrameReader` does that part only:
 find 0x7E, undo AP=2 escaping, take LENGTH + 4 bytes, and hand the frame to
 `digi.xbee.packets.factory.build_frame`, which checks the checksum. Escaping must be undone

@@ -146,7 +146,7 @@ class NftsmController(Controller):
 
 
 class EsoNftsmController(Controller):
-    """Theorem 2 with eq. (35): the ESO's x3_hat in place of f (NOTES.md: not eq. 36)."""
+    """Theorem 2 with eq. (35): the ESO's x3_hat in place of f (docs/paper-notes.md: not eq. 36)."""
 
     name = "eso-nftsm"
 
