@@ -39,7 +39,7 @@ class FaultSpecError(ConfigError):
 
 
 @dataclass(frozen=True)
-class Fault:
+class FaultSpec:
     kind: str
     bus: str = "dynamixel"
     id: int | None = None
@@ -53,7 +53,7 @@ class Fault:
         return self.start <= t < self.stop
 
 
-def parse_fault(spec: str) -> Fault:
+def parse_fault(spec: str) -> FaultSpec:
     kind, _, rest = spec.partition(":")
     kind = kind.strip()
     kinds = BUS_KINDS + DEVICE_KINDS + PHYSICS_KINDS
@@ -66,7 +66,7 @@ def parse_fault(spec: str) -> Fault:
             raise FaultSpecError(f"--fault {spec!r}: '{item}' is not key=value")
         args[key.strip()] = value.strip()
     try:
-        fault = Fault(
+        fault = FaultSpec(
             kind=kind,
             bus=args.pop("bus", "dynamixel"),
             id=int(args.pop("id")) if "id" in args else None,
@@ -98,7 +98,7 @@ class FaultyLink:
     """Applies the bus faults of one bus to the replies of its endpoint."""
 
     inner: Endpoint
-    faults: list[Fault]
+    faults: list[FaultSpec]
     clock: object  # a callable giving robot time
     seed: int = 7
     injected: dict[str, int] = field(default_factory=dict)
@@ -151,7 +151,7 @@ class DeviceFaults:
     """Unplugs servos and raises their hardware errors when robot time reaches a fault.
     A hardware error's condition goes at `to`, if given (a P2 shutdown stays latched)."""
 
-    def __init__(self, faults: list[Fault], bus, servos):
+    def __init__(self, faults: list[FaultSpec], bus, servos):
         self.faults = [f for f in faults if f.kind in DEVICE_KINDS]
         self.bus, self.servos = bus, {s.id: s for s in servos}
         self._raised: set[int] = set()

@@ -13,7 +13,12 @@ from mobets.firmware_mock.dynamixel.control_table import (
            Item,
            OperatingMode,
 )
-from mobets.firmware_mock.dynamixel.device import Fault, HardwareError, Mx64, Present
+from mobets.firmware_mock.dynamixel.device import (
+           HardwareError,
+           InstructionFault,
+           Mx64,
+           Present,
+)
 
 __all__ = ["DynamixelBus", "reply_schedule", "MX64_P1", "MX64_P2", "ControlTable", "Item", "OperatingMode",
-           "Fault", "HardwareError", "Mx64", "Present"]
+           "InstructionFault", "HardwareError", "Mx64", "Present"]

@@ -39,7 +39,7 @@ from typing import Callable
 
 from mobets.drivers.protocol import dxl1, dxl2
 from mobets.firmware_mock.dynamixel.control_table import baud_matches
-from mobets.firmware_mock.dynamixel.device import Fault, Mx64
+from mobets.firmware_mock.dynamixel.device import InstructionFault, Mx64
 
 BITS_PER_BYTE = 10  # start + 8 data + stop
 P2_BYTE_GAP_S = 1.5e-3
@@ -185,31 +185,31 @@ class DynamixelBus:
             return []  # the MX(2.0) FW42+ guard: broadcast + reset-all is ignored
         return self._each(f.id, f.instruction, broadcast, lambda d: self._run2(d, f.instruction, p))
 
-    def _run2(self, d: Mx64, instruction: int, p: bytes) -> tuple[Fault | None, bytes, Callable | None]:
+    def _run2(self, d: Mx64, instruction: int, p: bytes) -> tuple[InstructionFault | None, bytes, Callable | None]:
         I = dxl2.Instruction
         if instruction == I.READ:
             if len(p) != 4:
-                return Fault.LENGTH, b"", None
+                return InstructionFault.LENGTH, b"", None
             fault, data = d.read(_u16(p, 0), _u16(p, 2))
             return fault, data, None
         if instruction in (I.WRITE, I.REG_WRITE):
             if len(p) < 3:
-                return Fault.LENGTH, b"", None
+                return InstructionFault.LENGTH, b"", None
             op = d.write if instruction == I.WRITE else d.reg_write
             return op(_u16(p, 0), p[2:]), b"", None
         if instruction == I.ACTION:
             return d.action(), b"", None
         if instruction == I.FACTORY_RESET:
             if len(p) != 1:
-                return Fault.LENGTH, b"", None
+                return InstructionFault.LENGTH, b"", None
             if p[0] not in (0xFF, 0x01, 0x02):
-                return Fault.RANGE, b"", None
+                return InstructionFault.RANGE, b"", None
             return None, b"", lambda: d.factory_reset(p[0])
         if instruction == I.REBOOT:
             return None, b"", d.reboot
         if instruction == I.CLEAR:
             return d.clear(p), b"", None
-        return Fault.INSTRUCTION, b"", None  # incl. Fast Sync/Bulk Read, Control Table Backup
+        return InstructionFault.INSTRUCTION, b"", None  # incl. Fast Sync/Bulk Read, Control Table Backup
 
     # -- Protocol 1.0 ----------------------------------------------------------------------
     def _execute1(self, f: dxl1.Frame) -> list[_Reply]:
@@ -228,29 +228,29 @@ class DynamixelBus:
             return []  # every device would answer at once
         return self._each(f.id, f.code, broadcast, lambda d: self._run1(d, f.code, p))
 
-    def _run1(self, d: Mx64, instruction: int, p: bytes) -> tuple[Fault | None, bytes, Callable | None]:
+    def _run1(self, d: Mx64, instruction: int, p: bytes) -> tuple[InstructionFault | None, bytes, Callable | None]:
         I = dxl1.Instruction
         if instruction == I.PING:
             return None, b"", None
         if instruction == I.READ:
             if len(p) != 2:
-                return Fault.INSTRUCTION, b"", None
+                return InstructionFault.INSTRUCTION, b"", None
             fault, data = d.read(p[0], p[1])
             return fault, data, None
         if instruction in (I.WRITE, I.REG_WRITE):
             if len(p) < 2:
-                return Fault.INSTRUCTION, b"", None
+                return InstructionFault.INSTRUCTION, b"", None
             op = d.write if instruction == I.WRITE else d.reg_write
             return op(p[0], p[1:]), b"", None
         if instruction == I.ACTION:
             return d.action(), b"", None
         if instruction == I.FACTORY_RESET:
             return None, b"", d.factory_reset
-        return Fault.INSTRUCTION, b"", None  # Reboot (0x08) is a Protocol 2.0 instruction
+        return InstructionFault.INSTRUCTION, b"", None  # Reboot (0x08) is a Protocol 2.0 instruction
 
     # -- shared ----------------------------------------------------------------------------
     def _each(self, packet_id: int, instruction: int, broadcast: bool,
-              run: Callable[[Mx64], tuple[Fault | None, bytes, Callable | None]]) -> list[_Reply]:
+              run: Callable[[Mx64], tuple[InstructionFault | None, bytes, Callable | None]]) -> list[_Reply]:
         """Run a unicast/broadcast instruction on its targets; statuses only for unicast."""
         replies = []
         for d in self._listening() if broadcast else self._addressed(packet_id):
@@ -263,7 +263,7 @@ class DynamixelBus:
 
     def _crc_error(self, packet_id: int, instruction: int) -> list[_Reply]:
         """No device has ID 0xFE, so a corrupted broadcast goes unanswered."""
-        return [self._status(d, Fault.CRC, b"", packet_id) for d in self._addressed(packet_id)
+        return [self._status(d, InstructionFault.CRC, b"", packet_id) for d in self._addressed(packet_id)
                 if self._answers(d, instruction)]
 
     def _group_read(self, requests: list[tuple[int, int, int]]) -> list[_Reply]:
@@ -286,7 +286,7 @@ class DynamixelBus:
             return True
         return d.status_return_level >= (1 if instruction in self._reads else 2)
 
-    def _status(self, d: Mx64, fault: Fault | None, params: bytes, reply_id: int | None = None) -> _Reply:
+    def _status(self, d: Mx64, fault: InstructionFault | None, params: bytes, reply_id: int | None = None) -> _Reply:
         reply_id = d.id if reply_id is None else reply_id
         error = d.status_error(fault)
         packet = dxl2.encode_status(reply_id, error, params) if self.protocol == 2 \

@@ -4,7 +4,7 @@ It keeps every byte of its control table and applies the firmware's checks on a 
 so what a host writes is what a later read returns, and a bad write changes nothing.
 Physics reads the commands (`torque_enabled`, `operating_mode`, `goal_current_raw`, ...),
 writes the sensed state with `set_present` and raises faults with `inject_hardware_error`.
-Errors stay protocol-neutral (`Fault`) until `status_error` builds the status byte.
+Errors stay protocol-neutral (`InstructionFault`) until `status_error` builds the status byte.
 
 Shutdown differs by firmware, as the e-manual says:
 - P2: a Hardware Error Status bit that is also in Shutdown(63) clears Torque Enable and
@@ -38,7 +38,10 @@ RDT_UNIT_S = 2e-6
 TICK_MODULO = 32768  # Realtime Tick counts milliseconds, 0..32767
 
 
-class Fault(Enum):
+class InstructionFault(Enum):
+    """Why a device refused an instruction: the status packet's error, before the protocol
+    encodes it (P2's error number, P1's error bits)."""
+
     RESULT_FAIL = "result fail"
     INSTRUCTION = "instruction"
     CRC = "crc"
@@ -62,11 +65,11 @@ class HardwareError(IntFlag):
 
 P1_HARDWARE_BITS = HardwareError.INPUT_VOLTAGE | HardwareError.OVERHEATING | HardwareError.OVERLOAD
 P2_ALERT = 0x80
-_P2_ERROR = {None: 0, Fault.RESULT_FAIL: 1, Fault.INSTRUCTION: 2, Fault.CRC: 3, Fault.RANGE: 4,
-             Fault.LENGTH: 5, Fault.LIMIT: 6, Fault.ANGLE_LIMIT: 6, Fault.ACCESS: 7}
+_P2_ERROR = {None: 0, InstructionFault.RESULT_FAIL: 1, InstructionFault.INSTRUCTION: 2, InstructionFault.CRC: 3, InstructionFault.RANGE: 4,
+             InstructionFault.LENGTH: 5, InstructionFault.LIMIT: 6, InstructionFault.ANGLE_LIMIT: 6, InstructionFault.ACCESS: 7}
 # P1 has no access/length/limit errors of its own: "out of the range for use" is the Range bit.
-_P1_ERROR = {None: 0, Fault.RESULT_FAIL: 0x08, Fault.INSTRUCTION: 0x40, Fault.CRC: 0x10, Fault.RANGE: 0x08,
-             Fault.LENGTH: 0x08, Fault.LIMIT: 0x08, Fault.ANGLE_LIMIT: 0x02, Fault.ACCESS: 0x08}
+_P1_ERROR = {None: 0, InstructionFault.RESULT_FAIL: 0x08, InstructionFault.INSTRUCTION: 0x40, InstructionFault.CRC: 0x10, InstructionFault.RANGE: 0x08,
+             InstructionFault.LENGTH: 0x08, InstructionFault.LIMIT: 0x08, InstructionFault.ANGLE_LIMIT: 0x02, InstructionFault.ACCESS: 0x08}
 CLEAR_MULTI_TURN = b"\x01\x44\x58\x4c\x22"  # Clear's option 0x01 and its fixed key "DXL\""
 # The writable items that _encode_present reads or writes, per firmware: only a write that
 # touches one of them can change what the present registers say (P1's Current is both).
@@ -266,17 +269,17 @@ class Mx64:
             return b""
         return bytes([self.model_number & 0xFF, self.model_number >> 8, self.value("Firmware Version")])
 
-    def read(self, address: int, length: int) -> tuple[Fault | None, bytes]:
+    def read(self, address: int, length: int) -> tuple[InstructionFault | None, bytes]:
         if address < 0 or length < 0 or address + length > self.table.end:
-            return Fault.ACCESS, b""
+            return InstructionFault.ACCESS, b""
         if self._plain(address, length):
             return None, bytes(self.memory[address:address + length])
         return None, bytes(self.memory[self._resolve(a)] for a in range(address, address + length))
 
-    def write(self, address: int, data: bytes, *, commit: bool = True) -> Fault | None:
+    def write(self, address: int, data: bytes, *, commit: bool = True) -> InstructionFault | None:
         """Write data at address, all or nothing. commit=False only checks."""
         if not data:
-            return Fault.LENGTH
+            return InstructionFault.LENGTH
         staged = bytearray(self.memory)
         touched: dict[int, Item] = {}
         covered: set[int] = set()
@@ -286,7 +289,7 @@ class Mx64:
             item = item_at(a)
             if item is None:
                 if i == 0 or address + i >= end:
-                    return Fault.ACCESS
+                    return InstructionFault.ACCESS
                 continue  # a reserved byte inside the span: the firmware skips it
             touched[item.address] = item
             covered.add(a)
@@ -302,25 +305,25 @@ class Mx64:
             self._apply_hardware()
         return fault
 
-    def reg_write(self, address: int, data: bytes) -> Fault | None:
+    def reg_write(self, address: int, data: bytes) -> InstructionFault | None:
         fault = self.write(address, data, commit=False)
         if fault is None:
             self._registered = (address, bytes(data))
             self._put(self.table[self.table.registered], 1)
         return fault
 
-    def action(self) -> Fault | None:
+    def action(self) -> InstructionFault | None:
         if self._registered is None:
-            return Fault.INSTRUCTION
+            return InstructionFault.INSTRUCTION
         address, data = self._registered
         self._registered = None
         self._put(self.table[self.table.registered], 0)
         return self.write(address, data)
 
-    def factory_reset(self, option: int = 0xFF) -> Fault | None:
+    def factory_reset(self, option: int = 0xFF) -> InstructionFault | None:
         """0xFF everything, 0x01 all but ID, 0x02 all but ID and Baud Rate (P1: always 0xFF)."""
         if option not in (0xFF, 0x01, 0x02):
-            return Fault.RANGE
+            return InstructionFault.RANGE
         kept_names = {0xFF: (), 0x01: ("ID",), 0x02: ("ID", "Baud Rate")}[option]
         kept = {name: self.value(name) for name in kept_names}
         for item in self.table.items:
@@ -336,18 +339,18 @@ class Mx64:
         self._boot_time = None
         self._boot()
 
-    def clear(self, params: bytes) -> Fault | None:
+    def clear(self, params: bytes) -> InstructionFault | None:
         """P2 Clear: bring Present Position back within one revolution; not while moving."""
         if bytes(params) != CLEAR_MULTI_TURN:
-            return Fault.RANGE
+            return InstructionFault.RANGE
         if self.value("Moving"):
-            return Fault.RESULT_FAIL
+            return InstructionFault.RESULT_FAIL
         reported = self.value("Present Position")
         self._turn_offset += reported - reported % 4096
         self._encode_present()
         return None
 
-    def status_error(self, fault: Fault | None) -> int:
+    def status_error(self, fault: InstructionFault | None) -> int:
         """The ERR byte of a status packet reporting fault (None: success)."""
         if self.protocol == 2:
             return _P2_ERROR[fault] | (P2_ALERT if self.hardware_error else 0)
@@ -409,32 +412,32 @@ class Mx64:
         elif self.hardware_error & mask:
             self._put("Torque Limit", 0)
 
-    def _check_access(self, items: list[Item], staged: bytearray) -> Fault | None:
+    def _check_access(self, items: list[Item], staged: bytearray) -> InstructionFault | None:
         torque_on = self.value("Torque Enable") == 1
         eeprom_locked = torque_on if self.protocol == 2 else self.value("Lock") == 1
         for item in items:
             if item.access is Access.R or (item.area is Area.EEPROM and eeprom_locked):
-                return Fault.ACCESS
+                return InstructionFault.ACCESS
             # P1 Lock: "the power must be turned off and then turned on again to change into 0".
             if item.name == "Lock" and self.value("Lock") == 1 and self._get(item, staged) == 0:
-                return Fault.ACCESS
+                return InstructionFault.ACCESS
         return None
 
-    def _check_length(self, items: list[Item], covered: set[int]) -> Fault | None:
+    def _check_length(self, items: list[Item], covered: set[int]) -> InstructionFault | None:
         if self.protocol == 1:
             return None  # P1 firmware takes part of an item as plain memory
         for item in items:
             if not covered.issuperset(range(item.address, item.end)):
-                return Fault.LENGTH
+                return InstructionFault.LENGTH
         return None
 
-    def _check_values(self, items: list[Item], staged: bytearray) -> Fault | None:
+    def _check_values(self, items: list[Item], staged: bytearray) -> InstructionFault | None:
         values = {}
         for item in items:
             raw = int.from_bytes(staged[item.address:item.end], "little")
             value = item.decode(raw)
             if value is None or not item.in_range(value):
-                return Fault.RANGE
+                return InstructionFault.RANGE
             values[item.name] = value
         mode: OperatingMode | None = None  # only bounds that hold in some modes need it
         for item in items:
@@ -450,9 +453,9 @@ class Mx64:
                 else:
                     ok = v >= limit if bound.side == "min" else abs(v) <= limit
                 if not ok:
-                    return Fault.ANGLE_LIMIT if bound.kind is LimitKind.ANGLE else Fault.LIMIT
+                    return InstructionFault.ANGLE_LIMIT if bound.kind is LimitKind.ANGLE else InstructionFault.LIMIT
         if values.get("Torque Enable") == 1 and self.protocol == 2 and self.in_shutdown:
-            return Fault.RESULT_FAIL
+            return InstructionFault.RESULT_FAIL
         return None
 
     def _mode(self, memory: bytearray) -> OperatingMode:
