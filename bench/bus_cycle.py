@@ -40,7 +40,7 @@ from mobets.drivers.dynamixel.timing import PacketTiming
 from mobets.drivers.wheels.can_io import open_can_bus
 from mobets.drivers.wheels.client import BusSettings, WheelBoards
 
-from mobets.config import load_config
+from mobets.core.config import load_config
 from mobets.hardware import RobotHardware
 from mobets.loop.cpu import cpu_seconds
 from mobets.loop.realtime import enter_realtime, leave_realtime

@@ -3,7 +3,7 @@
     python bench/physics_cost.py [--frames N] [--seconds S]
 
 1. The plant alone, one 1 ms frame (2 RK4 substeps of 0.5 ms) at a time, in this
-   process: the compiled plant (firmware_mock/plant.py) against the same equations
+   process: the compiled plant (mobets/core/plant.py) against the same equations
    stepped in Python over pinocchio's bindings (the plant as it was, kept here as the
    baseline), so that the ratio comes from one run.
 2. The physics process in real time (firmware_mock/physics_process.py), on its 1 ms grid
@@ -21,12 +21,12 @@ import time
 import numpy as np
 from mobets.firmware_mock.clock import ROBOT_TIME, WATCH
 from mobets.firmware_mock.physics_process import PhysicsProcess, PhysicsSpec
-from mobets.firmware_mock.plant import ExternalTorque, Friction, N, Plant
+from mobets.core.plant import ExternalTorque, Friction, N, Plant
 from mobets.firmware_mock.robot import REALTIME_FRAME_S
 
-from mobets.config import load_config, load_scenario, scenario_path
-from mobets.model import nominal_robot, true_robot
-from mobets.model.dynamics import ReducedDynamics
+from mobets.core.config import load_config, load_scenario, scenario_path
+from mobets.core.model import nominal_robot, true_robot
+from mobets.core.model.dynamics import ReducedDynamics
 
 
 class PythonPlant:
@@ -101,7 +101,7 @@ def main() -> None:
     scenario = load_scenario(scenario_path(cfg))
     compiled = Plant.at_start(cfg, scenario)
     python = PythonPlant(cfg, scenario, compiled.y.copy())
-    rows = [("compiled (firmware_mock/plant.py)", *per_frame_cpu_us(compiled, args.frames)),
+    rows = [("compiled (mobets/core/plant.py)", *per_frame_cpu_us(compiled, args.frames)),
             ("Python over pinocchio's bindings (before)", *per_frame_cpu_us(python, max(200, args.frames // 10)))]
     print("| plant, one 1 ms frame | CPU µs per ms of robot time | frame p50 µs | / real time |")
     print("|---|---|---|---|")

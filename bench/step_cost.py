@@ -13,14 +13,14 @@ import gc
 import time
 
 import numpy as np
-from mobets.firmware_mock.plant import Plant
+from mobets.core.plant import Plant
 
-from mobets.config import load_config, load_scenario, scenario_path
-from mobets.control.eso import EsoParams, eso_step
-from mobets.control.law import make_controller
-from mobets.model import nominal_robot
-from mobets.model.dynamics import ReducedDynamics
-from mobets.model.kinematics import Kinematics
+from mobets.core.config import load_config, load_scenario, scenario_path
+from mobets.core.control.eso import EsoParams, eso_step
+from mobets.core.control.law import make_controller
+from mobets.core.model import nominal_robot
+from mobets.core.model.dynamics import ReducedDynamics
+from mobets.core.model.kinematics import Kinematics
 
 
 def measure(fn, calls: int) -> tuple[float, float]:

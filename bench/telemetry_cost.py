@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mobets.config import load_config
+from mobets.core.config import load_config
 from mobets.loop.rows import SLICES, WIDTH
 from mobets.telemetry.ring import TelemetryRing
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 from mobets.firmware_mock.dynamixel import Mx64, OperatingMode
 
-from mobets.config import ArmActuatorConfig
+from mobets.core.config import ArmActuatorConfig
 
 P2_CURRENT_A = 3.36e-3
 P1_CURRENT_A = 4.5e-3

@@ -29,7 +29,7 @@ from mobets.firmware_mock.robot import Delays, EmulatedRobot
 from mobets.firmware_mock.truth import TruthFile
 from mobets.firmware_mock.wheels_process import WHEELS, WheelsProcess, WheelsSpec
 
-from mobets.config import ConfigError, MobetsConfig, ScenarioConfig
+from mobets.core.config import ConfigError, MobetsConfig, ScenarioConfig
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from mobets.firmware_mock.dynamixel import HardwareError
 from mobets.firmware_mock.pty_link import Endpoint, Output
 
-from mobets.config import ConfigError
+from mobets.core.config import ConfigError
 
 BUS_KINDS = ("drop", "corrupt", "delay", "noise")
 DEVICE_KINDS = ("silent", "hwerror")

@@ -35,10 +35,10 @@ from pathlib import Path
 
 import numpy as np
 from mobets.firmware_mock.clock import ORIGIN, PID, ClockBlock, LagMeter
-from mobets.firmware_mock.plant import FRAME_SIZE, N, Plant
+from mobets.core.plant import FRAME_SIZE, N, Plant
 from mobets.firmware_mock.truth import RawTruth, append_raw_rows
 
-from mobets.config import MobetsConfig, ScenarioConfig
+from mobets.core.config import MobetsConfig, ScenarioConfig
 
 STATE_SIZE = FRAME_SIZE  # the state block holds one frame: t, y = [theta, theta_dot, pose], f
 # torque, holding, and a stall: at robot time STALL_AT the process stops for STALL_S (a

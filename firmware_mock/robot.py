@@ -39,12 +39,12 @@ import numpy as np
 from mobets.firmware_mock.actuators import Mount, Mx64Actuator
 from mobets.firmware_mock.dynamixel import DynamixelBus, Mx64
 from mobets.firmware_mock.physics_process import STATE_SIZE, PhysicsProcess, PhysicsSpec
-from mobets.firmware_mock.plant import N, Plant
+from mobets.core.plant import N, Plant
 from mobets.firmware_mock.pty_link import Output
 from mobets.firmware_mock.truth import TruthFile
 from mobets.firmware_mock.wheels import BoardConfig, SlcanAdapter, WheelBoard
 
-from mobets.config import MobetsConfig, ScenarioConfig
+from mobets.core.config import MobetsConfig, ScenarioConfig
 
 GOAL_ADDRESS = {2: 102, 1: 71}  # Goal Current (P2), Goal Torque (P1)
 REALTIME_FRAME_S = 0.001  # the physics' frame in real time: the devices sample between frames

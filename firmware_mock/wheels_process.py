@@ -42,7 +42,7 @@ from mobets.firmware_mock.physics_process import (
 from mobets.firmware_mock.pty_link import PtyLink
 from mobets.firmware_mock.robot import EmulatedRobot
 
-from mobets.config import MobetsConfig, ScenarioConfig
+from mobets.core.config import MobetsConfig, ScenarioConfig
 
 STOP = 0  # the flag's slot
 POLL_S = 0.05  # how often the child looks at its link and its parent

@@ -9,14 +9,14 @@ from pathlib import Path
 
 import click
 
-from mobets.config import (
+from mobets.core.config import (
     DEFAULT_CONFIG,
     ConfigError,
     load_config,
     load_scenario,
     scenario_path,
 )
-from mobets.control.law import CONTROLLERS
+from mobets.core.control.law import CONTROLLERS
 from mobets.exits import Exit
 
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_INTERRUPTED = Exit.OK, Exit.FAILURE, Exit.BAD_INPUT, Exit.INTERRUPTED
@@ -226,8 +226,8 @@ def report(run_dirs, out_dir) -> None:
               help="Write here instead of standard output.")
 def urdf(config_path, overrides, out_file) -> None:
     """Print the robot's URDF (the model the controllers use), for viewers."""
-    from mobets.model.description import describe_robot
-    from mobets.model.urdf import to_urdf
+    from mobets.core.model.description import describe_robot
+    from mobets.core.model.urdf import to_urdf
 
     cfg = load_config(config_path, overrides)
     text = to_urdf(describe_robot(cfg.robot, cfg.actuators))

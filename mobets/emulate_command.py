@@ -8,7 +8,7 @@ import sys
 import threading
 from pathlib import Path
 
-from mobets.config import MobetsConfig, ScenarioConfig
+from mobets.core.config import MobetsConfig, ScenarioConfig
 from mobets.firmware_mock.emulator import Emulator, EmulatorOptions
 from mobets.firmware_mock.robot import Delays
 

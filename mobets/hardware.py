@@ -24,7 +24,7 @@ import time
 import can
 import numpy as np
 
-from mobets.config import ConfigError, MobetsConfig
+from mobets.core.config import ConfigError, MobetsConfig
 from mobets.drivers.dynamixel.mx64 import Mx64Arm
 from mobets.drivers.dynamixel.port import TransportPortHandler
 from mobets.drivers.dynamixel.state import Lifecycle

@@ -8,7 +8,7 @@ import os
 from datetime import datetime, timezone
 from pathlib import Path
 
-from mobets.config import ConfigError
+from mobets.core.config import ConfigError
 from mobets.timeseries import Timeseries
 
 TIMESERIES_FILE = "timeseries.csv"

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mobets.config import ConfigError, MobetsConfig
+from mobets.core.config import ConfigError, MobetsConfig
 from mobets.emulator_watch import EmulatorWatch, lag_over_control
 from mobets.exits import Exit
 from mobets.firmware_mock.links import XbeeLinkConfig
@@ -28,8 +28,8 @@ from mobets.loop.monitor import LoopMonitor
 from mobets.loop.process import LoopSpec, start_loop
 from mobets.loop.rows import WIDTH, columns, loop_health
 from mobets.metrics import run_metrics
-from mobets.model import nominal_robot
-from mobets.model.kinematics import Kinematics
+from mobets.core.model import nominal_robot
+from mobets.core.model.kinematics import Kinematics
 from mobets.outputs import prepare_out_dir, write_metrics, write_run
 from mobets.run_drain import Drain
 from mobets.summary import summary_table

@@ -13,15 +13,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mobets.config import MobetsConfig, ScenarioConfig
-from mobets.control.law import make_controller
-from mobets.firmware_mock.plant import Plant, offset_start
-from mobets.firmware_mock.sensors import SensorModel
+from mobets.core.config import MobetsConfig, ScenarioConfig
+from mobets.core.control.law import make_controller
+from mobets.core.plant import Plant, offset_start
+from mobets.core.sensors import SensorModel
 from mobets.loop.pose_feedback import Odometry, pose_feedback
-from mobets.model import nominal_robot
-from mobets.model.dynamics import ReducedDynamics
-from mobets.model.kinematics import Kinematics
-from mobets.reference import Reference, build_reference
+from mobets.core.model import nominal_robot
+from mobets.core.model.dynamics import ReducedDynamics
+from mobets.core.model.kinematics import Kinematics
+from mobets.core.reference import Reference, build_reference
 from mobets.timeseries import Timeseries
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from mobets.config import MobetsConfig, ScenarioConfig
+from mobets.core.config import MobetsConfig, ScenarioConfig
 from mobets.metrics import run_metrics
 from mobets.outputs import default_out_dir, prepare_out_dir, write_metrics, write_run
 from mobets.simulate import Simulation

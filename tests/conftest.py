@@ -12,11 +12,11 @@ import pytest
 os.environ.setdefault("CI", "1")
 os.environ.pop("FORCE_RERUN_ANALYTICS", None)
 
-from mobets.config import load_config, load_scenario, scenario_path
-from mobets.model import nominal_robot, true_robot
-from mobets.model.dynamics import ReducedDynamics
-from mobets.model.kinematics import Kinematics
-from mobets.reference import build_reference
+from mobets.core.config import load_config, load_scenario, scenario_path
+from mobets.core.model import nominal_robot, true_robot
+from mobets.core.model.dynamics import ReducedDynamics
+from mobets.core.model.kinematics import Kinematics
+from mobets.core.reference import build_reference
 
 
 @pytest.fixture(scope="session")

@@ -20,10 +20,10 @@ import time
 from collections import Counter
 
 import numpy as np
-from mobets.firmware_mock.plant import Plant
-from mobets.firmware_mock.sensors import SensorModel
+from mobets.core.plant import Plant
+from mobets.core.sensors import SensorModel
 
-from mobets.config import MobetsConfig, ScenarioConfig
+from mobets.core.config import MobetsConfig, ScenarioConfig
 from mobets.loop.hardware import Measurement
 from mobets.telemetry.ring import TelemetryRing
 

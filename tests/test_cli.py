@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from mobets.config import load_config
+from mobets.core.config import load_config
 
 MOBETS = Path(sys.executable).parent / "mobets"
 JOINTS = ("R", "L", "1", "2", "3")
@@ -211,7 +211,7 @@ def test_timeseries_columns_and_rows(completed):
 # the reference grows with the horizon: ~10 s for 60 s on a slow machine).
 _RUN_WITH_MARKER = """
 import sys
-import mobets.firmware_mock.plant as plant
+import mobets.core.plant as plant
 advance = plant.Plant.advance
 def marked(self, *args, **kwargs):
     if not getattr(marked, "done", False):

@@ -9,18 +9,18 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
-from mobets.firmware_mock.plant import ExternalTorque, Friction, Plant
-from mobets.firmware_mock.sensors import SensorModel
+from mobets.core.plant import ExternalTorque, Friction, Plant
+from mobets.core.sensors import SensorModel
 
 from mobets import metrics
-from mobets.config import (
+from mobets.core.config import (
     DEFAULT_CONFIG,
     SineDisturbance,
     StepDisturbance,
     load_scenario,
     parse_scenario,
 )
-from mobets.model.dynamics import ReducedDynamics
+from mobets.core.model.dynamics import ReducedDynamics
 from mobets.simulate import Simulation
 
 DURATION, RATE = 1.5, 250.0
@@ -182,7 +182,7 @@ def test_one_long_advance_equals_many_short_ones(cfg, robot, true_model, scenari
 @pytest.mark.parametrize("pieces", [3, 7, 13])
 def test_smooth_plant_advances_to_rk4_precision(cfg, robot, nominal_scenario, pieces):
     # Without friction the dynamics are smooth and different grids agree to ~1e-13 (measured).
-    from mobets.model import true_robot
+    from mobets.core.model import true_robot
 
     true = true_robot(cfg, nominal_scenario)
     one = make_plant(cfg, robot, true, nominal_scenario, np.array([1.0, -0.5, 0.3, 0.1, 0.2]))
@@ -267,7 +267,7 @@ def test_friction_opposes_motion(v):
 
 
 def test_friction_dissipates_power_in_the_plant(cfg, robot, nominal_scenario):
-    from mobets.model import true_robot
+    from mobets.core.model import true_robot
 
     rubbing = parse_scenario({"name": "friction only",
                               "friction": {"coulomb_nm": [0.05, 0.05, 0.1, 0.15, 0.08],

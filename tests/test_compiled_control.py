@@ -1,4 +1,4 @@
-"""The compiled control step (mobets/control/compiled.py) against its numpy definitions.
+"""The compiled control step (mobets/core/control/compiled.py) against its numpy definitions.
 
 nftsm.py and eso.py define the law; the compiled functions mirror them elementwise, in the
 same order of operations, and must agree with them to rounding: each function alone on
@@ -18,10 +18,10 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from mobets.control import compiled as kernel
-from mobets.control.eso import EsoParams, eso_step, fal
-from mobets.control.law import gains_from_config, make_controller
-from mobets.control.nftsm import (
+from mobets.core.control import compiled as kernel
+from mobets.core.control.eso import EsoParams, eso_step, fal
+from mobets.core.control.law import gains_from_config, make_controller
+from mobets.core.control.nftsm import (
     NEWTON_STEPS,
     equivalent_acceleration,
     implicit_decay,
@@ -30,7 +30,7 @@ from mobets.control.nftsm import (
     sliding_surface,
     switching,
 )
-from mobets.model.dynamics import ReducedDynamics
+from mobets.core.model.dynamics import ReducedDynamics
 from mobets.simulate import Simulation
 
 N = 5

@@ -15,12 +15,12 @@ import pinocchio as pin
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from mobets.firmware_mock.plant import Plant, offset_start
+from mobets.core.plant import Plant, offset_start
 
-from mobets.control.law import make_controller
-from mobets.model.compiled import CompiledDynamics, kernel_model
-from mobets.model.dynamics import ReducedDynamics
-from mobets.model.urdf import to_urdf
+from mobets.core.control.law import make_controller
+from mobets.core.model.compiled import CompiledDynamics, kernel_model
+from mobets.core.model.dynamics import ReducedDynamics
+from mobets.core.model.urdf import to_urdf
 
 angles = st.lists(st.floats(-10.0, 10.0), min_size=5, max_size=5)
 rates = st.lists(st.floats(-30.0, 30.0), min_size=5, max_size=5)
@@ -102,7 +102,7 @@ def test_the_plants_step_follows_a_fine_step_integration_over_the_whole_path(cfg
 def test_a_dependent_modules_cache_goes_when_the_model_kernels_change(tmp_path, monkeypatch):
     """numba keys a cache on one file; a module that compiles the model's kernels into its
     own must lose its cache when they change, or it runs the old model silently."""
-    import mobets.model.compiled as compiled
+    import mobets.core.model.compiled as compiled
 
     module = tmp_path / "dependent.py"
     module.write_text("# compiles the model's kernels\n")

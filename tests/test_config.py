@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from mobets.config import (
+from mobets.core.config import (
     DEFAULT_CONFIG,
     N_JOINTS,
     ConfigError,
@@ -20,7 +20,7 @@ from mobets.config import (
     per_joint,
     scenario_path,
 )
-from mobets.overrides import apply_overrides, parse_value
+from mobets.core.overrides import apply_overrides, parse_value
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 SOURCE = str(DEFAULT_CONFIG)

@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 from loop_helpers import PlantHardware, SpyController
 
-from mobets.control.law import make_controller
+from mobets.core.control.law import make_controller
 from mobets.loop.control_loop import ControlLoop, FaultBudget
 from mobets.loop.pose_feedback import pose_feedback
 from mobets.loop.rows import WIDTH, columns
-from mobets.model.dynamics import ReducedDynamics
+from mobets.core.model.dynamics import ReducedDynamics
 from mobets.simulate import Simulation
 from mobets.telemetry.ring import TelemetryRing
 

@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mobets.control.eso import EsoParams, eso_step, fal
-from mobets.control.law import EsoNftsmController, make_controller
+from mobets.core.control.eso import EsoParams, eso_step, fal
+from mobets.core.control.law import EsoNftsmController, make_controller
 
 # The paper's observer (docs/paper-notes.md): w0 = 5, delta = 0.01, alpha1 = 0.5, alpha2 = 0.25.
 W0, DELTA, ALPHA1, ALPHA2 = 5.0, 0.01, 0.5, 0.25

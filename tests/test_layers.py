@@ -2,7 +2,9 @@
 ones included (docs/architecture.md, "Layers"):
 
 - `drivers/` (installed as `mobets.drivers`) stands alone: nothing else of `mobets`;
-- the core (configuration, errors, model, controllers, reference) imports nothing above it;
+- the core (`mobets/core/`: configuration, errors, model, controllers, reference, plant,
+  sensors) imports nothing above it, and of the world only numpy, pinocchio, pydantic and
+  numba besides the standard library;
 - `firmware_mock/` (`mobets.firmware_mock`, the device side) imports only the core and
   the drivers' codecs;
 - no two files import each other, directly or round a longer circle.
@@ -11,6 +13,7 @@ ones included (docs/architecture.md, "Layers"):
 from __future__ import annotations
 
 import ast
+import sys
 from pathlib import Path
 
 import pytest
@@ -19,8 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # The folders and the names they install under (pyproject's package-dir)
 FOLDERS = {"mobets": "mobets", "drivers": "mobets.drivers", "firmware_mock": "mobets.firmware_mock"}
 DRIVERS, DEVICE_SIDE = "mobets.drivers", "mobets.firmware_mock"
-CORE = ("mobets.errors", "mobets.config", "mobets.config_messages", "mobets.overrides", "mobets.model",
-        "mobets.control", "mobets.reference")
+CORE = ("mobets.core",)
 CODECS = ("mobets.drivers.protocol", "mobets.drivers.wheels.frames", "mobets.drivers.wheels.can_io")
 
 
@@ -106,13 +108,34 @@ def circles(graph: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
+CORE_LIBRARIES = {"numpy", "pinocchio", "pydantic", "numba"}
+
+
+def outside_imports(path: Path) -> set[str]:
+    """The top-level names of what `path` imports from outside the project and the
+    standard library."""
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found.update(alias.name.split(".")[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found.add(node.module.split(".")[0])
+    return found - set(sys.stdlib_module_names) - {"mobets", "__future__"}
+
+
+def test_the_core_needs_only_numpy_pinocchio_pydantic_and_numba():
+    core = sorted((ROOT / "mobets" / "core").rglob("*.py"))
+    assert core, "mobets/core/ holds the core"
+    assert {p.name: outside_imports(p) - CORE_LIBRARIES for p in core if outside_imports(p) - CORE_LIBRARIES} == {}
+
+
 def test_no_file_circle():
     assert circles(GRAPH) == []
 
 
 @pytest.mark.parametrize("forbidden, rule", [
-    (("mobets.drivers.dynamixel.mx64", "mobets.config"), test_the_drivers_stand_alone),
-    (("mobets.model.dynamics", "mobets.loop.control_loop"), test_the_core_imports_nothing_above_it),
+    (("mobets.drivers.dynamixel.mx64", "mobets.core.config"), test_the_drivers_stand_alone),
+    (("mobets.core.model.dynamics", "mobets.loop.control_loop"), test_the_core_imports_nothing_above_it),
     (("mobets.firmware_mock.robot", "mobets.run_command"), test_the_device_side_uses_the_core_and_the_codecs_only),
 ])
 def test_each_rule_fails_on_a_forbidden_import(forbidden, rule, monkeypatch):

@@ -10,7 +10,7 @@ from mobets.drivers.dynamixel.errors import CommunicationError
 from mobets.drivers.transport import InvalidTransportUrl, PortNotFound
 from mobets.drivers.wheels import BoardMissing
 
-from mobets.errors import ConfigError
+from mobets.core.errors import ConfigError
 from mobets.exits import Exit
 from mobets.loop.failure import LoopFailure
 

@@ -12,12 +12,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from mobets.config import MobetsConfig, ScenarioConfig
-from mobets.model.description import ARM_JOINTS, WHEEL_JOINTS, describe_robot
-from mobets.model.dynamics import ReducedDynamics
-from mobets.model.kinematics import Kinematics
-from mobets.model.multibody import MobileManipulator, integrate_platform
-from mobets.model.urdf import to_urdf
+from mobets.core.config import MobetsConfig, ScenarioConfig
+from mobets.core.model.description import ARM_JOINTS, WHEEL_JOINTS, describe_robot
+from mobets.core.model.dynamics import ReducedDynamics
+from mobets.core.model.kinematics import Kinematics
+from mobets.core.model.multibody import MobileManipulator, integrate_platform
+from mobets.core.model.urdf import to_urdf
 
 SEEDS = range(8)
 SAMPLES_PER_SEED = 4

@@ -28,7 +28,7 @@ from mobets.firmware_mock.dynamixel import DynamixelBus, Mx64
 from mobets.firmware_mock.emulator import Emulator, EmulatorOptions
 from mobets.firmware_mock.pty_link import PtyLink
 
-from mobets.config import DynamixelBusConfig, load_config
+from mobets.core.config import DynamixelBusConfig, load_config
 
 BAUD = 1_000_000
 # This VM stalls for tens of ms at times; a stall must not turn into a lost reply. Each

@@ -17,21 +17,21 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from mobets.control.law import (
+from mobets.core.control.law import (
     CONTROLLERS,
     EsoNftsmController,
     NftsmController,
     gains_from_config,
     make_controller,
 )
-from mobets.control.nftsm import (
+from mobets.core.control.nftsm import (
     equivalent_acceleration,
     implicit_decay,
     reaching_acceleration,
     sig,
     sliding_surface,
 )
-from mobets.model.dynamics import ReducedDynamics
+from mobets.core.model.dynamics import ReducedDynamics
 
 N = 5
 BOUND = 1e3

@@ -71,7 +71,7 @@ def test_an_installed_wheel_runs_outside_the_source_tree(wheel, tmp_path):
     work = tmp_path / "elsewhere"
     work.mkdir()
     env = {**os.environ, "PYTHONPATH": str(site)}
-    where = subprocess.run([sys.executable, "-c", "import mobets, mobets.config as c; print(mobets.__file__); "
+    where = subprocess.run([sys.executable, "-c", "import mobets, mobets.core.config as c; print(mobets.__file__); "
                             "print(c.DEFAULT_CONFIG)"], cwd=work, env=env, capture_output=True, text=True, check=True)
     package, config = where.stdout.split()
     assert Path(package).is_relative_to(site) and Path(config).is_relative_to(site)

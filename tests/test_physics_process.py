@@ -14,7 +14,7 @@ from mobets.firmware_mock.physics_process import (
     PhysicsSpec,
     Seqlock,
 )
-from mobets.firmware_mock.plant import Plant
+from mobets.core.plant import Plant
 from mobets.firmware_mock.robot import REALTIME_FRAME_S
 from mobets.firmware_mock.truth import TruthFile, read_truth
 

@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 from loop_helpers import PlantHardware
 
-from mobets.control.law import make_controller
+from mobets.core.control.law import make_controller
 from mobets.loop.control_loop import ControlLoop
 from mobets.loop.pose_feedback import Odometry, PoseFeedback
 from mobets.loop.rows import WIDTH
-from mobets.model.dynamics import ReducedDynamics
-from mobets.model.kinematics import Kinematics
-from mobets.model.multibody import integrate_platform
+from mobets.core.model.dynamics import ReducedDynamics
+from mobets.core.model.kinematics import Kinematics
+from mobets.core.model.multibody import integrate_platform
 from mobets.telemetry.ring import TelemetryRing
 
 RATE = 500.0

@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from mobets.config import ConfigError, MobetsConfig, load_config
-from mobets.model import nominal_robot
-from mobets.model.kinematics import Kinematics
-from mobets.model.multibody import MobileManipulator
-from mobets.reference import Reference, ReferenceSamples, build_reference, quintic
+from mobets.core.config import ConfigError, MobetsConfig, load_config
+from mobets.core.model import nominal_robot
+from mobets.core.model.kinematics import Kinematics
+from mobets.core.model.multibody import MobileManipulator
+from mobets.core.reference import Reference, ReferenceSamples, build_reference, quintic
 
 # A short path that turns and climbs down: unlike the shipped one (straight along x at
 # phi = 0), it makes the platform's heading and lateral motion non-trivial. 1.1 m in 2 s

@@ -13,7 +13,7 @@ import pytest
 import rerun as rr  # noqa: E402 - after rerun_sink, which keeps analytics off first
 
 from mobets.loop import rows as ring
-from mobets.model.kinematics import Kinematics
+from mobets.core.model.kinematics import Kinematics
 from mobets.simulate import Simulation
 from mobets.telemetry import layout, rerun_sink, viewer
 from mobets.telemetry.rerun_sink import RerunTelemetry

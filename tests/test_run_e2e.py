@@ -28,7 +28,7 @@ from mobets.drivers.wheels import BusSettings, WheelBoards
 from mobets.drivers.wheels.can_io import open_can_bus
 from mobets.drivers.wheels.frames import Fault
 
-from mobets.config import load_config
+from mobets.core.config import load_config
 from mobets.timeseries import read_csv
 
 MOBETS = Path(sys.executable).parent / "mobets"

@@ -15,10 +15,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from loop_helpers import PlantHardware, ring_child
 
-from mobets.control.law import make_controller
+from mobets.core.control.law import make_controller
 from mobets.loop.control_loop import ControlLoop
 from mobets.loop.rows import SLICES, WIDTH
-from mobets.model.dynamics import ReducedDynamics
+from mobets.core.model.dynamics import ReducedDynamics
 from mobets.telemetry.ring import TelemetryRing
 
 

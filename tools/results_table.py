@@ -12,10 +12,10 @@ from __future__ import annotations
 import argparse
 import itertools
 
-from mobets.config import load_config, load_scenario, scenario_path
+from mobets.core.config import load_config, load_scenario, scenario_path
 from mobets.metrics import run_metrics
-from mobets.model import nominal_robot
-from mobets.reference import build_reference
+from mobets.core.model import nominal_robot
+from mobets.core.reference import build_reference
 from mobets.simulate import Simulation
 
 RATES = (250.0, 500.0, 1000.0)

@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 
 import mobets.drivers.wheels.frames as f
 
-from mobets.config import WheelActuatorConfig
+from mobets.core.config import WheelActuatorConfig
 
 Output = list[tuple[float, f.RawFrame]]
 _TICK = 1e-6  # the board's timer resolution: times closer than this are the same instant

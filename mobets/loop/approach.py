@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from mobets.reference import ReferenceSamples, quintic
+from mobets.core.reference import ReferenceSamples, quintic
 
 
 def with_approach(ref: ReferenceSamples, theta0: np.ndarray, dt: float, tolerance: float = 0.3,

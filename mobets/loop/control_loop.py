@@ -21,16 +21,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mobets.control.law import Controller
+from mobets.core.control.law import Controller
 from mobets.loop.approach import with_approach
 from mobets.loop.hardware import Hardware
 from mobets.loop.pose_feedback import Odometry, PoseFeedback
 from mobets.loop.rows import SLICES, WIDTH
 from mobets.loop.schedule import Schedule
 from mobets.loop.stats import LoopStats
-from mobets.model.compiled import CompiledDynamics
-from mobets.model.multibody import MobileManipulator
-from mobets.reference import ReferenceSamples
+from mobets.core.model.compiled import CompiledDynamics
+from mobets.core.model.multibody import MobileManipulator
+from mobets.core.reference import ReferenceSamples
 from mobets.telemetry.ring import TelemetryRing
 
 

@@ -15,7 +15,7 @@ from mobets.drivers.transport import (
     PortNotFound,
     PortPermissionDenied,
 )
-from mobets.errors import ConfigError
+from mobets.core.errors import ConfigError
 from mobets.exits import Exit
 
 # The user's to fix from the command line or the configuration: a value, a name, a path.

@@ -25,10 +25,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from mobets.config import MobetsConfig
-from mobets.model.kinematics import Kinematics, wrap_angle
-from mobets.model.multibody import MobileManipulator, integrate_platform
-from mobets.reference import ARM_WEIGHT
+from mobets.core.config import MobetsConfig
+from mobets.core.model.kinematics import Kinematics, wrap_angle
+from mobets.core.model.multibody import MobileManipulator, integrate_platform
+from mobets.core.reference import ARM_WEIGHT
 
 POSE_GAIN = 10.0  # 1/s: half the reference's own CLIK gain; a pose error halves in ~70 ms
 UPDATE_S = 0.01  # delta's rate is worked out anew at 100 Hz, ten times the gain: ~70 us of the loop's CPU each

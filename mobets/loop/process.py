@@ -13,16 +13,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mobets.config import MobetsConfig
-from mobets.control.law import make_controller
+from mobets.core.config import MobetsConfig
+from mobets.core.control.law import make_controller
 from mobets.loop.control_loop import ControlLoop, FaultBudget, ignore_signal
 from mobets.loop.failure import LoopFailure
 from mobets.loop.pose_feedback import pose_feedback
 from mobets.loop.realtime import enter_realtime, leave_realtime
 from mobets.loop.rows import WIDTH
-from mobets.model import nominal_robot
-from mobets.model.dynamics import ReducedDynamics
-from mobets.reference import build_reference
+from mobets.core.model import nominal_robot
+from mobets.core.model.dynamics import ReducedDynamics
+from mobets.core.reference import build_reference
 from mobets.telemetry.ring import TelemetryRing
 
 

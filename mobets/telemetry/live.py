@@ -13,7 +13,7 @@ import threading
 import time
 from pathlib import Path
 
-from mobets.config import MobetsConfig
+from mobets.core.config import MobetsConfig
 from mobets.telemetry.viewer import ViewerSpec
 
 

@@ -59,10 +59,10 @@ def _bounded_rerun_shutdown() -> None:
 rr.unregister_shutdown()
 atexit.register(_bounded_rerun_shutdown)
 
-from mobets.config import MobetsConfig  # noqa: E402
+from mobets.core.config import MobetsConfig  # noqa: E402
 from mobets.loop.rows import WIDTH as RING_WIDTH  # noqa: E402
-from mobets.model import nominal_robot  # noqa: E402
-from mobets.model.kinematics import Kinematics  # noqa: E402
+from mobets.core.model import nominal_robot  # noqa: E402
+from mobets.core.model.kinematics import Kinematics  # noqa: E402
 from mobets.telemetry import layout  # noqa: E402
 from mobets.telemetry.robot_geometry import (  # noqa: E402
     decimated,

@@ -18,14 +18,14 @@ import numpy as np
 import pinocchio as pin
 
 from mobets.loop import rows as ring
-from mobets.model.description import (
+from mobets.core.model.description import (
     ACTUATED_JOINTS,
     ARM_JOINTS,
     TOOL_FRAME,
     WHEEL_JOINTS,
 )
-from mobets.model.kinematics import Kinematics
-from mobets.model.multibody import MobileManipulator
+from mobets.core.model.kinematics import Kinematics
+from mobets.core.model.multibody import MobileManipulator
 from mobets.timeseries import Timeseries
 
 ROBOT_VIEW_HZ = 30.0  # the 3D robot is drawn at about this rate of robot time: smooth to the eye, cheap

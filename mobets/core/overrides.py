@@ -5,7 +5,7 @@ from __future__ import annotations
 import copy
 import tomllib
 
-from mobets.errors import ConfigError
+from mobets.core.errors import ConfigError
 
 
 def parse_value(text: str):

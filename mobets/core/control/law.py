@@ -19,16 +19,16 @@ from typing import ClassVar
 
 import numpy as np
 
-from mobets.config import MobetsConfig
-from mobets.control import compiled as kernel
-from mobets.control.eso import EsoParams, eso_step
-from mobets.control.nftsm import (
+from mobets.core.config import MobetsConfig
+from mobets.core.control import compiled as kernel
+from mobets.core.control.eso import EsoParams, eso_step
+from mobets.core.control.nftsm import (
     NftsmGains,
     equivalent_acceleration,
     reaching_acceleration,
     sliding_surface,
 )
-from mobets.model.dynamics import ReducedDynamics
+from mobets.core.model.dynamics import ReducedDynamics
 
 N = 5
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from mobets.model.multibody import MobileManipulator
+from mobets.core.model.multibody import MobileManipulator
 
 
 class ReducedDynamics:

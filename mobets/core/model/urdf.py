@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from xml.sax.saxutils import quoteattr
 
-from mobets.model.description import Joint, Link, RobotDescription
+from mobets.core.model.description import Joint, Link, RobotDescription
 
 
 def _v(xs) -> str:

@@ -21,9 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mobets.config import ConfigError, MobetsConfig
-from mobets.model.kinematics import Kinematics, wrap_angle
-from mobets.model.multibody import MobileManipulator
+from mobets.core.config import ConfigError, MobetsConfig
+from mobets.core.model.kinematics import Kinematics, wrap_angle
+from mobets.core.model.multibody import MobileManipulator
 
 IK_GAIN = 20.0  # 1/s: pulls numerical drift back onto the path
 POSTURE_GAIN = 2.0  # 1/s

@@ -17,13 +17,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from mobets.firmware_mock import integrator
+from mobets.core import integrator
 
-from mobets.config import MobetsConfig, ScenarioConfig, SineDisturbance, StepDisturbance
-from mobets.model import nominal_robot, true_robot
-from mobets.model.compiled import kernel_model
-from mobets.model.multibody import MobileManipulator, integrate_platform
-from mobets.reference import start_of_path
+from mobets.core.config import MobetsConfig, ScenarioConfig, SineDisturbance, StepDisturbance
+from mobets.core.model import nominal_robot, true_robot
+from mobets.core.model.compiled import kernel_model
+from mobets.core.model.multibody import MobileManipulator, integrate_platform
+from mobets.core.reference import start_of_path
 
 N = 5
 # One frame of the true robot, as the physics process publishes it (physics_process.py):

@@ -19,14 +19,14 @@ import math
 
 import numpy as np
 
-from mobets.model.compiled import (
+from mobets.core.model.compiled import (
     cholesky_solve,
     invalidate_cache_of,
     jit,
     reduced_terms,
     scratch_for,
 )
-from mobets.model.multibody import MobileManipulator, N
+from mobets.core.model.multibody import MobileManipulator, N
 
 invalidate_cache_of(__file__, __name__)  # the model's kernels are compiled into this module's cache
 

@@ -14,8 +14,8 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from mobets.model.description import ACTUATED_JOINTS, TOOL_FRAME, RobotDescription
-from mobets.model.urdf import to_urdf
+from mobets.core.model.description import ACTUATED_JOINTS, TOOL_FRAME, RobotDescription
+from mobets.core.model.urdf import to_urdf
 
 N = 5
 

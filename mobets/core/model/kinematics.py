@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pinocchio as pin
 
-from mobets.model.multibody import MobileManipulator
+from mobets.core.model.multibody import MobileManipulator
 
 _LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 

@@ -25,8 +25,8 @@ import numba
 import numpy as np
 import pinocchio as pin
 
-from mobets.model.description import ACTUATED_JOINTS
-from mobets.model.multibody import MobileManipulator, N
+from mobets.core.model.description import ACTUATED_JOINTS
+from mobets.core.model.multibody import MobileManipulator, N
 
 jit = numba.njit(cache=True, nogil=True)
 
@@ -42,7 +42,7 @@ def invalidate_cache_of(module_file: str, module_name: str = "") -> bool:
     whether it did. (Only numba's default cache place, __pycache__ beside the source;
     with NUMBA_CACHE_DIR set, clear that by hand after an edit.) The caller's import name
     is part of the stamp: the cache pickles it, and one built as `firmware_mock.integrator`
-    fails to load once the same file is `mobets.firmware_mock.integrator`."""
+    fails to load once the same file is `mobets.core.integrator`."""
     here = Path(__file__)
     stamp = hashlib.sha1(here.read_bytes()).hexdigest() + (f" {module_name}" if module_name else "")
     module = Path(module_file)

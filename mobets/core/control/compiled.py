@@ -4,7 +4,7 @@ torque and the observer's next state.
 Why: the numpy step is some forty numpy calls on 5-vectors plus two pinocchio binding
 calls, each a few µs of dispatch for nanoseconds of arithmetic: 60-150 µs a step, too
 much for a 2 ms period on two cores shared with the emulator. Compiled, the whole step is
-one call of a few µs, nominal model included (mobets/model/compiled.py).
+one call of a few µs, nominal model included (mobets/core/model/compiled.py).
 
 nftsm.py and eso.py stay the definitions. Every function here mirrors one there,
 elementwise and in the same order of operations, so that the two agree to rounding (the
@@ -15,7 +15,7 @@ function to its definition and the whole step to the numpy step (compiled=False)
 Parameters travel as one-record arrays (LAW, OBSERVER) and outputs as one (6, N) block
 whose rows are the ControlOutput buffers: numba takes each as one argument, and every
 call has the same types, so each function compiles once (and is cached). numba's cache
-is keyed on this file alone: invalidate_cache_of (mobets/model/compiled.py) drops it at
+is keyed on this file alone: invalidate_cache_of (mobets/core/model/compiled.py) drops it at
 import when the model's kernels have changed since.
 """
 
@@ -26,16 +26,16 @@ import math
 import numba
 import numpy as np
 
-from mobets.control.eso import EsoParams
-from mobets.control.nftsm import NEWTON_STEPS, NftsmGains
-from mobets.model.compiled import (
+from mobets.core.control.eso import EsoParams
+from mobets.core.control.nftsm import NEWTON_STEPS, NftsmGains
+from mobets.core.model.compiled import (
     cholesky_solve,
     invalidate_cache_of,
     kernel_model,
     reduced_terms,
     scratch_for,
 )
-from mobets.model.multibody import MobileManipulator, N
+from mobets.core.model.multibody import MobileManipulator, N
 
 invalidate_cache_of(__file__, __name__)  # the model's kernels are compiled into this module's cache
 

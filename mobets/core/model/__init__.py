@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from mobets.config import MobetsConfig, ScenarioConfig
-from mobets.model.description import describe_robot
-from mobets.model.multibody import MobileManipulator
+from mobets.core.config import MobetsConfig, ScenarioConfig
+from mobets.core.model.description import describe_robot
+from mobets.core.model.multibody import MobileManipulator
 
 
 def nominal_robot(cfg: MobetsConfig) -> MobileManipulator:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mobets.config import MobetsConfig
+from mobets.core.config import MobetsConfig
 
 
 @dataclass(frozen=True)

@@ -23,11 +23,11 @@ from pydantic import (
     model_validator,
 )
 
-from mobets.config_messages import describe_errors
-from mobets.errors import (
+from mobets.core.config_messages import describe_errors
+from mobets.core.errors import (
     ConfigError as ConfigError,  # defined there (overrides need it too), re-exported
 )
-from mobets.overrides import apply_overrides
+from mobets.core.overrides import apply_overrides
 
 N_JOINTS = 5  # theta = [theta_R, theta_L, theta_1, theta_2, theta_3]
 N_ARM = 3
@@ -441,9 +441,9 @@ def parse_scenario(data: dict, source: str = "scenario") -> ScenarioConfig:
 def _configs_folder() -> Path:
     """configs/: beside the package in the source tree, inside it once installed (the
     wheel maps it to mobets/configs: pyproject's package-dir)."""
-    here = Path(__file__).resolve().parent
-    installed = here / "configs"
-    return installed if installed.is_dir() else here.parent / "configs"
+    package = Path(__file__).resolve().parents[1]  # mobets/, this file being mobets/core/config.py
+    installed = package / "configs"
+    return installed if installed.is_dir() else package.parent / "configs"
 
 
 DEFAULT_CONFIG = _configs_folder() / "mobets.toml"
