@@ -483,7 +483,7 @@ def test_read_runs_between_after_each_status_that_leaves_others_to_come(make_rig
     before = port.counters.bytes_read
     state = rig.arm.read(between=lambda: seen.append(port.counters.bytes_read - before))
     assert not state.failed
-    block = rig.arm._block[1]
+    block = rig.arm.firmware.block[1]
     status = (11 if protocol == 2 else 6) + block  # one servo's status packet
     assert len(seen) == 3
     assert seen[0] == 0 and seen[1] >= status and seen[2] >= 2 * status

@@ -8,12 +8,9 @@
     arm.deactivate()     # ACTIVE -> INACTIVE: zero goal, torque off on every servo
     arm.close()          # -> FINALIZED
 
-Both firmwares: P2 (model 311) reads Present Current/Velocity/Position in one Sync Read
-of 10 bytes at 126 and writes Goal Current(102); P1 (model 310) reads Present Position/
-Speed/Load in one Bulk Read of 6 bytes at 36 and writes Goal Torque(71). The P1 table has
-no current next to the position, so its torque comes from Present Load, an estimate in
-0.1 % of full scale, taken as the configured stall torque (kt x current_limit_a, as the
-actuator configuration defines it).
+Both firmwares, P2 (model 311: Goal Current, one Sync Read of 10 bytes at 126) and P1
+(model 310: Goal Torque, one Bulk Read of 6 bytes at 36), through one strategy object
+chosen at construction (.firmware): what differs between them lives there.
 
 Units live in drivers.dynamixel.units, registers in .tables, errors in .errors, and the
 retried transactions in .transactions; this module is only the lifecycle and the cycle.
@@ -36,18 +33,11 @@ from mobets.drivers.dynamixel.errors import (
     ServoErrors,
     raise_collected,
 )
+from mobets.drivers.dynamixel.firmware import firmware_for
 from mobets.drivers.dynamixel.port import TransportPortHandler
 from mobets.drivers.dynamixel.settings import ServoActuator, ServoBus
 from mobets.drivers.dynamixel.state import ArmState, Lifecycle, ServoInfo
-from mobets.drivers.dynamixel.tables import (
-    MODEL_NUMBER,
-    P1_HARDWARE_BITS,
-    P2_OPERATING_MODE_CURRENT,
-    STATUS_RETURN_ALL,
-    HardwareError,
-    model_name,
-    table_for,
-)
+from mobets.drivers.dynamixel.tables import MODEL_NUMBER, STATUS_RETURN_ALL, HardwareError, model_name
 from mobets.drivers.dynamixel.transactions import Transactions
 from mobets.drivers.dynamixel.units import Joint
 from mobets.drivers.transport import TransportError
@@ -58,7 +48,6 @@ from mobets.drivers.transport import TransportError
 DEFAULT_RETRY_BUDGET_S = 0.010
 REBOOT_POLL_S = 0.02
 BROADCAST_TRIES = 2  # deactivate's last resort, sent twice: it gets no reply to say it was heard
-P1_SIGN_MAGNITUDE_MAX = units.SIGN_MAGNITUDE_MAX
 
 __all__ = ["ArmState", "Lifecycle", "Mx64Arm", "ServoInfo"]
 
@@ -69,7 +58,8 @@ class Mx64Arm:
                  gear_ratios: Sequence[float] = (1.0, 1.0, 1.0), reboot_timeout_s: float = 2.0):
         self.port, self.bus, self.actuator = port, bus, actuator
         self.protocol = bus.protocol
-        self.table = table_for(self.protocol)
+        self.firmware = firmware_for(self.protocol)
+        self.table = self.firmware.table
         self.ids = tuple(bus.ids)
         self.joints = tuple(Joint(z, d, g, actuator.counts_per_rev)
                             for z, d, g in zip(bus.zero_counts, bus.directions, gear_ratios, strict=True))
@@ -79,16 +69,8 @@ class Mx64Arm:
         self.state = Lifecycle.UNCONFIGURED
         self.servos: dict[int, ServoInfo] = {}
         self.last_read_errors: dict[int, CommunicationError] = {}
-        p2 = self.protocol == 2
-        self._unit_a = units.P2_CURRENT_UNIT_A if p2 else units.P1_CURRENT_UNIT_A
-        # The configured unit is the P2 one (Present Velocity); P1 Present Speed has its own.
-        self._velocity_rpm = actuator.velocity_unit_rpm if p2 else units.P1_VELOCITY_UNIT_RPM
-        self._goal = "Goal Current" if p2 else "Goal Torque"
-        self._limit = "Current Limit" if p2 else "Torque Limit"
-        names = (("Present Current", "Present Velocity", "Present Position") if p2
-                 else ("Present Load", "Present Speed", "Present Position"))
-        self._block = self.table.span(names)  # P2: (126, 10); P1: (36, 6)
-        self._effort, self._velocity, self._position = (self.table[n] for n in names)
+        self._unit_a = self.firmware.current_unit_a
+        self._goal, self._limit = self.firmware.goal, self.firmware.limit
 
     # --- lifecycle -----------------------------------------------------------------------
 
@@ -115,8 +97,7 @@ class Mx64Arm:
         try:
             for sid in self.ids:
                 self.tx.write(sid, self._goal, 0, "activate")
-                if self.protocol == 1:  # RAM on P1, so it is set here rather than at configure
-                    self.tx.write(sid, "Torque Ctrl Mode Enable", 1, "activate")
+                self.firmware.enable_torque_mode(self.tx, sid)
                 self._enable(sid)
         except DynamixelError:
             self._all_off_quietly()
@@ -194,7 +175,7 @@ class Mx64Arm:
         Another bus's work fits in the replies' wire time: `between` runs once the Sync
         Read is out and after each status but the last (Transactions.group_read)."""
         self._require("read", Lifecycle.INACTIVE, Lifecycle.ACTIVE)
-        start, length = self._block
+        start, length = self.firmware.block
         replies, failures = self.tx.group_read("read", start, length, self.ids, between)
         stamp = time.monotonic()
         faults = [f for sid, (_, error) in replies.items() if (f := self.tx.fault(sid, error)) is not None]
@@ -235,12 +216,7 @@ class Mx64Arm:
         out, errors = {}, {}
         for sid in self.ids:
             try:
-                if self.protocol == 2:
-                    out[sid] = HardwareError(self.tx.read(sid, "Hardware Error Status", "hardware_errors",
-                                                          allow_alert=True))
-                else:
-                    _, error = self.tx.read_status(sid, "Present Temperature", "hardware_errors")
-                    out[sid] = HardwareError(error & P1_HARDWARE_BITS)
+                out[sid] = self.firmware.hardware_error(self.tx, sid)
             except DynamixelError as e:
                 errors[sid] = e
         raise_collected("hardware_errors", errors)
@@ -257,14 +233,7 @@ class Mx64Arm:
             raise ConfigurationError(f"reboot: servo {servo_id} is not on this arm (IDs {self.ids})",
                                      servo_id=servo_id)
         self._open()
-        if self.protocol == 2:
-            self.tx.reboot(servo_id)  # its status may carry the Alert being cleared
-            self._wait_for(servo_id)
-        else:
-            _, error = self.tx.read_status(servo_id, "Present Temperature", "reboot")
-            self.tx.check("reboot", servo_id, error)  # the condition is still there
-            self.tx.write(servo_id, "Torque Enable", 0, "reboot")
-            self.tx.write(servo_id, self._goal, 0, "reboot")
+        self.firmware.reboot(self.tx, servo_id, self._wait_for, self._goal)
         if self.state is not Lifecycle.UNCONFIGURED:
             info = self.servos[servo_id]
             self.servos[servo_id] = self._configure_servo(servo_id, info.model_number)
@@ -318,7 +287,7 @@ class Mx64Arm:
         return models
 
     def _check_models(self, models: dict[int, int]) -> None:
-        expected = MODEL_NUMBER[self.protocol]
+        expected = self.firmware.model_number
         wrong = {sid: m for sid, m in models.items() if m != expected}
         if not wrong:
             return
@@ -336,19 +305,13 @@ class Mx64Arm:
         self.tx.write(sid, "Torque Enable", 0, op)  # a servo in shutdown raises DeviceError here
         firmware = self.tx.read(sid, "Firmware Version", op)
         self._setting(sid, "Return Delay Time", 0)  # the servo answers at once
-        if self.protocol == 2:
-            self._setting(sid, "Operating Mode", P2_OPERATING_MODE_CURRENT)  # EEPROM: needs torque off
-        limit = self.tx.read(sid, self._limit, op)
-        if self.protocol == 1 and limit == 0:
-            # What a past shutdown leaves (its condition is gone: the status had no bits).
-            limit = self.tx.read(sid, "Max Torque", op)
-            self.tx.write(sid, "Torque Limit", limit, op)
+        self.firmware.set_mode(self._setting, sid)
+        limit = self.firmware.usable_limit(self.tx, sid, self.tx.read(sid, self._limit, op))
         if limit == 0:
             raise ConfigurationError(f"configure: {self.tx.label(sid)}: {self._limit} is 0, so it cannot make "
                                      f"torque; fix: set {self._limit} (and Max Torque on P1) above 0",
                                      servo_id=sid, joint=self.tx.joints[sid])
-        register = limit if self.protocol == 2 else min(limit, P1_SIGN_MAGNITUDE_MAX)
-        goal_limit = units.limit_units(self.actuator.current_limit_a, self._unit_a, register)
+        goal_limit = units.limit_units(self.actuator.current_limit_a, self._unit_a, self.firmware.goal_cap(limit))
         return ServoInfo(sid, self.tx.joints[sid], model, firmware, limit, goal_limit)
 
     def _status_return_all(self, sid: int) -> None:
@@ -374,8 +337,8 @@ class Mx64Arm:
         try:
             self.tx.write(sid, name, value, "configure")
         except DeviceError as e:
-            lock = "power-cycle to clear Lock(47), then retry" if self.protocol == 1 else "torque must be off"
-            raise ConfigurationError(f"configure: {self.tx.label(sid)} refused {name} = {value} ({e}); fix: {lock}",
+            raise ConfigurationError(f"configure: {self.tx.label(sid)} refused {name} = {value} ({e}); "
+                                     f"fix: {self.firmware.eeprom_fix}",
                                      servo_id=sid, joint=self.tx.joints[sid]) from e
         self._verify(sid, name, value, self.tx.read(sid, name, "configure"))
 
@@ -388,7 +351,7 @@ class Mx64Arm:
         for _ in range(self.tx.retries + 1):
             self.tx.write(sid, "Torque Enable", 1, "activate")
             on = self.tx.read(sid, "Torque Enable", "activate") == 1
-            if on and (self.protocol == 2 or self.tx.read(sid, "Torque Ctrl Mode Enable", "activate") == 1):
+            if on and self.firmware.torque_mode_on(self.tx, sid):
                 return
         raise ConfigurationError(f"activate: {self.tx.label(sid)} reads Torque Enable = 0 after enabling it; "
                                  "the servo refused torque", servo_id=sid, joint=self.tx.joints[sid])
@@ -412,17 +375,9 @@ class Mx64Arm:
                 time.sleep(REBOOT_POLL_S)
 
     def _decode(self, sid: int, joint: Joint, data: bytes, start: int) -> tuple[float, float, float] | None:
+        fw = self.firmware
         try:
-            counts = units.decode_bytes(self._position, data, self._position.address - start)
-            speed = units.decode_bytes(self._velocity, data, self._velocity.address - start)
-            effort = units.decode_bytes(self._effort, data, self._effort.address - start)
+            raw = [units.decode_bytes(r, data, r.address - start) for r in (fw.position, fw.velocity, fw.effort)]
         except ValueError:  # no valid encoding (P1 sign-magnitude above 0x7FF)
             return None
-        kt = self.actuator.torque_constant_nm_per_a
-        if self.protocol == 2:
-            angle = units.counts_to_rad(counts, joint)
-            torque = units.units_to_joint_nm(effort, joint, kt, self._unit_a)
-        else:
-            angle = units.counts_to_rad(counts, joint, wrap=True)  # P1 counts within one turn
-            torque = units.load_to_joint_nm(effort, joint, self.actuator.torque_limit_nm)
-        return angle, units.velocity_to_rad_s(speed, joint, self._velocity_rpm), torque
+        return fw.joint_values(*raw, joint, self.actuator)
