@@ -22,7 +22,7 @@ import numpy as np
 from mobets.firmware_mock.clock import ROBOT_TIME, WATCH
 from mobets.firmware_mock.physics_process import PhysicsProcess, PhysicsSpec
 from mobets.core.plant import ExternalTorque, Friction, N, Plant
-from mobets.firmware_mock.robot import REALTIME_FRAME_S
+from mobets.firmware_mock.realtime import REALTIME_FRAME_S
 
 from mobets.core.config import load_config, load_scenario, scenario_path
 from mobets.core.model import nominal_robot, true_robot

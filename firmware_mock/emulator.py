@@ -25,7 +25,9 @@ from mobets.firmware_mock.faults import (
 )
 from mobets.firmware_mock.links import XbeeLink, XbeeLinkConfig
 from mobets.firmware_mock.pty_link import PtyLink
-from mobets.firmware_mock.robot import Delays, EmulatedRobot
+from mobets.firmware_mock.lockstep import Delays, lockstep
+from mobets.firmware_mock.realtime import RealtimeClock
+from mobets.firmware_mock.robot import EmulatedRobot
 from mobets.firmware_mock.truth import TruthFile
 from mobets.firmware_mock.wheels_process import WHEELS, WheelsProcess, WheelsSpec
 
@@ -64,15 +66,15 @@ class Emulator:
                 options.delays.check(1.0 / rate)
             except ValueError as e:
                 raise ConfigError(f"--latency-ms at {rate:g} Hz: {e}") from None
-        self.robot = EmulatedRobot(cfg, scenario, lockstep=options.lockstep, period_s=1.0 / rate,
-                                   truth=self.truth, protocol=options.protocol, delays=options.delays)
+        clocking = lockstep(1.0 / rate, options.delays) if options.lockstep else RealtimeClock
+        self.robot = EmulatedRobot(cfg, scenario, clocking, truth=self.truth, protocol=options.protocol)
         if not options.wire_time:
             self.robot.dynamixel.timing_baud = math.inf
         stalls = [f for f in faults if f.kind == "stall"]
         if stalls and (options.lockstep or len(stalls) > 1):
             raise FaultSpecError("--fault stall: one stall, and in real time only (lock-step has no clock to fall behind)")
         if stalls:
-            self.robot.stall = (stalls[0].start, stalls[0].ms / 1000.0)
+            self.robot.clock.stall = (stalls[0].start, stalls[0].ms / 1000.0)
         device_faults = DeviceFaults(faults, self.robot.dynamixel, self.robot.servos)
         if device_faults.faults:
             self.robot.on_step.append(lambda t: device_faults.apply(self.robot.fault_time()))
@@ -105,14 +107,14 @@ class Emulator:
         for link in self.links.values():
             if link.error is not None:
                 return f"{type(link.error).__name__}: {link.error}"
-        physics = self.robot.physics
+        physics = self.robot.clock.physics
         if physics is not None and not physics.alive:
             return "the physics process ended; the robot no longer moves"
         return None
 
     def clock_handles(self) -> dict:
         """Real time: where a host finds the physics' lag (its ClockBlock) and its process."""
-        physics = self.robot.physics
+        physics = self.robot.clock.physics
         if physics is None or physics.clock is None:
             return {}
         return {"clock": physics.clock.name, "physics_pid": physics.pid,
@@ -126,7 +128,7 @@ class Emulator:
         for link in self.links.values():
             link.start()
         if not self.options.lockstep:
-            physics = self.robot.prepare_clock(self.options.physics_fifo_priority)
+            physics = self.robot.clock.prepare(self.options.physics_fifo_priority)
             self.wheels = WheelsProcess(self._wheels_spec, physics, self.robot.shared_origin).spawn()
             physics.start()  # the two children start side by side
             self.links["can"] = self.wheels.start()
@@ -151,7 +153,7 @@ class Emulator:
         # acted on while the robot is still whole.
         for link in self.links.values():
             link.stop()
-        self.robot.stop_clock()
+        self.robot.clock.stop()
         if self.truth is not None:
             self.truth.close()
 

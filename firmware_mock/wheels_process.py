@@ -40,6 +40,7 @@ from mobets.firmware_mock.physics_process import (
     die_with_parent,
 )
 from mobets.firmware_mock.pty_link import PtyLink
+from mobets.firmware_mock.realtime import RealtimeClock
 from mobets.firmware_mock.robot import EmulatedRobot
 
 from mobets.core.config import MobetsConfig, ScenarioConfig
@@ -86,9 +87,9 @@ def _serve(spec: WheelsSpec, state: Seqlock, wheels: Seqlock, clock_name: str, o
     # (the STOP flag), after its own last packets, and a traceback here would say nothing.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     clock = ClockBlock.attach(clock_name, foreign=False)
-    robot = EmulatedRobot(spec.cfg, spec.scenario, shared_origin=origin_slot)
-    robot.physics = SharedPhysics(state, wheels, clock, lambda: [b.enabled for b in robot.boards])
-    robot.publish_torques()  # the boards as they boot: unpowered
+    robot = EmulatedRobot(spec.cfg, spec.scenario, RealtimeClock, shared_origin=origin_slot)
+    robot.clock.physics = SharedPhysics(state, wheels, clock, lambda: [b.enabled for b in robot.boards])
+    robot.clock.publish_torques()  # the boards as they boot: unpowered
     endpoint = robot.can_endpoint()
     faults = [parse_fault(f) for f in spec.faults]
     link = PtyLink(FaultyLink(endpoint, faults, robot.fault_time) if faults else endpoint,
@@ -107,7 +108,7 @@ def _serve(spec: WheelsSpec, state: Seqlock, wheels: Seqlock, clock_name: str, o
     finally:
         link.stop()  # acts on what the host still sent (its last setpoints, the disable)
         with robot.lock:
-            robot.publish_torques()
+            robot.clock.publish_torques()
         clock.close()
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from mobets.core.config import MobetsConfig, ScenarioConfig
 from mobets.firmware_mock.emulator import Emulator, EmulatorOptions
-from mobets.firmware_mock.robot import Delays
+from mobets.firmware_mock.lockstep import Delays
 
 SERVER_FIFO_PRIORITY = 40  # below the control loop's 50: the host's deadline comes first
 PHYSICS_FIFO_PRIORITY = 45  # above the servers: a frame costs ~25 µs, a server's packet ~0.5 ms
@@ -52,8 +52,8 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, protocol: int | Non
     states = emulator.torque_states()
     on = [k for k, v in states.items() if v]
     if status_path is not None:
-        physics = emulator.robot.physics
-        status_path.write_text(json.dumps({"robot_time_s": emulator.robot.t, "cycles": emulator.robot.cycles,
+        physics = emulator.robot.clock.physics
+        status_path.write_text(json.dumps({"robot_time_s": emulator.robot.t, "cycles": emulator.robot.clock.cycles,
                                            "torque_on": states,
                                            "realtime_lag_ms": physics.lag if physics is not None else None}) + "\n")
     print(f"mobets emulate: stopped at robot time {emulator.robot.t:.3f} s; "

@@ -18,7 +18,8 @@ from mobets.firmware_mock.actuators import Mount, Mx64Actuator
 from mobets.firmware_mock.dynamixel import DynamixelBus, HardwareError, Mx64
 from mobets.firmware_mock.dynamixel.control_table import Access, baud_matches
 from mobets.firmware_mock.physics_process import STATE_SIZE
-from mobets.firmware_mock.robot import MAX_SAMPLE_EXTRAPOLATION_S, EmulatedRobot
+from mobets.firmware_mock.realtime import MAX_SAMPLE_EXTRAPOLATION_S, RealtimeClock
+from mobets.firmware_mock.robot import EmulatedRobot
 from mobets.firmware_mock.wheels.canbus import (
     BusFrame,
     _crc15_int,
@@ -224,7 +225,7 @@ def _line(frame: tuple[int, bytes]) -> bytes:
 def test_the_physics_always_holds_the_torques_the_devices_produce(cfg, scenario):
     """publish_torques skips the command when nothing it follows from moved: the command
     the physics holds must still be, after every packet, what the devices produce."""
-    robot = EmulatedRobot(cfg, scenario)
+    robot = EmulatedRobot(cfg, scenario, RealtimeClock)
     dxl, can = robot.dynamixel_endpoint(), robot.can_endpoint()
     for i in cfg.dynamixel.ids:
         for address, value in ((9, 0), (11, 0), (64, 1)):
@@ -234,7 +235,7 @@ def test_the_physics_always_holds_the_torques_the_devices_produce(cfg, scenario)
         can.receive(_line(f.encode_config(node, 500, 100)), 0.0)
         can.receive(_line(f.encode_nmt(f.Command.ENABLE, node)), 0.0)
     physics = RecordingPhysics(robot.plant.y)
-    robot.physics = physics
+    robot.clock.physics = physics
     ids = cfg.dynamixel.ids
     for k in range(60):
         now = 0.01 + 0.002 * k
@@ -252,7 +253,7 @@ def test_the_physics_always_holds_the_torques_the_devices_produce(cfg, scenario)
             endpoint.receive(packet, now)
             assert physics.held is not None
             torque, holding = physics.held
-            robot._load_torques()  # what the devices produce now, computed afresh
+            robot.load_torques()  # what the devices produce now, computed afresh
             np.testing.assert_array_equal(torque, robot.torque)
             np.testing.assert_array_equal(holding, robot.plant.holding)
     assert robot.torque[3] == 0.0 and robot.plant.holding[3] > 0  # servo 2 went limp
@@ -262,12 +263,12 @@ def test_the_devices_sample_the_robot_when_the_request_reaches_them(cfg, scenari
     """Real time: a SYNC or a Sync Read half a millisecond after the physics' last frame
     reports the state half a millisecond on, at the frame's rate, as a board latching its
     counter does; never more than two frames on (past that the physics is late)."""
-    robot = EmulatedRobot(cfg, scenario)
+    robot = EmulatedRobot(cfg, scenario, RealtimeClock)
     physics = RecordingPhysics(robot.plant.y)
-    robot.physics = physics
+    robot.clock.physics = physics
     speed = 20.0  # rad/s, every joint
     physics.advance(1.0, speed)
-    robot.take_frame()
+    robot.clock.take_frame()
     board_counts = lambda: np.array([b.count for b in robot.boards], dtype=float)  # noqa: E731
     servo_counts = lambda: np.array([int.from_bytes(s.read(132, 4)[1], "little", signed=True)  # noqa: E731
                                      for s in robot.servos], dtype=float)  # Present Position
@@ -277,7 +278,7 @@ def test_the_devices_sample_the_robot_when_the_request_reaches_them(cfg, scenari
     servos = robot.dynamixel_endpoint()
     samples = {}
     for now in (1.0, 1.0005, 1.01):
-        robot.sample_wheels(now)
+        robot.clock.sample_wheels(now)
         servos.receive(sync_read, now)  # the servos sample when a packet that reads them arrives
         samples[now] = board_counts(), servo_counts()
     for later, age in ((1.0005, 0.0005), (1.01, MAX_SAMPLE_EXTRAPOLATION_S)):

@@ -24,7 +24,7 @@ from mobets.firmware_mock.clock import (
 from mobets.firmware_mock.faults import FaultSpecError, parse_fault
 from mobets.firmware_mock.physics_process import PhysicsProcess, PhysicsSpec
 from mobets.core.plant import Plant
-from mobets.firmware_mock.robot import REALTIME_FRAME_S
+from mobets.firmware_mock.realtime import REALTIME_FRAME_S
 from mobets.firmware_mock.truth import TruthFile, raw_path, read_truth
 
 from mobets.emulator_watch import EmulatorWatch, lag_over_control

@@ -68,7 +68,7 @@ from mobets.drivers.wheels import WheelBoards
 from mobets.firmware_mock.actuators import P2_CURRENT_A
 from mobets.firmware_mock.emulator import Emulator, EmulatorOptions
 from mobets.firmware_mock.links import XbeeLinkConfig
-from mobets.firmware_mock.robot import MAX_SAMPLE_EXTRAPOLATION_S, REALTIME_FRAME_S
+from mobets.firmware_mock.realtime import MAX_SAMPLE_EXTRAPOLATION_S, REALTIME_FRAME_S
 from mobets.firmware_mock.truth import read_truth
 from sdk_patience import Patient
 
@@ -202,12 +202,12 @@ def test_wheel_setpoint_turns_the_encoder(cfg, scenario):
             # (the boards serve from a process of their own: the physics' latest frame is taken
             # here, not left to the servos' traffic)
             with em.robot.lock:
-                em.robot.take_frame()
+                em.robot.clock.take_frame()
                 lo = em.robot.plant.theta[:2].copy()
             wb.sync()
             r = wb.read(0.5)
             with em.robot.lock:  # the board samples at SYNC, up to two frames past the latest one
-                em.robot.take_frame()
+                em.robot.clock.take_frame()
                 hi = em.robot.plant.theta[:2] + MAX_SAMPLE_EXTRAPOLATION_S * em.robot.plant.theta_dot[:2]
             assert r.complete and not r.faults, (r.missing, r.faults)
             for side, state, a, b in (("right", r.right, lo[0], hi[0]), ("left", r.left, lo[1], hi[1])):
@@ -246,7 +246,7 @@ def lockstep_session(cfg, scenario, truth_path: Path, n: int) -> dict:
             assert ph.write1ByteTxRx(port, i, OPERATING_MODE, 0) == OK
             assert ph.write1ByteTxRx(port, i, TORQUE_ENABLE, 1) == OK
         time.sleep(0.05)
-        log["idle"] = (robot.t, robot.cycles)
+        log["idle"] = (robot.t, robot.clock.cycles)
         wb.enable()
 
         def read_cycle():
@@ -277,7 +277,7 @@ def lockstep_session(cfg, scenario, truth_path: Path, n: int) -> dict:
             assert sw.txPacket() == COMM_SUCCESS
             wb.write_torque(0.2, 0.1)
         read_cycle()  # waits for the last cycle to complete
-        log["t"], log["cycles"], log["rate"] = robot.t, robot.cycles, rate
+        log["t"], log["cycles"], log["rate"] = robot.t, robot.clock.cycles, rate
         log["final_theta"] = robot.plant.theta.copy()
         wb.disable()
     log["rows"] = em.truth.rows
@@ -335,7 +335,7 @@ def test_lockstep_read_in_the_same_chunk_as_the_last_setpoint_waits_for_the_step
         current_mode_torque_on(port, ph, {})
         wb.write_torque(0.0, 0.0)  # the wheel boards' setpoints first
         assert wait_for(lambda: all(b.setpoints_received == 1 for b in robot.boards))
-        assert robot.cycles == 0
+        assert robot.clock.cycles == 0
         goal = 500
         params = bytes([GOAL_CURRENT, 0, 2, 0]) + b"".join(bytes([i, *u16(goal)]) for i in IDS)
         packets = dxl2.encode(dxl2.BROADCAST_ID, dxl2.Instruction.SYNC_WRITE, params) \
@@ -344,7 +344,7 @@ def test_lockstep_read_in_the_same_chunk_as_the_last_setpoint_waits_for_the_step
         port.setPacketTimeout(2 + 11)
         data, result, error = ph.raw.readRx(port, 2, 2)
         assert (result, error) == OK
-        assert robot.cycles == 1
+        assert robot.clock.cycles == 1
         # Present Current after the step is the goal (as torque), not the 0 of t = 0.
         assert s16(data[0] | data[1] << 8) == goal
 

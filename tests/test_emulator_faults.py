@@ -49,7 +49,7 @@ def test_silent_from_zero_holds_in_lockstep_before_any_cycle(cfg, scenario):
         # or robot time would never reach the end of the fault's window.
         assert zero_goals(port, ph) == COMM_SUCCESS
         wb.write_torque(0.0, 0.0)
-        assert wait_for(lambda: em.robot.cycles == 1), em.robot.cycles
+        assert wait_for(lambda: em.robot.clock.cycles == 1), em.robot.clock.cycles
         assert em.robot.t == pytest.approx(0.1)
         assert ph.ping(port, 2) == (311, COMM_SUCCESS, 0)  # plugged back in at t = 0.1
 
@@ -86,7 +86,7 @@ def test_hwerror_at_its_robot_time_in_lockstep(cfg, scenario):
         wb = WheelBoards(bus, cfg.actuators.wheel, SETTINGS)
         assert zero_goals(port, ph) == COMM_SUCCESS
         wb.write_torque(0.0, 0.0)
-        assert wait_for(lambda: em.robot.cycles == 1)
+        assert wait_for(lambda: em.robot.clock.cycles == 1)
         value, result, error = ph.read1ByteTxRx(port, 3, HW_ERROR)
         assert (value, result) == (0x20, COMM_SUCCESS) and error & 0x80
         assert ph.read1ByteTxRx(port, 3, TORQUE_ENABLE)[0] == 0  # shut down
@@ -109,7 +109,7 @@ def test_p1_hwerror_window_ends_and_torque_limit_can_be_restored(cfg, scenario):
             sw.addParam(i, u16(0))
         assert sw.txPacket() == COMM_SUCCESS
         wb.write_torque(0.0, 0.0)
-        assert wait_for(lambda: em.robot.cycles == 1)
+        assert wait_for(lambda: em.robot.clock.cycles == 1)
         assert ph.read2ByteTxRx(port, 3, 34) == (0, COMM_SUCCESS, 0)  # gone, not restored by itself
         assert ph.write2ByteTxRx(port, 3, 34, 1023) == OK
         assert ph.read2ByteTxRx(port, 3, 34) == (1023, COMM_SUCCESS, 0)

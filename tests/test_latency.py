@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mobets.firmware_mock.robot import Delays, EmulatedRobot
+from mobets.firmware_mock.lockstep import Delays, lockstep
+from mobets.firmware_mock.robot import EmulatedRobot
 
 MOBETS = Path(sys.executable).parent / "mobets"
 PERIOD = 0.004
@@ -32,27 +33,27 @@ def test_the_servos_report_the_state_read_s_before_the_tick(cfg, scenario):
     """With read_s = T/2, what the servos hold after a cycle is the state half a period in,
     which an undelayed robot shows after half a period; the plant itself ends at T."""
     period = 0.05  # long enough for the unpowered arm to sag by counts under gravity
-    delayed = EmulatedRobot(cfg, scenario, lockstep=True, period_s=period, delays=Delays(read_s=period / 2))
-    plain = EmulatedRobot(cfg, scenario, lockstep=True, period_s=period)
+    delayed = EmulatedRobot(cfg, scenario, lockstep(period, Delays(read_s=period / 2)))
+    plain = EmulatedRobot(cfg, scenario, lockstep(period))
     present = lambda robot: [s.read(128, 8)[1] for s in robot.servos]  # noqa: E731 - velocity, position
-    delayed.step(period)
-    plain.step(period / 2)
+    delayed.clock.step(period)
+    plain.clock.step(period / 2)
     half = present(plain)
     assert present(delayed) == half
-    plain.step(period / 2)
+    plain.clock.step(period / 2)
     np.testing.assert_allclose(delayed.plant.y, plain.plant.y, rtol=0, atol=1e-12)
     assert present(plain) != half  # the arm moved meanwhile
 
 
 def test_a_torque_acts_write_s_into_the_period(cfg, scenario):
     """The truth's applied torque over a delayed cycle: the previous one until write_s."""
-    robot = EmulatedRobot(cfg, scenario, lockstep=True, period_s=PERIOD, delays=Delays(write_s=PERIOD / 4))
+    robot = EmulatedRobot(cfg, scenario, lockstep(PERIOD, Delays(write_s=PERIOD / 4)))
     before = robot.torque.copy()
-    robot.step(PERIOD)
-    reference = EmulatedRobot(cfg, scenario, lockstep=True, period_s=PERIOD)
+    robot.clock.step(PERIOD)
+    reference = EmulatedRobot(cfg, scenario, lockstep(PERIOD))
     reference.torque[:] = before
     reference.plant.advance(PERIOD / 4, before)
-    reference.step(3 * PERIOD / 4)
+    reference.clock.step(3 * PERIOD / 4)
     np.testing.assert_allclose(robot.plant.y, reference.plant.y, rtol=0, atol=1e-12)
 
 

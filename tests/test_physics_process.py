@@ -15,7 +15,7 @@ from mobets.firmware_mock.physics_process import (
     Seqlock,
 )
 from mobets.core.plant import Plant
-from mobets.firmware_mock.robot import REALTIME_FRAME_S
+from mobets.firmware_mock.realtime import REALTIME_FRAME_S
 from mobets.firmware_mock.truth import TruthFile, read_truth
 
 SIZE = 64
@@ -60,8 +60,8 @@ def test_the_emulator_reports_a_dead_physics_process(cfg, scenario):
     em = Emulator(cfg, scenario, EmulatorOptions()).start()
     try:
         assert em.error is None
-        em.robot.physics._proc.kill()
-        em.robot.physics._proc.join(10)
+        em.robot.clock.physics._proc.kill()
+        em.robot.clock.physics._proc.join(10)
         assert em.error is not None and "physics" in em.error
     finally:
         em.stop()

@@ -1,0 +1,174 @@
+"""Lock-step clocking: the plant advances exactly one control period once every bus has
+its setpoints for the cycle (a Goal Current or Goal Torque in a Sync Write to each servo,
+and a setpoint to each wheel board). Nothing else moves it, so a run is repeatable.
+
+A bus whose setpoints are in waits, before it serves more traffic, for the other bus to
+finish the cycle: the two ptys are served on two threads, and the host's next read on one
+must not overtake its last write on the other. With `Delays`, each cycle replays a
+real-time loop's delays (the state read a little before the tick, the torque acting a
+little after it), the same every cycle.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from mobets.core.plant import N
+from mobets.firmware_mock.pty_link import Output
+from mobets.firmware_mock.robot import Coupled, EmulatedRobot
+
+LOCKSTEP_WAIT_S = 1.0  # past this a bus stops waiting for the other (a host using only one)
+
+
+@dataclass(frozen=True)
+class Delays:
+    """A real-time loop's delays, for lock-step to play them: each within one period."""
+
+    read_s: float = 0.0  # the servos' state is this old at the tick
+    write_s: float = 0.0  # the tick's torque acts from this long after it
+    wheel_read_s: float | None = None  # the boards' state this old (None: read_s)
+
+    @property
+    def wheels_s(self) -> float:
+        return self.read_s if self.wheel_read_s is None else self.wheel_read_s
+
+    @property
+    def none(self) -> bool:
+        return self.read_s == self.write_s == self.wheels_s == 0.0
+
+    def check(self, period_s: float) -> None:
+        for name, value in (("read", self.read_s), ("write", self.write_s), ("wheels' read", self.wheels_s)):
+            if not 0.0 <= value < period_s:
+                raise ValueError(f"the {name} delay {1e3 * value:g} ms must lie in [0, {1e3 * period_s:g}) ms, "
+                                 "within one period of the rate")
+
+
+class LockstepClock:
+    lockstep = True
+    physics = None  # no physics process: the plant steps here
+
+    def __init__(self, robot: EmulatedRobot, period_s: float, delays: Delays = Delays()):
+        self.robot, self.period_s, self.delays = robot, period_s, delays
+        self._cycle_done = threading.Condition(robot.lock)
+        self._cycle_marks = self._setpoint_marks()
+        self._gave_up: set[str] = set()  # buses that waited LOCKSTEP_WAIT_S this cycle
+        self.cycles = 0
+
+    # -- a bus's traffic ---------------------------------------------------------------------
+    def receive(self, endpoint: Coupled, data: bytes, now: float) -> Output:
+        """Byte by byte, under the robot's lock: a packet that came in the same chunk as
+        this bus's last setpoint of a cycle waits for the cycle as a later one would."""
+        robot = self.robot
+        with robot.lock:
+            out = []
+            for k in range(len(data)):
+                if self.wait_for_cycle(endpoint.bus):
+                    now = max(now, time.monotonic())  # the wait took time: replies go out from now
+                out += endpoint.inner.receive(data[k:k + 1], now)
+                robot.note_traffic()
+                self.after_traffic()
+            return out
+
+    def tick(self, endpoint: Coupled, now: float) -> Output:
+        with self.robot.lock:
+            return endpoint.inner.tick(now)
+
+    def on_control_origin(self, origin: float) -> None:
+        """Nothing to start: lock-step has no clock to fall behind."""
+
+    def stop(self) -> None:
+        """Nothing runs on its own."""
+
+    # -- the cycle -----------------------------------------------------------------------------
+    def _setpoint_marks(self) -> tuple[int, ...]:
+        r = self.robot
+        return tuple(d.goal_writes for d in r.servos) + tuple(b.setpoints_received for b in r.boards)
+
+    def _complete(self, bus: str) -> bool:
+        """Whether every device of `bus` has its setpoint for the current cycle. A servo
+        that is off the bus (a `silent` fault) cannot get one, so it is not waited for."""
+        marks, r = self._setpoint_marks(), self.robot
+        n = len(r.servos)
+        if bus == "dynamixel":
+            on_bus = [d in r.dynamixel.devices for d in r.servos]
+            return all(m > c or not here for m, c, here in zip(marks[:n], self._cycle_marks[:n], on_bus))
+        return all(m > c for m, c in zip(marks[n:], self._cycle_marks[n:]))
+
+    def wait_for_cycle(self, bus: str) -> bool:
+        """Hold `bus`'s next traffic until the other bus completes the cycle. Returns
+        whether it waited. A bus waits out LOCKSTEP_WAIT_S once per cycle at most."""
+        other = "can" if bus == "dynamixel" else "dynamixel"
+        if bus in self._gave_up or not (self._complete(bus) and not self._complete(other)):
+            return False
+        deadline = time.monotonic() + LOCKSTEP_WAIT_S
+        while self._complete(bus) and not self._complete(other):
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self._gave_up.add(bus)
+                break
+            self._cycle_done.wait(left)
+        return True
+
+    def after_traffic(self) -> None:
+        """One period per cycle, once every device has its setpoint."""
+        if self._complete("dynamixel") and self._complete("can"):
+            self._cycle_marks = self._setpoint_marks()
+            self._gave_up.clear()
+            self.step(self.period_s)
+            self.cycles += 1
+            self._cycle_done.notify_all()
+
+    # -- the physics ------------------------------------------------------------------------------
+    def step(self, dt: float) -> None:
+        """Integrate dt seconds of physics with the devices' torques held, then sense."""
+        robot = self.robot
+        if self.delays.none:
+            robot.load_torques()
+            robot.plant.advance(dt, robot.torque)
+            robot.finish_step(dt)
+            robot.sense()
+            return
+        self._delayed_step(dt)
+
+    def _delayed_step(self, dt: float) -> None:
+        """The torque set in this cycle acts from `write_s` into the period (the last one's
+        until then), and the state the host reads at the next tick is sampled `read_s` (the
+        servos) or `wheel_read_s` (the boards) before it."""
+        robot, d = self.robot, self.delays
+        p = robot.plant
+        old_torque, old_holding = robot.torque.copy(), p.holding.copy()
+        robot.load_torques()
+        new_torque, new_holding = robot.torque.copy(), p.holding.copy()
+        events = sorted([(d.write_s, 0), (dt - d.read_s, 1), (dt - d.wheels_s, 2)])
+        robot.torque[:], p.holding[:] = old_torque, old_holding
+        f_sum, t = np.zeros(N), 0.0
+        for at, what in events:
+            f_sum += self._advance_part(at - t)
+            t = at
+            if what == 0:
+                robot.torque[:], p.holding[:] = new_torque, new_holding
+            elif what == 1:
+                robot.sense_servos()
+            else:
+                robot.sense_wheels()
+        f_sum += self._advance_part(dt - t)
+        p.total_disturbance[:] = f_sum / dt  # over the whole period, as an undelayed step reports it
+        robot.finish_step(dt)
+
+    def _advance_part(self, dt: float) -> np.ndarray:
+        """Advance part of a period with the torque as it stands; f times its duration."""
+        if dt <= 0.0:
+            return np.zeros(N)
+        plant = self.robot.plant
+        plant.advance(dt, self.robot.torque)
+        return plant.total_disturbance * dt
+
+
+def lockstep(period_s: float, delays: Delays = Delays()) -> Callable[[EmulatedRobot], LockstepClock]:
+    """The clocking an EmulatedRobot is built with: one period of `period_s` per cycle."""
+    return lambda robot: LockstepClock(robot, period_s, delays)

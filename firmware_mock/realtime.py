@@ -1,0 +1,167 @@
+"""Real-time clocking: the physics runs in a process of its own (physics_process.py), on a
+fixed grid of the monotonic clock, a frame of REALTIME_FRAME_S at a time.
+
+Each packet and timer tick first takes in the latest frame (robot time, the state, due
+device faults) and afterwards tells the physics the torques the devices now produce. A
+device samples the robot when a request reaches it (the servos for the packets that read
+them, through DynamixelBus.sample; the boards at each packet, as a SYNC latches them):
+the latest frame's state moved on at its rate to that moment. A packet is thus answered at
+once, never after an integration step. On a thread of this process the physics held the
+GIL ~40 % of the time and a Sync Read waited ~1.3 ms for its reply.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mobets.core.plant import N
+from mobets.firmware_mock.physics_process import STATE_SIZE, PhysicsProcess, PhysicsSpec
+from mobets.firmware_mock.pty_link import Output
+from mobets.firmware_mock.robot import Coupled, EmulatedRobot
+
+REALTIME_FRAME_S = 0.001  # the physics' frame in real time: the devices sample between frames
+# A device samples when a request reaches it: the latest frame's state moved on at its
+# rate over the time since. Never further than two frames: later than that, the physics
+# itself is behind, which its lag watch reports.
+MAX_SAMPLE_EXTRAPOLATION_S = 2 * REALTIME_FRAME_S
+
+
+class RealtimeClock:
+    lockstep = False
+    cycles = 0  # real time has no cycles of its own: the physics keeps the wall clock
+    _published_inputs: tuple | None = None  # what the last command to the physics followed from
+
+    def __init__(self, robot: EmulatedRobot):
+        self.robot = robot
+        self.physics: PhysicsProcess | None = None  # once prepared (or a SharedPhysics, given)
+        self.stall: tuple[float, float] | None = None  # (at, seconds): the physics stops, on purpose
+        self._frame = np.empty(STATE_SIZE)
+        # (robot time, state, torques) of the latest frame, replaced whole under the robot's
+        # lock and read without it by the buses' sampling: one tuple, so never half old.
+        self.note_latest()
+        robot.dynamixel.sample = self.sample_servos
+
+    # -- a bus's traffic ---------------------------------------------------------------------
+    def receive(self, endpoint: Coupled, data: bytes, now: float) -> Output:
+        """The robot's lock around what both buses share (the frame taken in, the torques
+        told to the physics), not around the packet's own handling: two buses are two
+        wires, and a servo's reply must not wait for the wheel boards' frames."""
+        robot = self.robot
+        with robot.lock:
+            self.take_frame()
+            if endpoint.bus == "can":
+                self.sample_wheels(now)
+        with endpoint.bus_lock:  # the servos are sampled by their bus, for the packets that read them
+            out = endpoint.inner.receive(data, now)
+        with robot.lock:
+            robot.note_traffic()
+            self.publish_torques()
+        return out
+
+    def tick(self, endpoint: Coupled, now: float) -> Output:
+        with self.robot.lock:
+            self.take_frame()
+        with endpoint.bus_lock:
+            out = endpoint.inner.tick(now)
+        with self.robot.lock:
+            self.publish_torques()
+        return out
+
+    def on_control_origin(self, origin: float) -> None:
+        """The first control cycle: a planned stall counts from it."""
+        if self.stall is not None and self.physics is not None:
+            at, seconds = self.stall
+            self.physics.stall(origin + at, seconds)
+
+    # -- the physics process -------------------------------------------------------------------
+    def start(self, fifo_priority: int | None = None) -> None:
+        """Start the physics process; robot time 0 is when it is up."""
+        self.prepare(fifo_priority).start()
+
+    def prepare(self, fifo_priority: int | None = None) -> PhysicsProcess:
+        """The physics process, made but not started (its shared blocks exist, for another
+        process to be given them first)."""
+        robot = self.robot
+        truth_path = None
+        if robot.truth is not None:  # the physics writes the rows from here on
+            robot.truth.close()
+            truth_path = robot.truth.path
+        with robot.lock:
+            robot.load_torques()
+            self.note_latest()
+            self.physics = PhysicsProcess(PhysicsSpec(robot.cfg, robot.scenario, robot.plant.y.copy(),
+                                                      REALTIME_FRAME_S, truth_path, fifo_priority=fifo_priority))
+            self.physics.command(robot.torque, robot.plant.holding)
+        return self.physics
+
+    def stop(self) -> None:
+        if self.physics is not None:
+            self.physics.stop()
+            with self.robot.lock:
+                self.take_frame()  # the state it stopped in
+
+    def take_frame(self) -> None:
+        """Take in the physics' latest frame, if there is a new one."""
+        robot = self.robot
+        if self.physics is None or not self.physics.read(self._frame):
+            return
+        if float(self._frame[0]) == robot.t:
+            return
+        robot.t = t = robot.plant.load_frame(self._frame)
+        self.note_latest()
+        for hook in robot.on_step:
+            hook(t)
+        robot.sense_wheels()
+
+    def publish_torques(self) -> None:
+        """Tell the physics the torques the devices produce now. Nothing to tell when none
+        of what they follow from has moved since the last time: the physics holds the
+        command until the next one."""
+        if self.physics is None:
+            return
+        inputs = self._torque_inputs()
+        if inputs == self._published_inputs:
+            return
+        robot = self.robot
+        robot.load_torques()
+        self.note_latest()
+        self.physics.command(robot.torque, robot.plant.holding)
+        self._published_inputs = inputs
+
+    def _torque_inputs(self) -> tuple:
+        """All that the torques and the holding friction follow from: the frame (its joint
+        velocities), the servos' writable registers, and each board's drive."""
+        r = self.robot
+        return (r.t, [d.settings_version for d in r.servos], [(b.enabled, b.setpoint_ma) for b in r.boards])
+
+    # -- sampling ------------------------------------------------------------------------------
+    def note_latest(self) -> None:
+        """The snapshot the buses sample from, replaced whole (y copied: the plant rewrites
+        its state in place)."""
+        r = self.robot
+        self._latest = (r.t, r.plant.y.copy(), r.torque)
+
+    def _sample(self, now: float) -> tuple[np.ndarray, float, np.ndarray]:
+        """The robot at `now` (time.monotonic()), when a request reached a device, as a
+        board latching its counter on SYNC does; not at the physics' last frame, up to a
+        frame earlier (at 12 rad/s a wheel turns 6 mrad in 0.5 ms, the mean age of a frame,
+        which the host would not know of). Returns (state, age, torques)."""
+        t, y, torque = self._latest  # one frame's, whichever thread took it in
+        origin = self.physics.origin if self.physics is not None else math.nan
+        age = min(max(now - origin - t, 0.0), MAX_SAMPLE_EXTRAPOLATION_S) if math.isfinite(origin) else 0.0
+        return y, age, torque
+
+    def sample_servos(self, now: float) -> None:
+        """The servos sample at `now`: the Dynamixel bus calls this before a packet that
+        reads them, holding its lock (so it takes no lock of the robot's: see _latest)."""
+        y, age, torque = self._sample(now)
+        for i, a in enumerate(self.robot.actuators):
+            a.sense(y[2 + i] + age * y[N + 2 + i], y[N + 2 + i], torque[2 + i])
+
+    def sample_wheels(self, now: float) -> None:
+        """The boards sample at `now`, when a packet reaches them (a SYNC latches them)."""
+        y, age, _ = self._sample(now)
+        for k, b in enumerate(self.robot.boards):
+            b.set_wheel_state(y[k] + age * y[N + k], y[N + k])
