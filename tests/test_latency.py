@@ -104,16 +104,25 @@ def _realtime(tmp_path: Path, name: str) -> dict:
     return m
 
 
+def _kept_the_rate(metrics: dict) -> bool:
+    """Whether a real-time run kept its rate: at most 1 % of its deadlines missed."""
+    loop = metrics["loop"]
+    return loop["missed"] <= 0.01 * loop["ticks"]
+
+
 def test_lockstep_playing_the_delays_a_realtime_run_measured_tracks_as_that_run(tmp_path):
     """A real-time run measures its delays (loop.delays_ms); lock-step playing them gives
     its tracking, deterministically, within 30 %: CI's stand-in for a real-time run."""
     for attempt in range(3):
         realtime = _realtime(tmp_path, f"realtime{attempt}")
-        if realtime["exit"] == "completed":
+        if realtime["exit"] == "completed" and _kept_the_rate(realtime):
             break
-        assert realtime["exit"] == "emulator_lag", realtime["exit_reason"]
+        assert realtime["exit"] in ("completed", "emulator_lag"), realtime["exit_reason"]
     else:
-        pytest.skip("this machine did not keep real time in three runs (exit emulator_lag)")
+        # A shared machine under load (CI beside other jobs) misses deadlines by the dozen;
+        # such a run is not the real-time run this replays.
+        pytest.skip("this machine did not keep real time in three runs (emulator lag, or over 1 % of "
+                    "the deadlines missed)")
     d = realtime["loop"]["delays_ms"]
     assert 0.0 < d["write"] < 4.0  # a sample is taken after the deadline, its torque acts within the period
     replay = _lockstep(tmp_path, "replay", "--latency-ms", f"{d['read']},{d['write']},{d['wheels']}")["tracking"]
