@@ -82,6 +82,44 @@ def scenario_option(help: str):
                         help=help)
 
 
+def emulation_options(within_run: bool):
+    """The emulator's own options, defined once: `mobets run` takes them for --emulate and
+    `mobets emulate` for itself, and both build one EmulationRequest from them
+    (emulation_request), which `run` hands to its emulator as argv."""
+    emulated = "With --emulate: " if within_run else ""
+    options = [
+        click.option("--protocol", type=click.Choice(["1", "2"]), default=None,
+                     help="Servo firmware: 2 = MX-64(2.0), 1 = stock MX-64T [default: dynamixel.protocol]."),
+        click.option("--link", type=click.Choice(["serial", "xbee"]), default="serial", show_default=True,
+                     help=f"{emulated}the arm's link: a serial adapter, or Zigbee radios (latency, throughput)."),
+        click.option("--fault", "faults", multiple=True, metavar="SPEC",
+                     help=f"{emulated}inject a fault, e.g. silent:id=2,from=4 or drop:bus=dynamixel,p=0.1 (repeatable)."),
+        click.option("--lockstep", is_flag=True,
+                     help=f"{emulated}one physics period per control cycle, so that a run is reproducible."),
+        click.option("--no-wire-time", is_flag=True,
+                     help=f"{emulated}the servos' replies leave at once, without the wire time at the baud (benchmarks)."),
+        latency_option,
+    ]
+
+    def decorate(f):
+        for option in reversed(options):
+            f = option(f)
+        return f
+    return decorate
+
+
+def emulation_request(params: dict, rate_hz: float | None):
+    """The EmulationRequest that a command's parsed options (emulation_options, --config,
+    --scenario, --set) ask for, at the control rate given."""
+    from mobets.emulation import EmulationRequest
+
+    protocol = params["protocol"]
+    return EmulationRequest(config_path=params["config_path"], scenario_path=params["scenario_file"],
+                            overrides=tuple(params["overrides"]), protocol=int(protocol) if protocol else None,
+                            link=params["link"], faults=tuple(params["faults"]), lockstep=params["lockstep"],
+                            rate_hz=rate_hz, wire_time=not params["no_wire_time"], latency_ms=params["latency_ms"])
+
+
 def run_options(verb: str, rate_default: str, out_default: str):
     """--duration, --rate and --out, as `simulate` and `run` both take them."""
     def decorate(f):
@@ -128,15 +166,7 @@ def simulate(config_path, scenario_file, controller, duration, rate, out_dir, vi
 @scenario_option("Uncertainty scenario of the emulated robot (with --emulate).")
 @controller_option
 @run_options("run", "loop.rate_hz on a serial bus; lower over XBee", "runs/<time>-<mode>-<controller>")
-@click.option("--lockstep", is_flag=True,
-              help="With --emulate: one physics period per control cycle, so that a run is reproducible.")
-@click.option("--fault", "faults", multiple=True, metavar="SPEC", help="With --emulate: inject a fault (repeatable).")
-@click.option("--protocol", type=click.Choice(["1", "2"]), default=None,
-              help="Servo firmware: 2 = MX-64(2.0), 1 = stock MX-64T [default: dynamixel.protocol].")
-@click.option("--link", type=click.Choice(["serial", "xbee"]), default="serial", show_default=True,
-              help="With --emulate: the arm's link.")
-@click.option("--no-wire-time", is_flag=True, help="With --emulate: no wire-time model on the servos' bus (benchmarks).")
-@latency_option
+@emulation_options(within_run=True)
 @viewer_option
 @set_option
 def run(config_path, emulate, port, can_spec, scenario_file, controller, duration, rate, out_dir, lockstep, faults,
@@ -159,35 +189,25 @@ def run(config_path, emulate, port, can_spec, scenario_file, controller, duratio
         cfg = cfg.model_copy(update={"dynamixel": cfg.dynamixel.model_copy(update={"protocol": int(protocol)})})
     mode = "emulate" if emulate else "robot"
     scenario = load_scenario(scenario_file or scenario_path(cfg, config_path)) if emulate else None
-    req = RunRequest(controller=controller, duration_s=duration or cfg.trajectory.duration_s,
-                     rate_hz=rate or default_rate(cfg, link if emulate else ("xbee" if str(port).startswith("xbee") else "serial")),
-                     out_dir=out_dir or default_out_dir(mode, controller), emulate=emulate, port=port, can=can_spec,
-                     lockstep=lockstep, faults=tuple(faults), protocol=int(protocol) if protocol else None, link=link,
-                     config_path=config_path, scenario_path=scenario_file,
-                     scenario_name=scenario.name if scenario is not None else None, wire_time=not no_wire_time,
-                     viewer=viewer, overrides=tuple(overrides), latency_ms=latency_ms)
+    rate = rate or default_rate(cfg, link if emulate else ("xbee" if str(port).startswith("xbee") else "serial"))
+    emulation = emulation_request(click.get_current_context().params, rate) if emulate else None
+    req = RunRequest(controller=controller, duration_s=duration or cfg.trajectory.duration_s, rate_hz=rate,
+                     out_dir=out_dir or default_out_dir(mode, controller), port=port, can=can_spec, emulation=emulation,
+                     scenario_name=scenario.name if scenario is not None else None, viewer=viewer)
     sys.exit(run_loop(cfg, req))
 
 
 @cli.command(short_help="Emulate the robot's devices on two ptys.")
 @config_option
 @scenario_option("Uncertainty scenario of the emulated robot [default: the one the configuration names].")
-@click.option("--protocol", type=click.Choice(["1", "2"]), default=None,
-              help="Servo firmware: 2 = MX-64(2.0), 1 = stock MX-64T [default: dynamixel.protocol].")
-@click.option("--link", type=click.Choice(["serial", "xbee"]), default="serial", show_default=True,
-              help="The arm's link: a serial adapter, or Zigbee radios (latency, throughput).")
-@click.option("--fault", "faults", multiple=True, metavar="SPEC",
-              help="Inject a fault, e.g. silent:id=2,from=4 or drop:bus=dynamixel,p=0.1 (repeatable).")
-@click.option("--lockstep", is_flag=True, help="Advance the physics one control period per command cycle.")
+@emulation_options(within_run=False)
 @click.option("--rate", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Control rate of a lock-step cycle in Hz [default: loop.rate_hz].")
 @click.option("--truth", "truth_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Write the ground truth (true state, torques, f) to this CSV file.")
-@click.option("--no-wire-time", is_flag=True, help="Send the servos' replies at once, without the wire time at the baud.")
 @click.option("--status", "status_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="On exit, write which motors still had torque, as JSON, to this file.")
 @click.option("--print-ports", is_flag=True, help="Print one JSON line with the pty paths once they are ready.")
-@latency_option
 @set_option
 def emulate(config_path, scenario_file, protocol, link, faults, lockstep, rate, truth_path, no_wire_time, status_path,
             print_ports, latency_ms, overrides):
@@ -198,8 +218,8 @@ def emulate(config_path, scenario_file, protocol, link, faults, lockstep, rate, 
     scenario = load_scenario(scenario_file or scenario_path(cfg, config_path))
     if latency_ms is not None and not lockstep:
         raise click.UsageError("--latency-ms needs --lockstep: in real time the delays are the machine's own")
-    sys.exit(run_emulate(cfg, scenario, int(protocol) if protocol else None, link, faults, lockstep, rate,
-                         truth_path, print_ports, status_path, wire_time=not no_wire_time, latency_ms=latency_ms))
+    request = emulation_request(click.get_current_context().params, rate)
+    sys.exit(run_emulate(cfg, scenario, request, truth_path, print_ports, status_path))
 
 
 @cli.command(short_help="The paper's figures and a metrics table for one or more runs.")

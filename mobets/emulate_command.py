@@ -9,23 +9,13 @@ import threading
 from pathlib import Path
 
 from mobets.core.config import MobetsConfig, ScenarioConfig
-from mobets.firmware_mock.emulator import Emulator, EmulatorOptions
-from mobets.firmware_mock.lockstep import Delays
-
-SERVER_FIFO_PRIORITY = 40  # below the control loop's 50: the host's deadline comes first
-PHYSICS_FIFO_PRIORITY = 45  # above the servers: a frame costs ~25 µs, a server's packet ~0.5 ms
+from mobets.emulation import EmulationRequest
+from mobets.firmware_mock.emulator import Emulator
 
 
-def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, protocol: int | None, link: str,
-                faults: tuple[str, ...], lockstep: bool, rate_hz: float | None, truth_path: Path | None,
-                print_ports: bool, status_path: Path | None = None, wire_time: bool = True,
-                latency_ms: tuple[float, ...] | None = None) -> int:
-    realtime = not lockstep  # lock-step waits for the loop anyway
-    options = EmulatorOptions(protocol=protocol, link=link, faults=tuple(faults), lockstep=lockstep,
-                              rate_hz=rate_hz, truth_path=truth_path, wire_time=wire_time,
-                              fifo_priority=SERVER_FIFO_PRIORITY if realtime else None,
-                              physics_fifo_priority=PHYSICS_FIFO_PRIORITY if realtime else None,
-                              delays=Delays(*(ms / 1000.0 for ms in latency_ms)) if latency_ms else Delays())
+def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, request: EmulationRequest, truth_path: Path | None,
+                print_ports: bool, status_path: Path | None = None) -> int:
+    options = request.options(truth_path)
     # The two buses are served on two threads: with CPython's 5 ms switch interval, one
     # busy with a packet could keep the other's waiting reply out for that long.
     sys.setswitchinterval(0.0002)

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from mobets.core.config import ConfigError, MobetsConfig
+from mobets.emulation import EmulationRequest
 from mobets.emulator_watch import EmulatorWatch, lag_over_control
 from mobets.exits import Exit
 from mobets.firmware_mock.links import XbeeLinkConfig
@@ -66,56 +67,36 @@ class RunRequest:
     duration_s: float
     rate_hz: float
     out_dir: Path
-    emulate: bool
-    port: str | None = None
-    can: str | None = None  # "interface:channel"
-    lockstep: bool = False
-    faults: tuple[str, ...] = ()
-    protocol: int | None = None
-    link: str = "serial"
-    config_path: Path | None = None
-    scenario_path: Path | None = None
+    port: str | None = None  # on the robot: the servos' port
+    can: str | None = None  # on the robot: "interface:channel"
+    emulation: EmulationRequest | None = None  # --emulate: what the emulator is asked for, whole
     scenario_name: str | None = None
-    wire_time: bool = True
     viewer: ViewerSpec = ViewerSpec("none")
-    overrides: tuple[str, ...] = ()  # --set KEY=VALUE: the emulated robot must get them too
-    latency_ms: tuple[float, ...] | None = None  # lock-step: a real-time loop's delays, READ,WRITE[,WHEELS]
+
+    @property
+    def emulate(self) -> bool:
+        return self.emulation is not None
+
+    @property
+    def lockstep(self) -> bool:
+        return self.emulation is not None and self.emulation.lockstep
 
     @property
     def delays_s(self) -> tuple[float, float, float]:
         """(servos' read, write, wheels' read) in s: zero unless --latency-ms gave them."""
-        if not self.latency_ms:
-            return 0.0, 0.0, 0.0
-        read, write, *wheels = self.latency_ms
-        return read / 1e3, write / 1e3, (wheels[0] if wheels else read) / 1e3
+        return self.emulation.delays_s if self.emulation is not None else (0.0, 0.0, 0.0)
 
 
 class EmulatorProcess:
     """`mobets emulate` as a child process, for --emulate."""
 
-    def __init__(self, req: RunRequest, cfg_path: Path | None, out_dir: Path):
+    def __init__(self, emulation: EmulationRequest, duration_s: float, out_dir: Path):
         exe = Path(sys.executable).parent / "mobets"
         self.truth = out_dir / "truth.csv"
         self.status = out_dir / "emulator_status.json"
-        self.duration_s = req.duration_s
+        self.duration_s = duration_s
         args = [str(exe), "emulate", "--print-ports", "--truth", str(self.truth), "--status", str(self.status),
-                "--link", req.link, "--rate", repr(req.rate_hz)]
-        if cfg_path is not None:
-            args += ["--config", str(cfg_path)]
-        if req.scenario_path is not None:
-            args += ["--scenario", str(req.scenario_path)]
-        if req.lockstep:
-            args.append("--lockstep")
-        if not req.wire_time:
-            args.append("--no-wire-time")
-        if req.protocol is not None:
-            args += ["--protocol", str(req.protocol)]
-        for f in req.faults:
-            args += ["--fault", f]
-        for o in req.overrides:
-            args += ["--set", o]
-        if req.latency_ms:
-            args += ["--latency-ms", ",".join(map(repr, req.latency_ms))]
+                *emulation.argv()]
         # Its own session: a Ctrl-C at the terminal must reach the loop first, and the
         # emulator only when the loop has turned every motor off.
         self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -210,7 +191,7 @@ def _links(req: RunRequest, emulator: EmulatorProcess | None) -> tuple[str, str,
     """(the servos' port, the CAN interface, its channel)."""
     if emulator is not None:
         dxl = emulator.ports["dynamixel"]
-        if req.link == "xbee":
+        if req.emulation.link == "xbee":
             # The host opens the emulated radio as it would a real one in transparent mode,
             # with the emulated link's own latency for its timeouts: over a radio a reply
             # takes ~20 ms, where the plain pty's timing would give up after ~4.
@@ -225,7 +206,7 @@ def _links(req: RunRequest, emulator: EmulatorProcess | None) -> tuple[str, str,
 
 def run(cfg: MobetsConfig, req: RunRequest) -> int:
     prepare_out_dir(req.out_dir)
-    emulator = EmulatorProcess(req, req.config_path, req.out_dir) if req.emulate else None
+    emulator = EmulatorProcess(req.emulation, req.duration_s, req.out_dir) if req.emulation is not None else None
     dxl_url, can_if, can_ch = _links(req, emulator)
     n = int(math.floor(req.duration_s * req.rate_hz + 1e-9)) + 1
     ring = TelemetryRing.create(max(256, int(RING_SECONDS * req.rate_hz)), WIDTH)
