@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import signal
 import sys
 from pathlib import Path
 
@@ -18,16 +17,9 @@ from mobets.core.config import (
 )
 from mobets.core.control.law import CONTROLLERS
 from mobets.exits import Exit
+from mobets.signals import sigterm_as_interrupt
 
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_INTERRUPTED = Exit.OK, Exit.FAILURE, Exit.BAD_INPUT, Exit.INTERRUPTED
-
-
-class _Terminated(KeyboardInterrupt):
-    """SIGTERM, handled like Ctrl-C: stop, write what there is, exit 130."""
-
-
-def _on_sigterm(signum, frame):
-    raise _Terminated()
 
 
 config_option = click.option("--config", "config_path", type=click.Path(dir_okay=False, path_type=Path),
@@ -151,8 +143,8 @@ def simulate(config_path, scenario_file, controller, duration, rate, out_dir, vi
 
     cfg = load_config(config_path, overrides)
     scenario = load_scenario(scenario_file or scenario_path(cfg, config_path))
-    signal.signal(signal.SIGTERM, _on_sigterm)
-    code = run_simulate(cfg, scenario, controller, duration, rate, out_dir, config_path or DEFAULT_CONFIG, viewer)
+    with sigterm_as_interrupt():  # stop, write what there is, exit 130
+        code = run_simulate(cfg, scenario, controller, duration, rate, out_dir, config_path or DEFAULT_CONFIG, viewer)
     sys.exit(code)
 
 
@@ -173,8 +165,8 @@ def run(config_path, emulate, port, can_spec, scenario_file, controller, duratio
         protocol, link, no_wire_time, latency_ms, viewer, overrides):
     """Run the hard-timed control loop on the emulator (--emulate) or on the robot (--port)."""
     from mobets.outputs import default_out_dir
-    from mobets.run_command import RunRequest, default_rate
-    from mobets.run_command import run as run_loop
+    from mobets.run.request import RunRequest, default_rate
+    from mobets.run.session import run as run_loop
 
     if emulate == (port is not None):
         raise click.UsageError("give exactly one of --emulate or --port DEV")

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import json
-import signal
 import sys
-import threading
 from pathlib import Path
 
 from mobets.core.config import MobetsConfig, ScenarioConfig
 from mobets.emulation import EmulationRequest
 from mobets.firmware_mock.emulator import Emulator
+from mobets.signals import stop_event
 
 
 def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, request: EmulationRequest, truth_path: Path | None,
@@ -19,9 +18,7 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, request: EmulationR
     # The two buses are served on two threads: with CPython's 5 ms switch interval, one
     # busy with a packet could keep the other's waiting reply out for that long.
     sys.setswitchinterval(0.0002)
-    stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    stop = stop_event()
     emulator = Emulator(cfg, scenario, options).start()
     try:
         if print_ports:

@@ -13,3 +13,17 @@ class Exit(IntEnum):
     LOOP_ERROR = 4  # the control loop could not start (a device missing or misconfigured)
     EMULATOR_LAG = 5  # the emulated robot fell behind the wall clock: no real-time test
     INTERRUPTED = 130  # Ctrl-C, as a shell reports SIGINT
+
+
+# A finished run's outcome (metrics.json `exit`, which the loop sets) and its exit code.
+# "stopped": the parent asked the loop to stop, which only its emulator-lag watch does.
+OUTCOME_EXIT = {"completed": Exit.OK, "safe_stop": Exit.SAFE_STOP, "emulator_lag": Exit.EMULATOR_LAG,
+                "stopped": Exit.EMULATOR_LAG, "interrupted": Exit.INTERRUPTED}
+
+
+def exit_for(outcome: str) -> Exit:
+    """The exit code of a run that ran; an outcome without one is a bug, and says so."""
+    try:
+        return OUTCOME_EXIT[outcome]
+    except KeyError:
+        raise ValueError(f"no exit code for the outcome {outcome!r}") from None

@@ -405,7 +405,7 @@ def test_the_loops_process_takes_the_first_signal_and_quietly_ignores_the_next(m
     import threading
     import time
 
-    from mobets.loop.process import interrupt_once
+    from mobets.signals import interrupt_once
 
     unraisable = []
     monkeypatch.setattr(sys, "unraisablehook", lambda u: unraisable.append(repr(u.exc_value)))

@@ -136,7 +136,7 @@ def test_no_file_circle():
 @pytest.mark.parametrize("forbidden, rule", [
     (("mobets.drivers.dynamixel.mx64", "mobets.core.config"), test_the_drivers_stand_alone),
     (("mobets.core.model.dynamics", "mobets.loop.control_loop"), test_the_core_imports_nothing_above_it),
-    (("mobets.firmware_mock.robot", "mobets.run_command"), test_the_device_side_uses_the_core_and_the_codecs_only),
+    (("mobets.firmware_mock.robot", "mobets.run.session"), test_the_device_side_uses_the_core_and_the_codecs_only),
 ])
 def test_each_rule_fails_on_a_forbidden_import(forbidden, rule, monkeypatch):
     module, target = forbidden

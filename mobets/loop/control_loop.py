@@ -15,7 +15,6 @@ hardware: torques zeroed and every motor disabled.
 
 from __future__ import annotations
 
-import signal
 import time
 from dataclasses import dataclass
 
@@ -31,20 +30,8 @@ from mobets.loop.stats import LoopStats
 from mobets.core.model.compiled import CompiledDynamics
 from mobets.core.model.multibody import MobileManipulator
 from mobets.core.reference import ReferenceSamples
+from mobets.signals import hold_signals
 from mobets.telemetry.ring import TelemetryRing
-
-
-def ignore_signal(signum, frame) -> None:
-    """A handler that does nothing. Unlike SIG_IGN, a signal that arrived just before it
-    was installed is not reported on stderr as "ignored due to race condition"."""
-
-
-def _hold_signals() -> None:
-    try:
-        signal.signal(signal.SIGINT, ignore_signal)
-        signal.signal(signal.SIGTERM, ignore_signal)
-    except ValueError:  # not the main thread: the caller owns the signals
-        pass
 
 
 class SafeStop(Exception):
@@ -213,7 +200,7 @@ class ControlLoop:
         except Exception as e:  # a driver's error, or a bug: either way the motors go off first
             exit, reason = "safe_stop", f"{type(e).__name__}: {e}"
         finally:
-            _hold_signals()  # a second Ctrl-C must not cut the shutdown short
+            hold_signals()  # a second Ctrl-C must not cut the shutdown short
             try:
                 errors = list(self.hw.deactivate())
             except Exception as e:  # noqa: BLE001 - reported with the result, never raised past it

@@ -24,7 +24,7 @@ BAD_INPUT = (ConfigError, InvalidTransportUrl, PortNotFound, PortBusy, PortPermi
 
 @dataclass(frozen=True)
 class LoopFailure:
-    outcome: str  # "bad_input" or "start_failed": the metrics' `exit`
+    outcome: str  # "bad_input", "start_failed" or "loop_ended" (it died): the metrics' `exit`
     error_type: str  # the exception's class, for the record
     message: str
 

@@ -8,14 +8,13 @@ one-line notes while it sets up and the LoopResult summary at the end.
 from __future__ import annotations
 
 import multiprocessing as mp
-import signal
 from dataclasses import dataclass
 
 import numpy as np
 
 from mobets.core.config import MobetsConfig
 from mobets.core.control.law import make_controller
-from mobets.loop.control_loop import ControlLoop, FaultBudget, ignore_signal
+from mobets.loop.control_loop import ControlLoop, FaultBudget
 from mobets.loop.failure import LoopFailure
 from mobets.loop.pose_feedback import pose_feedback
 from mobets.loop.realtime import enter_realtime, leave_realtime
@@ -23,6 +22,7 @@ from mobets.loop.rows import WIDTH
 from mobets.core.model import nominal_robot
 from mobets.core.model.dynamics import ReducedDynamics
 from mobets.core.reference import build_reference
+from mobets.signals import install_interrupt_once
 from mobets.telemetry.ring import TelemetryRing
 
 
@@ -44,19 +44,6 @@ class LoopSpec:
     delays_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # lock-step: servos' read, write, wheels' read
 
 
-def interrupt_once(signum, frame) -> None:
-    """The loop's process stops on the first SIGINT or SIGTERM and ignores the rest.
-
-    A Ctrl-C at a terminal reaches the loop and the parent, which forwards a SIGTERM: a
-    second KeyboardInterrupt landing while the first is handled, or inside the shutdown
-    before it has put the signals aside, would cut the deactivation short and leave
-    motors with torque on. The rest go to a handler that does nothing (SIG_IGN would have
-    Python report a signal already on its way as "ignored due to race condition")."""
-    signal.signal(signal.SIGINT, ignore_signal)
-    signal.signal(signal.SIGTERM, ignore_signal)
-    raise KeyboardInterrupt
-
-
 @dataclass
 class LoopHandle:
     """The parent's side of the loop's process."""
@@ -71,9 +58,7 @@ class LoopHandle:
 
 
 def _child(spec: LoopSpec, conn, stop_request) -> None:
-    for sig in (signal.SIGINT, signal.SIGTERM):  # SIGTERM ends a run as Ctrl-C does
-        if signal.getsignal(sig) is not signal.SIG_IGN or sig == signal.SIGTERM:  # as Python does with SIGINT
-            signal.signal(sig, interrupt_once)
+    install_interrupt_once()  # SIGTERM ends a run as Ctrl-C does
     from mobets.hardware import RobotHardware  # the drivers are the child's alone
 
     ring = TelemetryRing.attach(spec.ring_name, spec.ring_capacity, WIDTH)

@@ -7,13 +7,13 @@ still records run.rrd, but `mobets --help` stays quick.
 from __future__ import annotations
 
 import os
-import signal
 import sys
 import threading
 import time
 from pathlib import Path
 
 from mobets.core.config import MobetsConfig
+from mobets.signals import sigterm_as_interrupt
 from mobets.telemetry.viewer import ViewerSpec
 
 
@@ -91,15 +91,9 @@ def hold_serving(telemetry) -> None:
         return
     where = telemetry.web_viewer_url or telemetry.viewer_url
     print(f"mobets: the run is done; still serving it at {where} (Ctrl-C to stop)", file=sys.stderr)
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        while True:
-            time.sleep(1.0)
+        with sigterm_as_interrupt():
+            while True:
+                time.sleep(1.0)
     except KeyboardInterrupt:
         pass
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt

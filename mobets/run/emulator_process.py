@@ -1,0 +1,78 @@
+"""`mobets emulate` as a child of `mobets run --emulate`, and the links the loop opens."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+from mobets.core.config import ConfigError
+from mobets.emulation import EmulationRequest
+from mobets.firmware_mock.links import XbeeLinkConfig
+from mobets.firmware_mock.truth import read_truth
+from mobets.run.request import RunRequest
+
+class EmulatorProcess:
+    """`mobets emulate` as a child process, for --emulate."""
+
+    def __init__(self, emulation: EmulationRequest, duration_s: float, out_dir: Path):
+        exe = Path(sys.executable).parent / "mobets"
+        self.truth = out_dir / "truth.csv"
+        self.status = out_dir / "emulator_status.json"
+        self.duration_s = duration_s
+        args = [str(exe), "emulate", "--print-ports", "--truth", str(self.truth), "--status", str(self.status),
+                *emulation.argv()]
+        # Its own session: a Ctrl-C at the terminal must reach the loop first, and the
+        # emulator only when the loop has turned every motor off.
+        self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     start_new_session=True)
+        line = self.proc.stdout.readline()
+        if not line:
+            err = self.proc.stderr.read().strip().splitlines()
+            # its own line already says "mobets: error: "; main() says it once more
+            raise ConfigError(err[-1].removeprefix("mobets: error: ") if err else "the emulator did not start")
+        self.ports = json.loads(line)
+        self.clock: str | None = self.ports.get("clock")  # real time: its physics' ClockBlock
+        self.physics_pid: int | None = self.ports.get("physics_pid")
+        self.wheels_pid: int | None = self.ports.get("wheels_pid")  # real time: the wheel boards' process
+
+    def stop(self) -> dict:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            # it writes the ground truth's CSV as it stops: ~15 ms per second of robot time
+            self.proc.wait(timeout=10 + 0.03 * self.duration_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+        return json.loads(self.status.read_text()) if self.status.exists() else {}
+
+
+
+# The largest packet of a cycle over the radio: the three servos' statuses to a Sync Read.
+XBEE_CYCLE_PACKET_BYTES = 3 * (11 + 10)
+
+
+def links(req: RunRequest, emulator: EmulatorProcess | None) -> tuple[str, str, str]:
+    """(the servos' port, the CAN interface, its channel)."""
+    if emulator is not None:
+        dxl = emulator.ports["dynamixel"]
+        if req.emulation.link == "xbee":
+            # The host opens the emulated radio as it would a real one in transparent mode,
+            # with the emulated link's own latency for its timeouts: over a radio a reply
+            # takes ~20 ms, where the plain pty's timing would give up after ~4.
+            one_way_ms = 1e3 * XbeeLinkConfig().one_way_s(XBEE_CYCLE_PACKET_BYTES)
+            dxl = f"xbee://{dxl}?mode=transparent&latency_ms={one_way_ms:.1f}"
+        return dxl, "slcan", emulator.ports["can"]
+    can_if, _, can_ch = (req.can or "").partition(":")
+    if not can_ch:
+        raise ConfigError(f"--can {req.can!r}: give INTERFACE:CHANNEL, for example slcan:/dev/ttyACM0 or socketcan:can0")
+    return req.port, can_if, can_ch
+
+
+
+def truth_of(emulator: EmulatorProcess) -> dict | None:
+    return read_truth(emulator.truth) if emulator.truth.exists() and emulator.truth.stat().st_size else None
+
+

@@ -1,0 +1,186 @@
+"""One `mobets run` from start to files: RunSession.
+
+    code = RunSession(cfg, req).run()   # start(), drain(), finish(): the exit code
+
+start() brings up the emulator (with --emulate), the telemetry ring and the live view,
+then the loop's own process; drain() takes the loop's rows and messages until it ends,
+with SIGINT and SIGTERM forwarded to it (mobets.signals); finish() merges the ground
+truth, computes the metrics and writes them with the timeseries, closes the recording,
+and chooses the exit code from the outcome's type (mobets.exits), never from its text.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+
+import numpy as np
+
+from mobets.core.config import MobetsConfig
+from mobets.core.model import nominal_robot
+from mobets.core.model.kinematics import Kinematics
+from mobets.emulator_watch import EmulatorWatch, lag_over_control
+from mobets.exits import Exit, exit_for
+from mobets.loop.cpu import CpuWindow
+from mobets.loop.failure import LoopFailure
+from mobets.loop.monitor import LoopMonitor
+from mobets.loop.process import LoopSpec, start_loop
+from mobets.loop.rows import WIDTH
+from mobets.outputs import prepare_out_dir, write_metrics, write_run
+from mobets.run.drain import Drain
+from mobets.run.emulator_process import EmulatorProcess, links, truth_of
+from mobets.run.request import RunRequest
+from mobets.run.results import delays_line, header, loop_line, metrics, timeseries
+from mobets.signals import forwarded_to, sigterm_as_interrupt
+from mobets.summary import summary_table
+from mobets.telemetry.live import close_into, close_telemetry, hold_serving, open_telemetry
+from mobets.telemetry.ring import TelemetryRing
+from mobets.timeseries import Timeseries
+
+RING_SECONDS = 2.0  # the consumer may fall this far behind before the loop drops rows
+TELEMETRY_NICE = 10
+
+
+def run(cfg: MobetsConfig, req: RunRequest) -> int:
+    return RunSession(cfg, req).run()
+
+
+class RunSession:
+    def __init__(self, cfg: MobetsConfig, req: RunRequest):
+        self.cfg, self.req = cfg, req
+        self.emulator: EmulatorProcess | None = None
+        self.watch: EmulatorWatch | None = None
+        self.status: dict = {}  # the emulator's last word: torque states, robot time, lag
+        self.dropped = 0
+
+    def run(self) -> int:
+        self.start()
+        self.drain()
+        return self.finish()
+
+    # -- start -------------------------------------------------------------------------------
+    def start(self) -> None:
+        cfg, req = self.cfg, self.req
+        prepare_out_dir(req.out_dir)
+        if req.emulation is not None:
+            self.emulator = EmulatorProcess(req.emulation, req.duration_s, req.out_dir)
+        dxl_url, can_if, can_ch = links(req, self.emulator)
+        self.ring = TelemetryRing.create(max(256, int(RING_SECONDS * req.rate_hz)), WIDTH)
+        spec = LoopSpec(cfg, req.controller, req.duration_s, req.rate_hz, dxl_url, can_if, can_ch, req.lockstep,
+                        self.ring.name, self.ring.capacity, delays_s=req.delays_s)
+        # Before the loop, so that opening a viewer (seconds, for a spawn) never holds up the
+        # ring's drain. Its threads step back (nice): they feed a recording, while the loop
+        # waits on the emulator's replies, and on a small machine they share the cores.
+        self.telemetry = open_telemetry(req.out_dir, req.viewer, run_name=f"{'emulate' if req.emulate else 'robot'} "
+                                        f"{req.controller}", cfg=cfg, rate_hz=req.rate_hz, nice=TELEMETRY_NICE)
+        self.loop = start_loop(spec)
+        emulator = self.emulator
+        if emulator is not None and emulator.clock is not None:
+            self.watch = EmulatorWatch(emulator.clock, cfg.emulator.max_lag_ms)
+        self.cpu = CpuWindow({"loop": self.loop.proc.pid, "emulator": emulator.proc.pid if emulator else None,
+                              "wheels": emulator.wheels_pid if emulator else None,
+                              "physics": emulator.physics_pid if emulator else None, "parent": os.getpid()})
+        self.tty = sys.stdout.isatty()
+        n = int(math.floor(req.duration_s * req.rate_hz + 1e-9)) + 1
+        self._drain = Drain(self.ring, self.loop, self.telemetry, LoopMonitor(req.rate_hz, n), self.watch,
+                            self.cpu, self.tty)
+
+    # -- drain -------------------------------------------------------------------------------
+    def drain(self) -> None:
+        """Until the loop ends; then the ring, the emulator and the watch are closed,
+        whatever happened meanwhile."""
+        try:
+            with forwarded_to(self.loop.proc):
+                self._drain.run()
+            self.dropped = self.ring.dropped
+        finally:
+            self.ring.close()
+            self.status = self.emulator.stop() if self.emulator is not None else {}
+            if self.watch is not None:
+                self.watch.close()
+        if self.tty:
+            sys.stdout.write("\n")
+
+    # -- finish ------------------------------------------------------------------------------
+    def finish(self) -> int:
+        drain = self._drain
+        if drain.result is None:
+            failure = drain.error or LoopFailure("loop_ended", "LoopProcessEnded",
+                                                 "the control loop's process ended without a result")
+            return self._failed(failure)
+        rows = drain.rows
+        truth = truth_of(self.emulator) if self.emulator is not None else None
+        lag = self.status.get("realtime_lag_ms")
+        if lag is not None and len(rows):
+            self.status["realtime_lag_ms"] = lag = lag_over_control(lag, truth, float(rows[0, 1]),
+                                                                    float(rows[-1, 1]) + 1.0 / self.req.rate_hz)
+        return self._write(self._judge_lag(drain.result, lag), rows, truth)
+
+    def _judge_lag(self, result: dict, lag: dict | None) -> dict:
+        """An emulator that fell behind the wall clock voids the run's real-time result: it
+        ends as "emulator_lag" (unless a person interrupted it), whatever the loop saw."""
+        watch = self.watch
+        if watch is None or result["exit"] == "interrupted":
+            return result
+        if result["exit"] != "stopped" and not watch.exceeded(lag):  # "stopped": the watch asked it to
+            return result
+        return {**result, "exit": "emulator_lag", "exit_reason": watch.message(lag)}
+
+    def _failed(self, failure: LoopFailure) -> int:
+        """The loop's process gave no result (it could not start, or it died): the reason on
+        stderr and in metrics.json (no tick ran), and the exit code its type chose."""
+        close_telemetry(self.telemetry)
+        print(f"mobets: error: {failure.line}", file=sys.stderr)
+        record = {**header(self.req, failure.outcome, failure.line, failure.exit_code), "loop": {"ticks": 0}}
+        (self.req.out_dir / "metrics.json").write_text(json.dumps(record, indent=2) + "\n")
+        return failure.exit_code
+
+    def _write(self, result: dict, rows: np.ndarray, truth: dict | None) -> int:
+        """The run's files, its summary at the terminal, the recording closed; the exit code."""
+        cfg, req = self.cfg, self.req
+        kin = Kinematics(nominal_robot(cfg))
+        ts = timeseries(rows, truth, req.lockstep, kin) if len(rows) else None
+        on_path = rows[:, 0] >= 0  # ticks before 0 drove the robot to the path's start
+        ts_path = timeseries(rows[on_path], truth, req.lockstep, kin) if on_path.any() else None
+        m = metrics(cfg, req, result, ts_path, truth, self.dropped, self.status)
+        m["loop"]["approach_s"] = float(-rows[0, 0]) if len(rows) and rows[0, 0] < 0 else 0.0
+        m["cpu_percent_by_process"] = self.cpu.percent()
+        # The run's files first: nothing the viewer does afterwards can lose them.
+        if ts is not None:
+            write_run(req.out_dir, m, ts)
+        else:
+            write_metrics(req.out_dir, m)
+        self._report(m, result)
+        self._close_recording(m, ts if truth is not None else None)
+        code = exit_for(result["exit"])
+        if code in (Exit.EMULATOR_LAG, Exit.SAFE_STOP):
+            kind = "emulator lag" if code is Exit.EMULATOR_LAG else "safe stop"
+            print(f"mobets: {kind}: {result['exit_reason']}", file=sys.stderr)
+        return code
+
+    def _report(self, m: dict, result: dict) -> None:
+        if "tracking" in m:
+            print(summary_table(m, self.req.out_dir))
+        print(loop_line(m))
+        if not self.req.lockstep and m["loop"].get("delays_ms"):
+            print(delays_line(m["loop"]["delays_ms"], self.req.rate_hz))
+        # A motor that could not be switched off is for the terminal too, not only the file.
+        for e in result.get("deactivate_errors", []):
+            print(f"mobets: warning: switching the motors off: {e}", file=sys.stderr)
+
+    def _close_recording(self, m: dict, truth_ts: Timeseries | None) -> None:
+        telemetry, out_dir = self.telemetry, self.req.out_dir
+        try:
+            with sigterm_as_interrupt():  # the loop's forwarding is over
+                if telemetry is not None and truth_ts is not None:
+                    telemetry.log_truth(truth_ts)  # what the live stream could not know: the true state and f
+                hold_serving(telemetry)
+        except KeyboardInterrupt:
+            pass  # the run is written; only the recording's last part is at stake, and close() is next
+        try:
+            with sigterm_as_interrupt():
+                close_into(telemetry, m, lambda record: write_metrics(out_dir, record))
+        except KeyboardInterrupt:
+            pass  # a second Ctrl-C while a viewer held up the close: the files are whole
