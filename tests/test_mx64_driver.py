@@ -24,6 +24,7 @@ from mobets.drivers.dynamixel.errors import (
 )
 from mobets.drivers.dynamixel.mx64 import Lifecycle, Mx64Arm
 from mobets.drivers.dynamixel.tables import HardwareError, table_for
+from mobets.drivers.transport.null_modem import NullModem
 from mobets.firmware_mock.dynamixel import DynamixelBus, Mx64
 from mobets.firmware_mock.emulator import Emulator, EmulatorOptions
 from mobets.firmware_mock.pty_link import PtyLink
@@ -77,12 +78,25 @@ class OtherModel(Mx64):
         return self._model
 
 
+class ModemLink:
+    """The in-process twin of a started PtyLink: a null modem, no pty and no thread."""
+
+    error = None
+
+    def __init__(self, endpoint):
+        self.modem = NullModem(endpoint)
+        self.url = self.modem.url
+
+    def stop(self) -> None:
+        self.modem.close()
+
+
 @dataclass
 class Rig:
     devices: dict[int, Mx64]
     bus: DynamixelBus
     dropper: Dropper
-    link: PtyLink
+    link: PtyLink | ModemLink
     arm: Mx64Arm
 
     def silence(self, servo_id: int) -> None:
@@ -90,16 +104,23 @@ class Rig:
             self.bus.devices.remove(self.devices[servo_id])
 
 
-@pytest.fixture
-def make_rig():
+@pytest.fixture(params=["pty", "null"])
+def make_rig(request):
+    """The servos behind a pty (the bytes through the kernel, as on a U2D2) or an in-process
+    null modem (the same bytes, no pty and no thread): every test runs on both."""
     made: list[Rig] = []
 
     def make(protocol: int, devices: list[Mx64] | None = None, *, retries: int = 2) -> Rig:
         devices = devices if devices is not None else [Mx64(protocol, i, BAUD) for i in (1, 2, 3)]
         bus = DynamixelBus(protocol, devices, BAUD)
         dropper = Dropper(bus)
-        link = PtyLink(dropper).start()
-        port = TransportPortHandler.from_url("pty://" + link.path, BAUD, float(protocol), TIMING)
+        if request.param == "pty":
+            link = PtyLink(dropper).start()
+            url = "pty://" + link.path
+        else:
+            link = ModemLink(dropper)
+            url = link.url
+        port = TransportPortHandler.from_url(url, BAUD, float(protocol), TIMING)
         cfg = DynamixelBusConfig(protocol=protocol, baud=BAUD, ids=(1, 2, 3), zero_counts=ZEROS,
                                  directions=DIRECTIONS)
         arm = Mx64Arm(port, cfg, ACTUATOR, retries=retries, retry_budget_s=5.0)

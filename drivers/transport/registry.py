@@ -19,6 +19,7 @@ BACKENDS: dict[str, tuple[str, str]] = {
     "serial": ("mobets.drivers.transport.serial_port", "SerialTransport.from_url"),
     "pty": ("mobets.drivers.transport.serial_port", "PtyTransport.from_url"),
     "xbee": ("mobets.drivers.transport.xbee", "from_url"),
+    "null": ("mobets.drivers.transport.null_modem", "NullModemTransport.from_url"),  # in-process
     "spy": ("mobets.drivers.transport.spy", "SpyTransport.from_url"),
     "tap": ("mobets.drivers.transport.spy", "SpyTransport.from_url"),  # spy's name in pyserial
 }

@@ -3,6 +3,7 @@
     serial:///dev/ttyUSB0[?opts]     or the bare path /dev/ttyUSB0
     pty:///dev/pts/3[?opts]
     xbee:///dev/ttyUSB0?mode=transparent|api[&remote=0013A20012345678][&escaped=1]...
+    null://<name>                    (an in-process null modem: drivers.transport.null_modem)
     spy://<inner url>[&file=PATH]     (also tap://, the name under which pyserial sees it)
 
 The query belongs to the whole URL, so a wrapper (spy) takes its own keys from it and

@@ -25,13 +25,20 @@ import serial
 from can.exceptions import error_check
 from can.interfaces.slcan import slcanBus
 from mobets.drivers.transport.fd_write import write_all
+from mobets.drivers.transport.urlhandler import register_url_handlers
 
 # What an adapter answers to a transmit ('t'/'T'): no frame, nothing for recv to return.
 TRANSMIT_ACKS = frozenset({"z\r", "Z\r"})
 
 
 class FastSlcanBus(slcanBus):
-    """An slcan bus whose reads take whole chunks and whose writes never drain."""
+    """An slcan bus whose reads take whole chunks and whose writes never drain. Its channel
+    may be any of our transport URLs too (xbee://, pty://, null://): python-can opens it with
+    pyserial's serial_for_url, which our URL handlers serve."""
+
+    def __init__(self, channel: str, *args, **kwargs):
+        register_url_handlers()
+        super().__init__(channel, *args, **kwargs)
 
     def _read(self, timeout: float | None) -> str | None:
         line = self._read_line(timeout)
