@@ -57,29 +57,55 @@ class LoopHandle:
         self.stop.value = 1
 
 
+@dataclass(frozen=True)
+class LoopParts:
+    """What a loop is made of besides its hardware: pure, built before the hardware is
+    touched, so that nothing slow stands between configuring the devices and driving them."""
+
+    robot: object  # the nominal MobileManipulator
+    reference: object  # ReferenceSamples at the control times
+    controller: object
+
+
+def loop_parts(spec: LoopSpec) -> LoopParts:
+    robot = nominal_robot(spec.cfg)
+    n = int(np.floor(spec.duration_s * spec.rate_hz + 1e-9)) + 1
+    reference = build_reference(spec.cfg, robot, horizon_s=spec.duration_s).sample(np.arange(n) / spec.rate_hz)
+    return LoopParts(robot, reference, make_controller(spec.controller, spec.cfg, ReducedDynamics(robot)))
+
+
+def make_loop(spec: LoopSpec, parts: LoopParts, hardware, ring: TelemetryRing, stop_request) -> ControlLoop:
+    """The spec's control loop on `hardware` (configured), publishing into `ring`."""
+    lc = spec.cfg.loop
+    return ControlLoop(hardware, parts.controller, parts.reference, parts.robot, ring, spec.rate_hz,
+                       lockstep=spec.lockstep, budget=FaultBudget(lc.max_consecutive_failures, lc.max_stale_ms / 1000.0),
+                       spin_s=lc.spin_us * 1e-6, start_tolerance=lc.start_tolerance_rad,
+                       approach_rate=lc.approach_rate_rad_s, stop_request=stop_request,
+                       pose_feedback=pose_feedback(spec.cfg, parts.robot),
+                       write_delay_s=spec.delays_s[1] if spec.lockstep and any(spec.delays_s) else None,
+                       compensate_latency=lc.compensate_latency)
+
+
+def summary_of(result, hardware) -> dict:
+    """The loop's result as the parent takes it (plain values, through the pipe)."""
+    return {"exit": result.exit, "exit_reason": result.exit_reason, "ticks": result.ticks, "missed": result.missed,
+            **result.stats.summary(), "cpu_s": result.cpu_s, "wall_s": result.wall_s,
+            "deactivate_errors": result.deactivate_errors, "bus": hardware.counters()}
+
+
 def _child(spec: LoopSpec, conn, stop_request) -> None:
     install_interrupt_once()  # SIGTERM ends a run as Ctrl-C does
-    from mobets.hardware import RobotHardware  # the drivers are the child's alone
+    from mobets.hardware import RobotHardware  # the drivers are the child's alone: not imported by the parent
 
     ring = TelemetryRing.attach(spec.ring_name, spec.ring_capacity, WIDTH)
     hardware = None
     try:
-        robot = nominal_robot(spec.cfg)
-        n = int(np.floor(spec.duration_s * spec.rate_hz + 1e-9)) + 1
-        reference = build_reference(spec.cfg, robot, horizon_s=spec.duration_s).sample(np.arange(n) / spec.rate_hz)
-        controller = make_controller(spec.controller, spec.cfg, ReducedDynamics(robot))
+        parts = loop_parts(spec)
         hardware = RobotHardware(spec.cfg, spec.dynamixel_url, spec.can_interface, spec.can_channel,
                                  rate_hz=spec.rate_hz, lockstep=spec.lockstep, delays_s=spec.delays_s)
         for note in hardware.configure():
             conn.send(("note", note))
-        lc = spec.cfg.loop
-        loop = ControlLoop(hardware, controller, reference, robot, ring, spec.rate_hz, lockstep=spec.lockstep,
-                           budget=FaultBudget(lc.max_consecutive_failures, lc.max_stale_ms / 1000.0),
-                           spin_s=lc.spin_us * 1e-6, start_tolerance=lc.start_tolerance_rad,
-                           approach_rate=lc.approach_rate_rad_s, stop_request=stop_request,
-                           pose_feedback=pose_feedback(spec.cfg, robot),
-                           write_delay_s=spec.delays_s[1] if spec.lockstep and any(spec.delays_s) else None,
-                           compensate_latency=lc.compensate_latency)
+        loop = make_loop(spec, parts, hardware, ring, stop_request)
         for note in enter_realtime(spec.cpu) if not spec.lockstep else []:
             conn.send(("note", note))
         conn.send(("running", None))
@@ -87,12 +113,7 @@ def _child(spec: LoopSpec, conn, stop_request) -> None:
             result = loop.run()
         finally:
             leave_realtime()
-        summary = {
-            "exit": result.exit, "exit_reason": result.exit_reason, "ticks": result.ticks, "missed": result.missed,
-            **result.stats.summary(), "cpu_s": result.cpu_s, "wall_s": result.wall_s,
-            "deactivate_errors": result.deactivate_errors, "bus": hardware.counters(),
-        }
-        conn.send(("result", summary))
+        conn.send(("result", summary_of(result, hardware)))
     except KeyboardInterrupt:
         conn.send(("result", {"exit": "interrupted", "exit_reason": "interrupted before the loop started",
                               "ticks": 0, "missed": 0}))
