@@ -79,12 +79,21 @@ def describe_robot(
 ) -> RobotDescription:
     """The nominal robot, or a "true" one with the scenario's parameter errors and payload."""
     errors = errors or ParameterErrors()
-    p, w, a = robot.platform, robot.wheel, robot.arm
+    links: list[Link] = []
+    joints: list[Joint] = []
+    for part in (_platform(robot, actuators, errors), _arm(robot, actuators, errors), _tool(robot, payload_kg)):
+        links += part[0]
+        joints += part[1]
+    p = robot.platform
+    return RobotDescription(name, tuple(links), tuple(joints), p.wheel_radius_m, p.half_track_m)
+
+
+def _platform(robot: RobotConfig, actuators: ActuatorsConfig, errors: ParameterErrors) -> tuple[list, list]:
+    """The base and its two wheels."""
+    p, w, wheel_act = robot.platform, robot.wheel, actuators.wheel
     r, l = p.wheel_radius_m, p.half_track_m
     m_v = p.mass_kg * errors.platform_mass_scale
     i_v = p.yaw_inertia_kgm2 * errors.platform_inertia_scale
-    arm_act, wheel_act = actuators.arm, actuators.wheel
-
     links = [
         Link(
             "base_link",
@@ -110,7 +119,12 @@ def describe_robot(
                 armature=wheel_act.armature_kgm2 * errors.armature_scale[k],
             )
         )
+    return links, joints
 
+
+def _arm(robot: RobotConfig, actuators: ActuatorsConfig, errors: ParameterErrors) -> tuple[list, list]:
+    """The arm's three links: a vertical one on the base, two horizontal at zero angle."""
+    p, a, arm_act = robot.platform, robot.arm, actuators.arm
     parents = ("base_link", "arm_link_1", "arm_link_2")
     origins = (
         (p.arm_mount_x_m, 0.0, p.arm_mount_z_m),
@@ -118,6 +132,7 @@ def describe_robot(
         (a.lengths_m[1], 0.0, 0.0),
     )
     axes = ((0.0, 0.0, 1.0), (0.0, -1.0, 0.0), (0.0, -1.0, 0.0))
+    links, joints = [], []
     for i in range(3):
         length = a.lengths_m[i]
         mass = a.masses_kg[i] * errors.link_mass_scale[i]
@@ -137,10 +152,13 @@ def describe_robot(
                 armature=arm_act.armature_kgm2 * errors.armature_scale[2 + i],
             )
         )
+    return links, joints
 
-    # The tool frame sits at the tip of link 3; a payload is a point mass there. A tiny
-    # inertia keeps the fixed link well formed for parsers that reject zero inertia.
+
+def _tool(robot: RobotConfig, payload_kg: float) -> tuple[list, list]:
+    """The tool frame at the tip of link 3; a payload is a point mass there. A tiny inertia
+    keeps the fixed link well formed for parsers that reject zero inertia."""
     tool_inertial = Inertial(payload_kg, (0.0, 0.0, 0.0), (1e-9, 1e-9, 1e-9)) if payload_kg > 0 else None
-    links.append(Link(TOOL_FRAME, tool_inertial, Visual("box", (0.02, 0.04, 0.02), color=(0.9, 0.1, 0.1, 1.0))))
-    joints.append(Joint("tool_joint", "fixed", "arm_link_3", TOOL_FRAME, (a.lengths_m[2], 0.0, 0.0)))
-    return RobotDescription(name, tuple(links), tuple(joints), r, l)
+    link = Link(TOOL_FRAME, tool_inertial, Visual("box", (0.02, 0.04, 0.02), color=(0.9, 0.1, 0.1, 1.0)))
+    joint = Joint("tool_joint", "fixed", "arm_link_3", TOOL_FRAME, (robot.arm.lengths_m[2], 0.0, 0.0))
+    return [link], [joint]
