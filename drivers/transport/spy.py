@@ -18,6 +18,7 @@ from typing import TextIO
 
 from mobets.drivers.transport.base import Transport
 from mobets.drivers.transport.url import TransportUrl
+from mobets.drivers.transport.registry import make_transport  # names backends by string: no circle
 from serial.urlhandler.protocol_spy import hexdump
 
 SPY_OPTIONS = {"file"}
@@ -35,8 +36,6 @@ class SpyTransport(Transport):
 
     @classmethod
     def from_url(cls, url: TransportUrl, baud: int) -> SpyTransport:
-        from mobets.drivers.transport.registry import make_transport
-
         inner = make_transport(url.without(SPY_OPTIONS).inner(), baud)
         return cls(inner, url.option("file"), url.text)
 

@@ -21,6 +21,8 @@ from serial.serialutil import (
     to_bytes,
 )
 
+from mobets.drivers.transport.registry import open_transport
+
 PACKAGE = __name__
 
 
@@ -40,8 +42,6 @@ class TransportSerial(SerialBase):
         return self._transport
 
     def open(self) -> None:
-        from mobets.drivers.transport.registry import open_transport
-
         if self._port is None:
             raise SerialException("Port must be configured before it can be used.")
         if self.is_open:
