@@ -77,13 +77,15 @@ def test_a_corrupting_manipulator_changes_what_the_device_hears():
 
 
 def test_a_late_reply_is_not_there_before_its_time_and_a_read_waits_for_it():
-    with NullModem(Echo(delay_s=0.05)) as modem, open_transport(modem.url) as link:
-        link.write(b"ab")
-        assert link.in_waiting == 0 and link.read(2, 0.0) == b""
+    endpoint = Echo(delay_s=0.05)
+    with NullModem(endpoint) as modem, open_transport(modem.url) as link:
         start = time.monotonic()
-        assert link.read(2, 1.0) == b"ba"
-        assert time.monotonic() - start >= 0.04
+        link.write(b"ab")
+        assert link.read(2, 5.0) == b"ba"
+        assert time.monotonic() - start >= 0.05  # not before its time
+        endpoint.delay_s = 60.0  # far beyond any stall of this machine
         link.write(b"cd")
+        assert link.in_waiting == 0 and link.read(2, 0.0) == b""
         assert link.read(2, 0.01) == b""  # a timeout shorter than the reply's wait
 
 
@@ -91,10 +93,10 @@ def test_reset_input_drops_what_has_arrived_but_not_what_is_on_its_way():
     endpoint = Echo(delay_s=0.0)
     with NullModem(endpoint) as modem, open_transport(modem.url) as link:
         link.write(b"old")
-        endpoint.delay_s = 0.05
+        endpoint.delay_s = 0.5  # still on its way at the reset, whatever this machine stalls
         link.write(b"new")
         link.reset_input_buffer()
-        assert link.read(3, 1.0) == b"wen"
+        assert link.read(3, 5.0) == b"wen"
 
 
 def test_the_endpoints_timer_output_reaches_the_host():
