@@ -40,6 +40,7 @@ LOCKSTEP_PATIENCE_S = 0.25  # lock-step: how long a reply or a write may take (n
 # Setting up and shutting down keep no deadline either: a reply held up past a cycle's
 # margin would time out, then arrive late and be taken for the next transaction's.
 SETUP_MARGIN_S = 0.05
+LOCKSTEP_BUS_WATCHDOG_S = 2.54  # the servo's longest (127 x 20 ms)
 
 
 class HardwareStateError(RuntimeError):
@@ -102,8 +103,11 @@ class RobotHardware:
         if not self.port.openPort():
             raise ConfigError(f"{self.dynamixel_url}: could not open the servos' port")
         notes = list(self.port.transport.warnings)
-        self.arm = Mx64Arm(self.port, bus, self.cfg.actuators.arm)
+        self.arm = Mx64Arm(self.port, bus, self.cfg.actuators.arm, bus_watchdog_s=self._bus_watchdog_s())
         self.arm.configure()
+        if self.arm.watchdog_cleared:
+            notes.append(f"servo(s) {', '.join(map(str, self.arm.watchdog_cleared))}: the bus watchdog had "
+                         "stopped them (the last session stopped talking with torque on); cleared")
         try:
             self.can_bus = open_can_bus(self.can_interface, self.can_channel, self.cfg.can.bitrate)
         except (can.CanError, OSError, ValueError, ImportError) as e:
@@ -118,6 +122,13 @@ class RobotHardware:
         notes += self._clear_stale_watchdog(beats)
         self.state = Lifecycle.INACTIVE
         return notes
+
+    def _bus_watchdog_s(self) -> float:
+        """The servos' own watchdog: the configured one in real time. Lock-step waits on the
+        emulator's physics, which on a loaded host may hold a cycle for a second or more,
+        so it takes the longest the servo has (2.54 s), as the boards take 1 s there."""
+        configured = self.cfg.dynamixel.bus_watchdog_ms / 1000.0
+        return max(configured, LOCKSTEP_BUS_WATCHDOG_S) if self.lockstep and configured > 0 else configured
 
     def _clear_stale_watchdog(self, beats) -> list[str]:
         """A board whose only latched fault is its watchdog tripped when the last session

@@ -508,3 +508,27 @@ def test_read_runs_between_after_each_status_that_leaves_others_to_come(make_rig
     status = (11 if protocol == 2 else 6) + block  # one servo's status packet
     assert len(seen) == 3
     assert seen[0] == 0 and seen[1] >= status and seen[2] >= 2 * status
+
+
+# --- the servos' own watchdog ---------------------------------------------------------------
+
+
+@PROTOCOLS
+def test_configure_arms_the_bus_watchdog_and_clears_one_that_tripped(make_rig, protocol):
+    devices = [Mx64(protocol, i, BAUD) for i in (1, 2, 3)]
+    if protocol == 2:  # servo 2 was left by a host that died with torque on
+        devices[1].write(98, b"\x05")
+        devices[1].write(64, b"\x01")
+        devices[1].realtime_tick(0.0)
+        devices[1].realtime_tick(10.0)
+        assert devices[1].bus_watchdog_tripped
+    rig = make_rig(protocol, devices)
+    rig.arm.bus_watchdog_s = 0.1
+    rig.arm.configure()
+    if protocol == 2:
+        assert [d.value("Bus Watchdog") for d in devices] == [5, 5, 5]  # 100 ms in 20 ms steps
+        assert rig.arm.watchdog_cleared == (2,)
+        rig.arm.activate()  # its Goal Current takes writes again
+        assert all(d.torque_enabled for d in devices)
+    else:
+        assert rig.arm.watchdog_cleared == ()  # Protocol 1.0 has no watchdog to arm

@@ -29,6 +29,7 @@ from mobets.drivers.wheels.can_io import open_can_bus
 from mobets.drivers.wheels.frames import Fault
 
 from mobets.core.config import load_config
+from mobets.firmware_mock.truth import read_truth
 from mobets.timeseries import read_csv
 
 MOBETS = Path(sys.executable).parent / "mobets"
@@ -368,7 +369,7 @@ def _drain(fd: int, sink: bytearray, timeout: float) -> bool:
     return bool(chunk)
 
 
-def _interrupt_mid_run(args: list, out: Path, cwd: Path, sig: int, to_group: bool):
+def _interrupt_mid_run(args: list, out: Path, cwd: Path, sig: int, to_group: bool, signalled_at: list | None = None):
     """Run with stdout on a pty (so that the progress line shows the ticks arriving), wait
     until it shows the loop running, then signal the parent (or, as a terminal's Ctrl-C
     does, its whole process group). Returns (signalled, returncode, terminal output,
@@ -391,6 +392,8 @@ def _interrupt_mid_run(args: list, out: Path, cwd: Path, sig: int, to_group: boo
             _drain(master, screen, 0.2)
         assert not (out / "metrics.json").exists()  # mid-run: nothing written yet
         signalled = True
+        if signalled_at is not None:
+            signalled_at.append(time.monotonic())
         if to_group:
             os.killpg(proc.pid, sig)
         else:
@@ -504,6 +507,42 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
     assert "torque on: none" in emu_err
     status = json.loads(status_file.read_text())
     assert set(status["torque_on"]) == MOTORS and not any(status["torque_on"].values())
+
+
+def test_a_host_killed_with_sigkill_leaves_every_motor_stopped_by_the_devices_own_watchdogs(work):
+    """`mobets run --port` on a standalone emulator, its whole process group SIGKILLed mid-run:
+    nothing of the host can switch a motor off. From the emulator's ground truth, every
+    motor's torque is zero within its device's watchdog (the servos' Bus Watchdog, 100 ms;
+    the boards' own, 50 ms at 250 Hz) of the kill, where the servos were pulling before it."""
+    truth = work / "killed_truth.csv"
+    emu = subprocess.Popen([str(MOBETS), "emulate", "--print-ports", "--truth", str(truth)], cwd=work,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    killed_at: list[float] = []
+    try:
+        ready, _, _ = select.select([emu.stdout], [], [], 60)
+        assert ready, "the emulator printed no ports"
+        ports = json.loads(emu.stdout.readline())
+        args = ["run", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--duration", "20",
+                "--rate", "250"]
+        signalled, _, _, stderr = _interrupt_mid_run(args, work / "killed", work, signal.SIGKILL, True, killed_at)
+        assert signalled, stderr
+        time.sleep(0.5)  # the devices' watchdogs have their time
+    finally:
+        emu.send_signal(signal.SIGINT)
+        try:
+            emu.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            emu.kill()
+            emu.communicate()
+    t = read_truth(truth)
+    tau = np.column_stack([t[f"tau_{j}"] for j in ("R", "L", "1", "2", "3")])
+    before = (t["mono"] > killed_at[0] - 0.2) & (t["mono"] < killed_at[0])
+    assert np.abs(tau[before, 2:]).max() > 0.05  # the arm was pulling against gravity
+    # a servo trips 100 ms after the last instruction it heard, seen at its next 5 ms tick,
+    # and the physics takes the new torque at its next 1 ms frame
+    after = t["mono"] > killed_at[0] + 0.100 + 0.010
+    assert after.sum() > 100, "the emulator ran on after the kill"
+    assert np.abs(tau[after]).max() == 0.0, np.abs(tau[after]).max(axis=0)
 
 
 # -- bad input --------------------------------------------------------------------------------

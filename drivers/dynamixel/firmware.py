@@ -30,6 +30,7 @@ class Firmware:
     """What one firmware's servos need; the base holds what the two share."""
 
     protocol: int
+    watchdog_step_s: float | None = None  # the servo's own bus watchdog, if it has one
     goal: str  # the current setpoint's register
     limit: str  # the register that caps it
     current_unit_a: float  # amps per unit of `goal`
@@ -56,6 +57,11 @@ class Firmware:
         """The largest goal in register units the encoding can carry under `limit`."""
         return limit
 
+    def arm_watchdog(self, tx: Transactions, sid: int, units: int) -> bool:
+        """configure: the servo's own watchdog, `units` of its step (0: off). Returns
+        whether it had tripped since the last session (and is now cleared)."""
+        return False  # a firmware without one: nothing to set
+
     def enable_torque_mode(self, tx: Transactions, sid: int) -> None:
         """activate: what must be set, besides the goal, before Torque Enable."""
 
@@ -79,6 +85,7 @@ class P2Firmware(Firmware):
     """MX-64(2.0): Present Current/Velocity/Position at 126 (10 bytes), Goal Current(102)."""
 
     protocol = 2
+    watchdog_step_s = 0.020  # Bus Watchdog(98), 1..127 steps
     goal, limit = "Goal Current", "Current Limit"
     current_unit_a = units.P2_CURRENT_UNIT_A
     state_names = ("Present Current", "Present Velocity", "Present Position")
@@ -92,6 +99,17 @@ class P2Firmware(Firmware):
 
     def hardware_error(self, tx: Transactions, sid: int) -> HardwareError:
         return HardwareError(tx.read(sid, "Hardware Error Status", "hardware_errors", allow_alert=True))
+
+    def arm_watchdog(self, tx: Transactions, sid: int, units: int) -> bool:
+        """Bus Watchdog(98): -1 means it tripped (the Goal values are read-only until it is
+        written 0); 1..127 steps of 20 ms arm it."""
+        current = tripped = tx.read(sid, "Bus Watchdog", "configure")
+        if tripped == -1:
+            tx.write(sid, "Bus Watchdog", 0, "configure")  # clears the error
+            current = 0
+        if current != units:
+            tx.write(sid, "Bus Watchdog", units, "configure")
+        return tripped == -1
 
     def reboot(self, tx: Transactions, sid: int, wait_for: Callable[[int], None], goal: str) -> None:
         tx.reboot(sid)  # its status may carry the Alert being cleared

@@ -55,7 +55,8 @@ __all__ = ["ArmState", "Lifecycle", "Mx64Arm", "ServoInfo"]
 class Mx64Arm:
     def __init__(self, port: TransportPortHandler, bus: ServoBus, actuator: ServoActuator, *,
                  retries: int = 2, retry_budget_s: float = DEFAULT_RETRY_BUDGET_S,
-                 gear_ratios: Sequence[float] = (1.0, 1.0, 1.0), reboot_timeout_s: float = 2.0):
+                 gear_ratios: Sequence[float] = (1.0, 1.0, 1.0), reboot_timeout_s: float = 2.0,
+                 bus_watchdog_s: float = 0.0):
         self.port, self.bus, self.actuator = port, bus, actuator
         self.protocol = bus.protocol
         self.firmware = firmware_for(self.protocol)
@@ -66,6 +67,10 @@ class Mx64Arm:
         self.tx = Transactions(port, self.protocol, {sid: k + 1 for k, sid in enumerate(self.ids)},
                                retries=retries, retry_budget_s=retry_budget_s)
         self.reboot_timeout_s = reboot_timeout_s
+        # The servos' own watchdog (P2 Bus Watchdog): each stops by itself when no instruction
+        # comes for this long, as when the host is killed or hangs. 0: off. P1 has none.
+        self.bus_watchdog_s = bus_watchdog_s
+        self.watchdog_cleared: tuple[int, ...] = ()  # servos whose watchdog had tripped before configure
         self.state = Lifecycle.UNCONFIGURED
         self.servos: dict[int, ServoInfo] = {}
         self.last_read_errors: dict[int, CommunicationError] = {}
@@ -88,6 +93,7 @@ class Mx64Arm:
         models = self._find_servos()
         self._check_models(models)
         self.servos = {sid: self._configure_servo(sid, models[sid]) for sid in self.ids}
+        self.watchdog_cleared = tuple(sid for sid in self.ids if self._arm_watchdog(sid))
         self.state = Lifecycle.INACTIVE
 
     def activate(self) -> None:
@@ -313,6 +319,15 @@ class Mx64Arm:
                                      servo_id=sid, joint=self.tx.joints[sid])
         goal_limit = units.limit_units(self.actuator.current_limit_a, self._unit_a, self.firmware.goal_cap(limit))
         return ServoInfo(sid, self.tx.joints[sid], model, firmware, limit, goal_limit)
+
+    def _arm_watchdog(self, sid: int) -> bool:
+        """Set the servo's bus watchdog (rounded up to its step, at most 127 of them);
+        whether it had tripped, the last session having stopped talking with torque on."""
+        step = self.firmware.watchdog_step_s
+        if step is None:
+            return False
+        units = min(127, math.ceil(self.bus_watchdog_s / step - 1e-9)) if self.bus_watchdog_s > 0 else 0
+        return self.firmware.arm_watchdog(self.tx, sid, units)
 
     def _status_return_all(self, sid: int) -> None:
         """Status Return Level 2, so that every write is acknowledged. Below 2 a write may

@@ -101,6 +101,7 @@ MX64_P2 = ControlTable(311, 2, "MX-64(2.0)", (
     Register("Torque Enable", 64, 1, M, True),
     Register("Status Return Level", 68, 1, M, True),
     Register("Hardware Error Status", 70, 1, M),
+    Register("Bus Watchdog", 98, 1, M, True, S),  # 20 ms; -1: it tripped (0 clears it)
     Register("Goal Current", 102, 2, M, True, S),  # 3.36 mA
     Register("Present Current", 126, 2, M, False, S),  # 3.36 mA
     Register("Present Velocity", 128, 4, M, False, S),  # 0.229 rpm

@@ -145,8 +145,11 @@ class DynamixelBus:
             if frame is None:
                 self.garbage_bytes += used
                 continue
+            heard = self._watched_instruction(frame)
             for device in self.devices:
                 device.realtime_tick(now)
+                if heard:
+                    device.heard_instruction(now)
             if self.sample is not None and self._reads_sensors(frame):
                 self.sample(now)
             replies = self._execute2(frame) if self.protocol == 2 else self._execute1(frame)
@@ -154,7 +157,15 @@ class DynamixelBus:
         return out
 
     def tick(self, now: float) -> Output:
-        return []  # a servo speaks only when spoken to
+        with self.lock:  # the servos' clocks run on (the Bus Watchdog among them) ...
+            for device in self.devices:
+                device.realtime_tick(now)
+        return []  # ... but a servo speaks only when spoken to
+
+    def _watched_instruction(self, frame) -> bool:
+        """Whether the frame restarts the P2 Bus Watchdog: an instruction with a good CRC
+        (a corrupted one is no sign of a living host), whoever it addresses."""
+        return self.protocol == 2 and not frame.is_status and frame.crc_ok
 
     def _reads_sensors(self, frame) -> bool:
         if self.protocol == 2:

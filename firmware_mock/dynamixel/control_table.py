@@ -225,7 +225,7 @@ def _p2_items() -> tuple[Item, ...]:
         Item(84, 2, "Position P Gain", RW, M, 850, 0, 16383),
         Item(88, 2, "Feedforward 2nd Gain", RW, M, 0, 0, 16383),
         Item(90, 2, "Feedforward 1st Gain", RW, M, 0, 0, 16383),
-        Item(98, 1, "Bus Watchdog", RW, M, 0, 0, 127),
+        Item(98, 1, "Bus Watchdog", RW, M, 0, 0, 127, S),  # 20 ms units; -1 (set by the servo): tripped
         Item(100, 2, "Goal PWM", RW, M, 0, -885, 885, S, bounds=(Bound("PWM Limit", "abs"),),
              initial_from="PWM Limit"),
         Item(102, 2, "Goal Current", RW, M, 0, -1941, 1941, S, bounds=(Bound("Current Limit", "abs"),)),

@@ -17,6 +17,7 @@ Shutdown differs by firmware, as the e-manual says:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import Enum, IntFlag
@@ -35,6 +36,9 @@ from mobets.firmware_mock.dynamixel.control_table import (
 )
 
 RDT_UNIT_S = 2e-6
+BUS_WATCHDOG_UNIT_S = 0.020
+# What a tripped Bus Watchdog makes read-only, until Bus Watchdog(98) is written 0.
+GOAL_VALUES = frozenset({"Goal PWM", "Goal Current", "Goal Velocity", "Goal Position"})
 TICK_MODULO = 32768  # Realtime Tick counts milliseconds, 0..32767
 
 
@@ -126,6 +130,7 @@ class Mx64:
         self._registered: tuple[int, bytes] | None = None
         self._turn_offset = 0
         self._boot_time: float | None = None
+        self._last_instruction = -math.inf  # when the Bus Watchdog last heard an instruction
         self._boot()
 
     # -- configuration the bus needs ---------------------------------------------------
@@ -257,11 +262,36 @@ class Mx64:
         self._apply_hardware()
 
     def realtime_tick(self, now: float) -> None:
-        """Advance Realtime Tick to `now` (seconds, any monotonic clock)."""
+        """Advance Realtime Tick to `now` (seconds, any monotonic clock), and the Bus
+        Watchdog's clock with it."""
         if self._boot_time is None:
             self._boot_time = now
         ms = int((now - self._boot_time) * 1000) % TICK_MODULO
         self._put(self._named["Realtime Tick"], ms)
+        self._watch(now)
+
+    def heard_instruction(self, now: float) -> None:
+        """An instruction packet crossed the bus at `now`: the Bus Watchdog's interval
+        restarts (the e-manual: "all the Instruction Packet" count, whoever they address)."""
+        self._last_instruction = now
+
+    @property
+    def bus_watchdog_tripped(self) -> bool:
+        return self.protocol == 2 and self.value("Bus Watchdog") == -1
+
+    def _watch(self, now: float) -> None:
+        """P2 Bus Watchdog(98), 1..127 x 20 ms, watched while torque is on: past it with no
+        instruction heard, the servo stops (its current goal to zero), the register reads
+        -1, and the Goal values turn read-only until a host writes 0 to it."""
+        if self.protocol != 2:
+            return  # MX-64 Protocol 1.0 has no watchdog
+        units = self.value("Bus Watchdog")
+        if units <= 0 or self.value("Torque Enable") != 1:
+            self._last_instruction = now  # nothing is watched: the interval starts when it is
+            return
+        if now - self._last_instruction > units * BUS_WATCHDOG_UNIT_S:
+            self._put("Bus Watchdog", -1)
+            self._put("Goal Current", 0)  # current mode: the motor stops pulling
 
     # -- instructions ----------------------------------------------------------------------
     def ping_params(self) -> bytes:
@@ -413,6 +443,8 @@ class Mx64:
             self._put("Torque Limit", 0)
 
     def _check_access(self, items: list[Item], staged: bytearray) -> InstructionFault | None:
+        if self.bus_watchdog_tripped and any(item.name in GOAL_VALUES for item in items):
+            return InstructionFault.RANGE  # the e-manual: a Goal write then answers Data Range Error
         torque_on = self.value("Torque Enable") == 1
         eeprom_locked = torque_on if self.protocol == 2 else self.value("Lock") == 1
         for item in items:

@@ -277,6 +277,9 @@ class DynamixelBusConfig(Frozen):
     ids: tuple[int, int, int] = (1, 2, 3)
     zero_counts: tuple[int, int, int] = (2048, 2048, 2048)
     directions: tuple[Literal[-1, 1], Literal[-1, 1], Literal[-1, 1]] = (1, 1, 1)
+    # Protocol 2.0's Bus Watchdog(98): a servo that hears no instruction for this long stops
+    # by itself (a killed or hung host). 20 ms steps up to 2540; 0 leaves it off. P1 has none.
+    bus_watchdog_ms: Annotated[int, Field(ge=0, le=2540, multiple_of=20)] = 100
 
     @field_validator("ids")
     @classmethod
