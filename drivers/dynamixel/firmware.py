@@ -8,6 +8,7 @@ steps one firmware has and the other lacks (docs/protocol-facts.md).
 
 from __future__ import annotations
 
+import abc
 from collections.abc import Callable
 
 from mobets.drivers.dynamixel import units
@@ -26,7 +27,7 @@ from mobets.drivers.dynamixel.units import Joint
 Setting = Callable[[int, str, int], None]  # (servo, register, value): an EEPROM write, checked
 
 
-class Firmware:
+class Firmware(abc.ABC):
     """What one firmware's servos need; the base holds what the two share."""
 
     protocol: int
@@ -43,8 +44,9 @@ class Firmware:
         self.block: tuple[int, int] = self.table.span(self.state_names)  # (start, length)
         self.effort, self.velocity, self.position = (self.table[n] for n in self.state_names)
 
+    @abc.abstractmethod
     def velocity_unit_rpm(self, actuator: ServoActuator) -> float:
-        raise NotImplementedError
+        ...
 
     def set_mode(self, setting: Setting, sid: int) -> None:
         """configure: the servo's control mode, where it is an EEPROM setting."""
@@ -69,16 +71,18 @@ class Firmware:
         """activate: whether the servo follows its current setpoint once enabled."""
         return True
 
+    @abc.abstractmethod
     def hardware_error(self, tx: Transactions, sid: int) -> HardwareError:
-        raise NotImplementedError
+        ...
 
-    def reboot(self, tx: Transactions, sid: int, wait_for: Callable[[int], None], goal: str) -> None:
-        raise NotImplementedError
+    @abc.abstractmethod
+    def reboot(self, tx: Transactions, sid: int, wait_for: Callable[[int], None]) -> None:
+        """Clear a shutdown; the servo is left torque-off with a zero goal."""
 
+    @abc.abstractmethod
     def joint_values(self, counts: int, speed: int, effort: int, joint: Joint, actuator: ServoActuator
                      ) -> tuple[float, float, float]:
         """(angle rad, velocity rad/s, torque N m) from the block's raw values."""
-        raise NotImplementedError
 
 
 class P2Firmware(Firmware):
@@ -111,7 +115,7 @@ class P2Firmware(Firmware):
             tx.write(sid, "Bus Watchdog", units, "configure")
         return tripped == -1
 
-    def reboot(self, tx: Transactions, sid: int, wait_for: Callable[[int], None], goal: str) -> None:
+    def reboot(self, tx: Transactions, sid: int, wait_for: Callable[[int], None]) -> None:
         tx.reboot(sid)  # its status may carry the Alert being cleared
         wait_for(sid)
 
@@ -156,13 +160,13 @@ class P1Firmware(Firmware):
         _, error = tx.read_status(sid, "Present Temperature", "hardware_errors")
         return HardwareError(error & P1_HARDWARE_BITS)
 
-    def reboot(self, tx: Transactions, sid: int, wait_for: Callable[[int], None], goal: str) -> None:
+    def reboot(self, tx: Transactions, sid: int, wait_for: Callable[[int], None]) -> None:
         """No Reboot instruction: restore what the shutdown left (torque off, zero goal);
         the Torque Limit it zeroed is restored by configure (usable_limit)."""
         _, error = tx.read_status(sid, "Present Temperature", "reboot")
         tx.check("reboot", sid, error)  # the condition is still there
         tx.write(sid, "Torque Enable", 0, "reboot")
-        tx.write(sid, goal, 0, "reboot")
+        tx.write(sid, self.goal, 0, "reboot")
 
     def joint_values(self, counts: int, speed: int, effort: int, joint: Joint, actuator: ServoActuator
                      ) -> tuple[float, float, float]:

@@ -239,7 +239,7 @@ class Mx64Arm:
             raise ConfigurationError(f"reboot: servo {servo_id} is not on this arm (IDs {self.ids})",
                                      servo_id=servo_id)
         self._open()
-        self.firmware.reboot(self.tx, servo_id, self._wait_for, self._goal)
+        self.firmware.reboot(self.tx, servo_id, self._wait_for)
         if self.state is not Lifecycle.UNCONFIGURED:
             info = self.servos[servo_id]
             self.servos[servo_id] = self._configure_servo(servo_id, info.model_number)

@@ -11,7 +11,6 @@ and chooses the exit code from the outcome's type (mobets.exits), never from its
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import sys
@@ -133,8 +132,8 @@ class RunSession:
         stderr and in metrics.json (no tick ran), and the exit code its type chose."""
         close_telemetry(self.telemetry)
         print(f"mobets: error: {failure.line}", file=sys.stderr)
-        record = {**header(self.req, failure.outcome, failure.line, failure.exit_code), "loop": {"ticks": 0}}
-        (self.req.out_dir / "metrics.json").write_text(json.dumps(record, indent=2) + "\n")
+        write_metrics(self.req.out_dir, {**header(self.req, failure.outcome, failure.line, failure.exit_code),
+                                         "loop": {"ticks": 0}})
         return failure.exit_code
 
     def _write(self, result: dict, rows: np.ndarray, truth: dict | None) -> int:
