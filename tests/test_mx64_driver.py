@@ -44,18 +44,22 @@ PROTOCOLS = pytest.mark.parametrize("protocol", [2, 1], ids=["P2", "P1"])
 
 
 class Dropper:
-    """An endpoint wrapper that loses the next `drop_next` replies, as a noisy wire would."""
+    """An endpoint wrapper that loses the next `drop_next` replies, or every `every`-th, as
+    a noisy wire would."""
 
     def __init__(self, inner):
         self.inner = inner
         self.drop_next = 0
+        self.every = 0
+        self.replies = 0
         self.dropped = 0
 
     def receive(self, data: bytes, now: float):
         kept = []
         for when, reply in self.inner.receive(data, now):
-            if self.drop_next > 0:
-                self.drop_next -= 1
+            self.replies += 1
+            if self.drop_next > 0 or (self.every and self.replies % self.every == 0):
+                self.drop_next = max(0, self.drop_next - 1)
                 self.dropped += 1
                 continue
             kept.append((when, reply))
@@ -110,7 +114,7 @@ def make_rig(request):
     null modem (the same bytes, no pty and no thread): every test runs on both."""
     made: list[Rig] = []
 
-    def make(protocol: int, devices: list[Mx64] | None = None, *, retries: int = 2) -> Rig:
+    def make(protocol: int, devices: list[Mx64] | None = None, *, retries: int = 2, **arm_options) -> Rig:
         devices = devices if devices is not None else [Mx64(protocol, i, BAUD) for i in (1, 2, 3)]
         bus = DynamixelBus(protocol, devices, BAUD)
         dropper = Dropper(bus)
@@ -123,7 +127,7 @@ def make_rig(request):
         port = TransportPortHandler.from_url(url, BAUD, float(protocol), TIMING)
         cfg = DynamixelBusConfig(protocol=protocol, baud=BAUD, ids=(1, 2, 3), zero_counts=ZEROS,
                                  directions=DIRECTIONS)
-        arm = Mx64Arm(port, cfg, ACTUATOR, retries=retries, retry_budget_s=5.0)
+        arm = Mx64Arm(port, cfg, ACTUATOR, retries=retries, retry_budget_s=5.0, **arm_options)
         rig = Rig({d.id: d for d in devices}, bus, dropper, link, arm)
         made.append(rig)
         return rig
@@ -384,6 +388,32 @@ def test_without_retries_a_dropped_reply_is_a_failed_servo(make_rig, protocol):
     state = rig.arm.read()
     assert state.failed == (1,)
     assert rig.arm.counters["retries"] == 0
+
+
+@PROTOCOLS
+def test_setting_up_and_shutting_down_retry_each_lost_reply(make_rig, protocol):
+    # One reply in four lost, and no retry in the cycle: configure, activate and deactivate
+    # have no deadline, and try each transaction again until it gets through.
+    rig = make_rig(protocol, retries=0)
+    rig.dropper.every = 4
+    rig.arm.configure()
+    rig.arm.activate()
+    assert all(d.memory[rig.arm.table["Torque Enable"].address] == 1 for d in rig.devices.values())
+    rig.arm.deactivate()
+    assert all(d.memory[rig.arm.table["Torque Enable"].address] == 0 for d in rig.devices.values())
+    assert rig.dropper.dropped >= 10 and rig.arm.counters["retries"] >= rig.dropper.dropped // 2
+    rig.dropper.every, rig.dropper.drop_next = 0, 1
+    with_cycle_policy = rig.arm.counters["retries"]
+    assert rig.arm.read().failed == (1,)  # the cycle keeps its own budget: no retry
+    assert rig.arm.counters["retries"] == with_cycle_policy
+
+
+@PROTOCOLS
+def test_without_setup_retries_a_lost_reply_stops_configure(make_rig, protocol):
+    rig = make_rig(protocol, retries=0, setup_retries=0)
+    rig.dropper.every = 4
+    with pytest.raises((CommunicationError, ConfigurationError)):
+        rig.arm.configure()
 
 
 # --- write ---------------------------------------------------------------------------------

@@ -46,6 +46,10 @@ from mobets.drivers.transport import TransportError
 # 3 ms default margin, ~4 ms at 1 Mbps): 10 ms allows about two retries and bounds what a
 # bad cycle can overrun.
 DEFAULT_RETRY_BUDGET_S = 0.010
+# Setting up and shutting down keep no deadline: there each transaction is tried until it
+# gets through (ROBOTIS' ros2 hardware interface tries torque enable ten times). Five
+# retries lose a transaction once in 3e7 at 5 % lost replies, once in 1.6e4 at 20 %.
+SETUP_RETRIES = 5
 REBOOT_POLL_S = 0.02
 BROADCAST_TRIES = 2  # deactivate's last resort, sent twice: it gets no reply to say it was heard
 
@@ -56,7 +60,7 @@ class Mx64Arm:
     def __init__(self, port: TransportPortHandler, bus: ServoBus, actuator: ServoActuator, *,
                  retries: int = 2, retry_budget_s: float = DEFAULT_RETRY_BUDGET_S,
                  gear_ratios: Sequence[float] = (1.0, 1.0, 1.0), reboot_timeout_s: float = 2.0,
-                 bus_watchdog_s: float = 0.0):
+                 bus_watchdog_s: float = 0.0, setup_retries: int = SETUP_RETRIES):
         self.port, self.bus, self.actuator = port, bus, actuator
         self.protocol = bus.protocol
         self.firmware = firmware_for(self.protocol)
@@ -67,6 +71,7 @@ class Mx64Arm:
         self.tx = Transactions(port, self.protocol, {sid: k + 1 for k, sid in enumerate(self.ids)},
                                retries=retries, retry_budget_s=retry_budget_s)
         self.reboot_timeout_s = reboot_timeout_s
+        self.setup_retries = setup_retries  # configure, activate, deactivate, reboot
         # The servos' own watchdog (P2 Bus Watchdog): each stops by itself when no instruction
         # comes for this long, as when the host is killed or hangs. 0: off. P1 has none.
         self.bus_watchdog_s = bus_watchdog_s
@@ -90,10 +95,11 @@ class Mx64Arm:
                 f"= {self.protocol}; open it with protocol_version={float(self.protocol)}")
         self.state = Lifecycle.UNCONFIGURED
         self._open()
-        models = self._find_servos()
-        self._check_models(models)
-        self.servos = {sid: self._configure_servo(sid, models[sid]) for sid in self.ids}
-        self.watchdog_cleared = tuple(sid for sid in self.ids if self._arm_watchdog(sid))
+        with self._setting_up():
+            models = self._find_servos()
+            self._check_models(models)
+            self.servos = {sid: self._configure_servo(sid, models[sid]) for sid in self.ids}
+            self.watchdog_cleared = tuple(sid for sid in self.ids if self._arm_watchdog(sid))
         self.state = Lifecycle.INACTIVE
 
     def activate(self) -> None:
@@ -101,10 +107,11 @@ class Mx64Arm:
         servo is switched off again before the error is raised."""
         self._require("activate", Lifecycle.INACTIVE, Lifecycle.ACTIVE)
         try:
-            for sid in self.ids:
-                self.tx.write(sid, self._goal, 0, "activate")
-                self.firmware.enable_torque_mode(self.tx, sid)
-                self._enable(sid)
+            with self._setting_up():
+                for sid in self.ids:
+                    self.tx.write(sid, self._goal, 0, "activate")
+                    self.firmware.enable_torque_mode(self.tx, sid)
+                    self._enable(sid)
         except DynamixelError:
             self._all_off_quietly()
             self.state = Lifecycle.INACTIVE
@@ -116,6 +123,10 @@ class Mx64Arm:
         raises one ServoErrors at the end naming the servos that could not be reached."""
         if self.state in (Lifecycle.UNCONFIGURED, Lifecycle.FINALIZED):
             return
+        with self._setting_up():
+            self._turn_off()
+
+    def _turn_off(self) -> None:
         errors: dict[int, Exception] = {}
         goal_error: Exception | None = None
         try:
@@ -239,10 +250,11 @@ class Mx64Arm:
             raise ConfigurationError(f"reboot: servo {servo_id} is not on this arm (IDs {self.ids})",
                                      servo_id=servo_id)
         self._open()
-        self.firmware.reboot(self.tx, servo_id, self._wait_for)
-        if self.state is not Lifecycle.UNCONFIGURED:
-            info = self.servos[servo_id]
-            self.servos[servo_id] = self._configure_servo(servo_id, info.model_number)
+        with self._setting_up():
+            self.firmware.reboot(self.tx, servo_id, self._wait_for)
+            if self.state is not Lifecycle.UNCONFIGURED:
+                info = self.servos[servo_id]
+                self.servos[servo_id] = self._configure_servo(servo_id, info.model_number)
 
     # --- metrics -------------------------------------------------------------------------
 
@@ -260,6 +272,10 @@ class Mx64Arm:
         if self.state not in allowed:
             raise LifecycleError(f"{operation}() needs the arm {' or '.join(s.name for s in allowed)}, "
                                  f"but it is {self.state.name}")
+
+    def _setting_up(self):
+        """No deadline to keep: retry each transaction up to setup_retries, however long."""
+        return self.tx.patient(self.setup_retries, math.inf)
 
     def _open(self) -> None:
         if self.port.is_open:

@@ -17,7 +17,8 @@ are taken as they arrive and matched by ID, and only the missing IDs are asked a
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from typing import TypeVar
 
@@ -83,11 +84,15 @@ class DriverCounters:
         return asdict(self)
 
 
+def _check_policy(retries: int, retry_budget_s: float) -> None:
+    if retries < 0 or retry_budget_s < 0:
+        raise ValueError("retries and retry_budget_s must be >= 0")
+
+
 class Transactions:
     def __init__(self, port: TransportPortHandler, protocol: int, joints: Mapping[int, int], *,
                  retries: int = 2, retry_budget_s: float = 0.01, clock: Callable[[], float] = time.monotonic):
-        if retries < 0 or retry_budget_s < 0:
-            raise ValueError("retries and retry_budget_s must be >= 0")
+        _check_policy(retries, retry_budget_s)
         self.port = port
         self.protocol = protocol
         self.ph = PacketHandler(float(protocol))
@@ -101,6 +106,18 @@ class Transactions:
         self._data_at = sdk_p2.PKT_PARAMETER0 + 1 if protocol == 2 else sdk_p1.PKT_PARAMETER0
         self._group_reads: dict[tuple[int, int, tuple[int, ...]], object] = {}
         self._sync_writes: dict[str, GroupSyncWrite] = {}
+
+    @contextmanager
+    def patient(self, retries: int, retry_budget_s: float) -> Iterator[None]:
+        """Another retry policy for the transactions inside: setting up and shutting down
+        keep no deadline, so there a lossy link gets more tries than a cycle can afford."""
+        _check_policy(retries, retry_budget_s)
+        kept = self.retries, self.retry_budget_s
+        self.retries, self.retry_budget_s = retries, retry_budget_s
+        try:
+            yield
+        finally:
+            self.retries, self.retry_budget_s = kept
 
     def label(self, servo_id: int) -> str:
         if servo_id == BROADCAST_ID:
