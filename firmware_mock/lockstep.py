@@ -7,6 +7,12 @@ finish the cycle: the two ptys are served on two threads, and the host's next re
 must not overtake its last write on the other. With `Delays`, each cycle replays a
 real-time loop's delays (the state read a little before the tick, the torque acting a
 little after it), the same every cycle.
+
+Each cycle's read goes out on both buses, the wheels' SYNC first. The servos answer their
+read only once the boards have answered that SYNC (or a second has passed), so that a
+host holding the servos' statuses knows the boards' replies are already on their way: it
+need wait only briefly for them, and a reply that a fault dropped costs that brief wait
+rather than the whole patience a slow emulator is given.
 """
 
 from __future__ import annotations
@@ -57,6 +63,8 @@ class LockstepClock:
         self._cycle_done = threading.Condition(robot.lock)
         self._cycle_marks = self._setpoint_marks()
         self._gave_up: set[str] = set()  # buses that waited LOCKSTEP_WAIT_S this cycle
+        self._syncs_at_step = 0  # the boards' SYNCs when the cycle began
+        robot.dynamixel.sample = self._await_sync  # before a read instruction runs
         self.cycles = 0
 
     # -- a bus's traffic ---------------------------------------------------------------------
@@ -65,13 +73,15 @@ class LockstepClock:
         this bus's last setpoint of a cycle waits for the cycle as a later one would."""
         robot = self.robot
         with robot.lock:
-            out = []
+            syncs, out = self._syncs(), []
             for k in range(len(data)):
                 if self.wait_for_cycle(endpoint.bus):
                     now = max(now, time.monotonic())  # the wait took time: replies go out from now
                 out += endpoint.inner.receive(data[k:k + 1], now)
                 robot.note_traffic()
                 self.after_traffic()
+            if self._syncs() != syncs:
+                self._cycle_done.notify_all()  # a servos' read may be waiting for this SYNC
             return out
 
     def tick(self, endpoint: Coupled, now: float) -> Output:
@@ -114,10 +124,28 @@ class LockstepClock:
             self._cycle_done.wait(left)
         return True
 
+    def _syncs(self) -> int:
+        return sum(b.syncs_received for b in self.robot.boards)
+
+    def _await_sync(self, now: float) -> None:
+        """A read of the servos waits for the cycle's SYNC to be answered, once the host
+        uses the wheels at all; at most LOCKSTEP_WAIT_S once per cycle (a host that reads
+        the arm alone, or twice in a cycle)."""
+        if "sync" in self._gave_up or self._syncs() == 0:
+            return
+        deadline = time.monotonic() + LOCKSTEP_WAIT_S
+        while self._syncs() == self._syncs_at_step:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self._gave_up.add("sync")
+                return
+            self._cycle_done.wait(left)
+
     def after_traffic(self) -> None:
         """One period per cycle, once every device has its setpoint."""
         if self._complete("dynamixel") and self._complete("can"):
             self._cycle_marks = self._setpoint_marks()
+            self._syncs_at_step = self._syncs()
             self._gave_up.clear()
             self.step(self.period_s)
             self.cycles += 1

@@ -37,6 +37,11 @@ from mobets.loop.hardware import Measurement
 RETURN_DELAY_S = 0.0  # configure sets Return Delay Time 0
 ACTIVATE_WAIT_S, ACTIVATE_TRIES = 0.1, 3  # the first state's wait for the wheel boards, and its tries
 LOCKSTEP_PATIENCE_S = 0.25  # lock-step: how long a reply or a write may take (no deadline to keep)
+# Lock-step: how long the boards' replies may trail the servos' statuses. The emulator
+# answers a cycle's Sync Read only after the boards have answered its SYNC, so they are on
+# their way by then; the wait covers replies a fault delays (10 ms), and is all that a
+# reply a fault dropped costs (the whole patience made 5 % lost replies a crawl).
+LOCKSTEP_WHEEL_GRACE_S = 0.02
 # Setting up and shutting down keep no deadline either: a reply held up past a cycle's
 # margin would time out, then arrive late and be taken for the next transaction's.
 SETUP_MARGIN_S = 0.05
@@ -59,7 +64,7 @@ class RobotHardware:
         self.dynamixel_url, self.can_interface, self.can_channel = dynamixel_url, can_interface, can_channel
         period = 1.0 / rate_hz
         # Lock-step has no deadline, only an emulator that may be slower than the wire.
-        self.wheel_wait_s = LOCKSTEP_PATIENCE_S if lockstep else max(0.9 * period, 0.001)
+        self.wheel_wait_s = LOCKSTEP_WHEEL_GRACE_S if lockstep else max(0.9 * period, 0.001)
         self.lockstep = lockstep
         # The boards' watchdog guards a real robot in real time; a lock-step emulator may
         # stall for longer than a period without anything being wrong.

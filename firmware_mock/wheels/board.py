@@ -79,6 +79,7 @@ class WheelBoard:
         self.frames_received = 0
         self.bad_frames = 0
         self.setpoints_received = 0
+        self.syncs_received = 0  # lock-step orders the servos' replies after the boards' (see there)
         # What the board's CAN controller lets through: broadcasts and its own commands.
         # Other nodes' frames and every board's replies never reach its firmware.
         self._accepted = frozenset((f.NMT, f.SYNC, f.SETPOINT + config.node, f.CONFIG + config.node))
@@ -170,6 +171,7 @@ class WheelBoard:
     def _handle(self, msg: f.Message, now: float) -> None:
         c, reply_at = self.config, now + self.config.processing_delay_s
         if isinstance(msg, f.Sync):
+            self.syncs_received += 1
             self._latch(msg.cycle, reply_at)
         elif isinstance(msg, f.Setpoint) and msg.node == c.node:
             self.setpoints_received += 1
