@@ -21,7 +21,8 @@ from mobets.loop.pose_feedback import Odometry, pose_feedback
 from mobets.core.model import nominal_robot
 from mobets.core.model.dynamics import ReducedDynamics
 from mobets.core.model.kinematics import Kinematics
-from mobets.core.reference import Reference, build_reference
+from mobets.core.reference import Reference
+from mobets.reference_cache import cached_reference
 from mobets.timeseries import Timeseries
 
 
@@ -41,7 +42,7 @@ class Simulation:
         self.cfg, self.scenario = cfg, scenario
         self.duration_s, self.rate_hz = duration_s, rate_hz
         self.nominal = nominal_robot(cfg)
-        self.reference = reference or build_reference(cfg, self.nominal, horizon_s=duration_s)
+        self.reference = reference or cached_reference(cfg, self.nominal, horizon_s=duration_s)
         self.controller = make_controller(controller, cfg, ReducedDynamics(self.nominal))
         self.plant = Plant.from_config(cfg, scenario)
         self.sensors = SensorModel.from_config(cfg)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import tempfile
 
 import pytest
 
@@ -11,6 +12,10 @@ import pytest
 # tests start inherits this environment.
 os.environ.setdefault("CI", "1")
 os.environ.pop("FORCE_RERUN_ANALYTICS", None)
+# The references the runs build are kept for this session's processes alone: a test never
+# reads one that another checkout or an earlier session left (mobets.reference_cache).
+if "MOBETS_CACHE_DIR" not in os.environ:
+    os.environ["MOBETS_CACHE_DIR"] = tempfile.mkdtemp(prefix="mobets-cache-")
 
 from mobets.core.config import load_config, load_scenario, scenario_path
 from mobets.core.model import nominal_robot, true_robot

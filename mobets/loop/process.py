@@ -21,7 +21,7 @@ from mobets.loop.realtime import enter_realtime, leave_realtime
 from mobets.loop.rows import WIDTH
 from mobets.core.model import nominal_robot
 from mobets.core.model.dynamics import ReducedDynamics
-from mobets.core.reference import build_reference
+from mobets.reference_cache import cached_reference
 from mobets.signals import install_interrupt_once
 from mobets.telemetry.ring import TelemetryRing
 
@@ -70,7 +70,7 @@ class LoopParts:
 def loop_parts(spec: LoopSpec) -> LoopParts:
     robot = nominal_robot(spec.cfg)
     n = int(np.floor(spec.duration_s * spec.rate_hz + 1e-9)) + 1
-    reference = build_reference(spec.cfg, robot, horizon_s=spec.duration_s).sample(np.arange(n) / spec.rate_hz)
+    reference = cached_reference(spec.cfg, robot, horizon_s=spec.duration_s).sample(np.arange(n) / spec.rate_hz)
     return LoopParts(robot, reference, make_controller(spec.controller, spec.cfg, ReducedDynamics(robot)))
 
 
