@@ -156,3 +156,58 @@ def test_open_can_bus_gives_slcan_our_bus_and_others_python_cans():
         assert not isinstance(bus, slcanBus)
     finally:
         bus.shutdown()
+
+
+GARBLED = [b"t18Z80001020304050607\r", b"t1818\x9f\x00\xff01\r", b"tXYZ\r", b"t\r"]
+
+
+@pytest.mark.parametrize("cls", [slcanBus, FastSlcanBus])
+def test_a_garbled_line_is_dropped_and_the_next_one_read(cls):
+    """python-can 4.6 raises out of recv() for a line a noisy link broke (ValueError for a
+    bad hex digit, CanOperationError "Could not read" for a byte that is not ASCII); ours
+    drops the line, counts it, and reads the frame after it."""
+    bus = open_loop(cls)
+    try:
+        for garbled in GARBLED:
+            bus.serialPortOrig.write(garbled + line(*CYCLE[0]))
+            if cls is slcanBus:
+                with pytest.raises((ValueError, can.CanOperationError)):
+                    bus.recv(timeout=1.0)
+                return  # the defect shown; what the stock bus leaves behind is no concern here
+            assert received(bus, 1) == [CYCLE[0]]
+        if cls is FastSlcanBus:
+            assert bus.garbled_lines == len(GARBLED)
+    finally:
+        bus.shutdown()
+
+
+@settings(max_examples=300, deadline=None)
+@given(frames=frames, noise=st.lists(st.tuples(st.integers(0, 400), st.binary(min_size=1, max_size=6)), max_size=6))
+def test_bytes_garbled_anywhere_never_stop_the_reader_and_the_lines_untouched_come_through(frames, noise):
+    """Random bytes inserted anywhere in a stream of replies: recv never raises, and every
+    frame whose line the noise did not touch arrives, in order."""
+    lines = [line(i, d) for i, d in frames]
+    stream = bytearray(b"".join(lines))
+    touched, offsets = set(), []
+    at = 0
+    for k, ln in enumerate(lines):
+        offsets.append((at, at + len(ln), k))
+        at += len(ln)
+    for pos, junk in sorted(noise, reverse=True):
+        pos = min(pos, len(stream))
+        stream[pos:pos] = junk
+        # the junk lands inside, or (when it holds a line end) splits, the line at pos and the next
+        for start, end, k in offsets:
+            if start <= pos <= end:
+                touched.update({k, k + 1})
+    bus = open_loop(FastSlcanBus)
+    try:
+        bus.serialPortOrig.write(bytes(stream))
+        got = []
+        while (msg := bus.recv(timeout=0.05)) is not None:
+            got.append((msg.arbitration_id, bytes(msg.data)))
+        intact = [(i, bytes(d)) for k, (i, d) in enumerate(frames) if k not in touched]
+        it = iter(got)
+        assert all(frame in it for frame in intact), (intact, got)  # a subsequence, in order
+    finally:
+        bus.shutdown()

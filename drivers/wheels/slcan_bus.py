@@ -38,7 +38,18 @@ class FastSlcanBus(slcanBus):
 
     def __init__(self, channel: str, *args, **kwargs):
         register_url_handlers()
+        self.garbled_lines = 0  # lines the link broke: dropped (slcan has no checksum)
         super().__init__(channel, *args, **kwargs)
+
+    def _recv_internal(self, timeout: float | None):
+        """python-can's parse, but a line that a noisy link broke (a bad hex digit, a cut
+        line, a byte that is not ASCII) is dropped and counted as a lost frame; python-can
+        4.6 raises a bare ValueError out of recv() for it, which ended a run."""
+        try:
+            return super()._recv_internal(timeout)
+        except ValueError:
+            self.garbled_lines += 1
+            return None, False
 
     def _read(self, timeout: float | None) -> str | None:
         line = self._read_line(timeout)
@@ -72,9 +83,9 @@ class FastSlcanBus(slcanBus):
         if not ends:
             return None
         end = min(ends) + 1
-        line = buf[:end].decode()
-        del buf[:end]
-        return line
+        raw = bytes(buf[:end])
+        del buf[:end]  # taken whatever it holds: a garbled line must not stay at the front
+        return raw.decode("ascii", errors="replace")  # a non-ASCII byte fails the parse, not the read
 
     def _write(self, string: str) -> None:
         port = self.serialPortOrig
