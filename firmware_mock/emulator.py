@@ -16,13 +16,7 @@ import multiprocessing as mp
 from dataclasses import dataclass
 from pathlib import Path
 
-from mobets.firmware_mock.faults import (
-    BUS_KINDS,
-    DeviceFaults,
-    FaultSpecError,
-    FaultyLink,
-    parse_fault,
-)
+from mobets.firmware_mock.faults import FaultSpecError, attach_faults, on_the_boards_side, parse_fault
 from mobets.firmware_mock.links import XbeeLink, XbeeLinkConfig
 from mobets.firmware_mock.pty_link import PtyLink
 from mobets.firmware_mock.lockstep import Delays, lockstep
@@ -75,27 +69,21 @@ class Emulator:
             raise FaultSpecError("--fault stall: one stall, and in real time only (lock-step has no clock to fall behind)")
         if stalls:
             self.robot.clock.stall = (stalls[0].start, stalls[0].ms / 1000.0)
-        device_faults = DeviceFaults(faults, self.robot.dynamixel, self.robot.servos)
-        if device_faults.faults:
-            self.robot.on_step.append(lambda t: device_faults.apply(self.robot.fault_time()))
-            device_faults.apply(0.0)  # those due at t = 0 hold before the first step
-        clock = self.robot.fault_time  # fault windows count from the first control cycle
-        endpoints = {"dynamixel": self.robot.dynamixel_endpoint(), "can": self.robot.can_endpoint()}
         self.links: dict[str, PtyLink | WheelsProcess] = {}
         self.wheels: WheelsProcess | None = None
+        buses = ("dynamixel", "can")
         if not options.lockstep:  # the boards get a process of their own at start (wheels_process.py)
-            del endpoints["can"]
+            buses = ("dynamixel",)
             self.robot.shared_origin = mp.get_context("spawn").RawArray("d", [math.nan])
             self._wheels_spec = WheelsSpec(cfg, scenario, tuple(spec for spec, f in zip(options.faults, faults)
-                                                                if f.kind in BUS_KINDS and f.bus == "can"),
+                                                                if on_the_boards_side(f)),
                                            options.fifo_priority)
-        for name, endpoint in endpoints.items():
-            bus_faults = [f for f in faults if f.kind in BUS_KINDS and f.bus == name]
-            if bus_faults:
-                endpoint = FaultyLink(endpoint, bus_faults, clock)
+        for name, endpoint in attach_faults(self.robot, faults, buses).items():
             if options.link == "xbee" and name == "dynamixel":  # the paper's arm ran over Zigbee
                 endpoint = XbeeLink(endpoint, options.xbee)
             self.links[name] = PtyLink(endpoint, fifo_priority=options.fifo_priority)
+        if options.lockstep:
+            self.robot.clock.boards_input_pending = self.links["can"].input_pending
 
     @property
     def ports(self) -> dict[str, str]:

@@ -8,11 +8,11 @@ must not overtake its last write on the other. With `Delays`, each cycle replays
 real-time loop's delays (the state read a little before the tick, the torque acting a
 little after it), the same every cycle.
 
-Each cycle's read goes out on both buses, the wheels' SYNC first. The servos answer their
-read only once the boards have answered that SYNC (or a second has passed), so that a
-host holding the servos' statuses knows the boards' replies are already on their way: it
-need wait only briefly for them, and a reply that a fault dropped costs that brief wait
-rather than the whole patience a slow emulator is given.
+A read of the servos waits until the boards' side has handled every byte the host wrote
+to it before (a second at most): a host that sends the wheels' SYNC before the arm's Sync
+Read, as RobotHardware does, then holds the servos' statuses only once the boards' replies
+are on their way, so it need wait only briefly for them, and a reply that a fault dropped
+costs that brief wait rather than the whole patience a slow emulator is given.
 """
 
 from __future__ import annotations
@@ -29,6 +29,9 @@ from mobets.firmware_mock.pty_link import Output
 from mobets.firmware_mock.robot import Coupled, EmulatedRobot
 
 LOCKSTEP_WAIT_S = 1.0  # past this a bus stops waiting for the other (a host using only one)
+BOARDS_POLL_S = 0.0002  # a servos' read waiting for the boards' side looks this often
+# ... for their replies due this soon: the wire time of a cycle's frames, not a delay fault's
+BOARDS_DUE_S = 0.002
 
 
 @dataclass(frozen=True)
@@ -63,8 +66,10 @@ class LockstepClock:
         self._cycle_done = threading.Condition(robot.lock)
         self._cycle_marks = self._setpoint_marks()
         self._gave_up: set[str] = set()  # buses that waited LOCKSTEP_WAIT_S this cycle
-        self._syncs_at_step = 0  # the boards' SYNCs when the cycle began
-        robot.dynamixel.sample = self._await_sync  # before a read instruction runs
+        # The boards' link: whether bytes the host wrote to it are still to be handled
+        # (PtyLink.input_pending); None when nothing else serves it (one thread, null modems).
+        self.boards_input_pending: Callable[[float], bool] | None = None
+        robot.dynamixel.sample = self._await_boards  # before a read instruction runs
         self.cycles = 0
 
     # -- a bus's traffic ---------------------------------------------------------------------
@@ -73,15 +78,13 @@ class LockstepClock:
         this bus's last setpoint of a cycle waits for the cycle as a later one would."""
         robot = self.robot
         with robot.lock:
-            syncs, out = self._syncs(), []
+            out = []
             for k in range(len(data)):
                 if self.wait_for_cycle(endpoint.bus):
                     now = max(now, time.monotonic())  # the wait took time: replies go out from now
                 out += endpoint.inner.receive(data[k:k + 1], now)
                 robot.note_traffic()
                 self.after_traffic()
-            if self._syncs() != syncs:
-                self._cycle_done.notify_all()  # a servos' read may be waiting for this SYNC
             return out
 
     def tick(self, endpoint: Coupled, now: float) -> Output:
@@ -101,13 +104,15 @@ class LockstepClock:
 
     def _complete(self, bus: str) -> bool:
         """Whether every device of `bus` has its setpoint for the current cycle. A servo
-        that is off the bus (a `silent` fault) cannot get one, so it is not waited for."""
+        or a board that is off the bus (a `silent` fault) cannot get one, so it is not
+        waited for."""
         marks, r = self._setpoint_marks(), self.robot
         n = len(r.servos)
         if bus == "dynamixel":
             on_bus = [d in r.dynamixel.devices for d in r.servos]
             return all(m > c or not here for m, c, here in zip(marks[:n], self._cycle_marks[:n], on_bus))
-        return all(m > c for m, c in zip(marks[n:], self._cycle_marks[n:]))
+        # Nor is a board that is off the bus.
+        return all(m > c or not b.connected for m, c, b in zip(marks[n:], self._cycle_marks[n:], r.boards))
 
     def wait_for_cycle(self, bus: str) -> bool:
         """Hold `bus`'s next traffic until the other bus completes the cycle. Returns
@@ -124,28 +129,25 @@ class LockstepClock:
             self._cycle_done.wait(left)
         return True
 
-    def _syncs(self) -> int:
-        return sum(b.syncs_received for b in self.robot.boards)
-
-    def _await_sync(self, now: float) -> None:
-        """A read of the servos waits for the cycle's SYNC to be answered, once the host
-        uses the wheels at all; at most LOCKSTEP_WAIT_S once per cycle (a host that reads
-        the arm alone, or twice in a cycle)."""
-        if "sync" in self._gave_up or self._syncs() == 0:
+    def _await_boards(self, now: float) -> None:
+        """A read of the servos runs once the boards' side has handled what the host wrote
+        to it before, and written the replies due within BOARDS_DUE_S; polled (the boards'
+        link writes them after the lock is released), for LOCKSTEP_WAIT_S at most, once
+        per cycle."""
+        pending = self.boards_input_pending
+        if pending is None or "boards" in self._gave_up or not pending(BOARDS_DUE_S):
             return
         deadline = time.monotonic() + LOCKSTEP_WAIT_S
-        while self._syncs() == self._syncs_at_step:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                self._gave_up.add("sync")
+        while pending(BOARDS_DUE_S):
+            if time.monotonic() >= deadline:
+                self._gave_up.add("boards")
                 return
-            self._cycle_done.wait(left)
+            self._cycle_done.wait(BOARDS_POLL_S)
 
     def after_traffic(self) -> None:
         """One period per cycle, once every device has its setpoint."""
         if self._complete("dynamixel") and self._complete("can"):
             self._cycle_marks = self._setpoint_marks()
-            self._syncs_at_step = self._syncs()
             self._gave_up.clear()
             self.step(self.period_s)
             self.cycles += 1

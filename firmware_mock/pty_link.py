@@ -44,6 +44,7 @@ class PtyLink:
         self._pending: list[tuple[float, int, bytes]] = []
         self._seq = 0
         self._stop = threading.Event()
+        self._handling = False  # bytes read from the client, their replies not yet written
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
 
@@ -73,16 +74,28 @@ class PtyLink:
                 deadline = min(next_tick, self._pending[0][0]) if self._pending else next_tick
                 ready, _, _ = select.select([self.master], [], [], max(0.0, deadline - time.monotonic()))
                 if ready:
+                    self._handling = True
                     try:
                         data = os.read(self.master, 4096)
                     except OSError:  # the client side went away for good
                         data = b""
                     if data:
                         self._schedule(self.endpoint.receive(data, time.monotonic()))
+                        self._flush_due(time.monotonic())
+                    self._handling = False
             self._drain()
         except BaseException as e:  # surfaced to whoever owns the link
             self.error = e
             raise
+
+    def input_pending(self, within_s: float) -> bool:
+        """Whether bytes the client wrote are still to be handled, or replies due within
+        `within_s` still to be written (those due later, a delay fault's, are not waited
+        for). For another thread: lock-step orders one bus's replies after the other's to
+        what the host sent it before."""
+        pending = self._pending
+        due_soon = bool(pending) and pending[0][0] <= time.monotonic() + within_s
+        return self._handling or due_soon or bool(select.select([self.master], [], [], 0)[0])
 
     def _enter_fifo(self, priority: int) -> None:
         """A servo answers in hardware time; the thread that plays it should not queue

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from mobets.firmware_mock.clock import ORIGIN, ClockBlock
-from mobets.firmware_mock.faults import FaultyLink, parse_fault
+from mobets.firmware_mock.faults import attach_faults, parse_fault
 from mobets.firmware_mock.physics_process import (
     START_TIMEOUT_S,
     WHEELS,
@@ -54,7 +54,7 @@ STOP_TIMEOUT_S = 5.0
 class WheelsSpec:
     cfg: MobetsConfig
     scenario: ScenarioConfig
-    faults: tuple[str, ...] = ()  # the CAN bus's fault specs (--fault), parsed in the child
+    faults: tuple[str, ...] = ()  # the CAN bus's and the boards' fault specs (--fault), parsed in the child
     fifo_priority: int | None = None  # SCHED_FIFO for the pty server, if permitted
 
 
@@ -90,9 +90,8 @@ def _serve(spec: WheelsSpec, state: Seqlock, wheels: Seqlock, clock_name: str, o
     robot = EmulatedRobot(spec.cfg, spec.scenario, RealtimeClock, shared_origin=origin_slot)
     robot.clock.physics = SharedPhysics(state, wheels, clock, lambda: [b.enabled for b in robot.boards])
     robot.clock.publish_torques()  # the boards as they boot: unpowered
-    endpoint = robot.can_endpoint()
-    faults = [parse_fault(f) for f in spec.faults]
-    link = PtyLink(FaultyLink(endpoint, faults, robot.fault_time) if faults else endpoint,
+    endpoint = attach_faults(robot, [parse_fault(f) for f in spec.faults], buses=("can",))["can"]
+    link = PtyLink(endpoint,
                    fifo_priority=spec.fifo_priority).start()
     conn.send(("port", link.path))
     parent, noted = os.getppid(), False

@@ -31,6 +31,7 @@ from mobets.drivers.dynamixel.state import Lifecycle
 from mobets.drivers.dynamixel.timing import PacketTiming
 from mobets.drivers.wheels.can_io import open_can_bus
 from mobets.drivers.wheels.client import BusSettings, WheelBoards
+from mobets.drivers.wheels.errors import BOARD_FAULT_FIX, BoardFault, describe_faults
 from mobets.drivers.wheels.frames import Fault
 from mobets.loop.hardware import Measurement
 
@@ -142,9 +143,8 @@ class RobotHardware:
         latched = {side: beat.faults for side, beat in beats.items() if beat.faults}
         serious = {side: fault for side, fault in latched.items() if fault & ~Fault.WATCHDOG}
         if serious:
-            raise ConfigError("wheel board fault latched before the run: "
-                              + ", ".join(f"{side} {fault!r}" for side, fault in serious.items())
-                              + "; check the motor and its supply, then power-cycle the board")
+            raise ConfigError(f"wheel board fault latched before the run: {describe_faults(serious)}; "
+                              f"fix: {BOARD_FAULT_FIX}")
         if not latched:
             return []
         self.wheels.clear_faults()
@@ -201,8 +201,8 @@ class RobotHardware:
                 self.wheel_late += 1
             else:
                 problems.append(f"{side} wheel board did not answer")
-        if wheels.faults:
-            problems.append("wheel board fault: " + ", ".join(f"{s} {f!r}" for s, f in wheels.faults.items()))
+        if wheels.faults:  # the board switched its motor off: no held state brings it back
+            raise BoardFault(wheels.faults)
         m.ok = not problems and bool(np.all(np.isfinite(m.theta)))
         m.error = "; ".join(problems)
         return m
@@ -259,5 +259,6 @@ class RobotHardware:
             "crc_errors": arm.get("crc_errors", 0),
             "wheel_replies_late": self.wheel_late,
             "arm": arm,
-            "wheels": {k: v for k, v in wheels.items() if isinstance(v, (int, float)) and math.isfinite(v)},
+            "wheels": {**{k: v for k, v in wheels.items() if isinstance(v, (int, float)) and math.isfinite(v)},
+                       "garbled_lines": getattr(self.can_bus, "garbled_lines", 0)},  # slcan lines a noisy link broke
         }

@@ -65,6 +65,7 @@ from emulator_session import (
 )
 from mobets.drivers.protocol import dxl2
 from mobets.drivers.wheels import WheelBoards
+from mobets.drivers.wheels.can_io import open_can_bus
 from mobets.firmware_mock.actuators import P2_CURRENT_A
 from mobets.firmware_mock.emulator import Emulator, EmulatorOptions
 from mobets.firmware_mock.links import XbeeLinkConfig
@@ -134,7 +135,8 @@ def test_cli_protocol_1_then_sigterm():
 
 
 @pytest.mark.parametrize("spec", ["bogus:id=1", "drop:p=2", "silent:from=1", "drop:bus=spi",
-                                  "hwerror:id=3,kind=melted", "delay:ms=abc", "drop:p", "silent:id=9"])
+                                  "hwerror:id=3,kind=melted", "delay:ms=abc", "drop:p", "silent:id=9",
+                                  "silent:board=up", "hwerror:board=left,kind=overload", "silent:id=1,board=left"])
 def test_cli_malformed_fault_exits_2(spec):
     proc = subprocess.run([str(MOBETS), "emulate", "--print-ports", "--fault", spec], cwd=ROOT,
                           capture_output=True, text=True, timeout=20)
@@ -324,6 +326,24 @@ def test_lockstep_is_deterministic(two_lockstep_runs):
     # and the runs did something worth comparing
     assert a["reads"][-1][1][2] != a["reads"][0][1][2]
     assert a["wheels"][-1][0] > a["wheels"][0][0]
+
+
+def test_lockstep_answers_a_servo_read_after_the_boards_answered_the_sync_before_it(cfg, scenario):
+    """The host sends the wheels' SYNC, then the arm's read: once it holds the servo's
+    status, the boards' replies are on their pty, even when the boards' side is a
+    millisecond slower (a delay fault), so the host need not wait for them."""
+    with session(cfg, scenario, lockstep=True, faults=("delay:bus=can,ms=1",)) as (em, port, ph, _):
+        bus = open_can_bus("slcan", em.ports["can"], 1_000_000, sleep_after_open=0)
+        try:
+            wb = WheelBoards(bus, cfg.actuators.wheel, SETTINGS)
+            wb.configure(timeout=2.0)
+            for _ in range(5):
+                wb.sync()
+                assert ph.raw.read4ByteTxRx(port, 2, 132)[1:] == OK
+                reading = wb.read(0.0)
+                assert reading.complete, reading.missing
+        finally:
+            bus.shutdown()
 
 
 def test_lockstep_read_in_the_same_chunk_as_the_last_setpoint_waits_for_the_step(cfg, scenario):

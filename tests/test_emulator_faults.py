@@ -25,7 +25,8 @@ from emulator_session import (
     zero_goals,
 )
 from mobets.drivers.protocol import dxl2
-from mobets.drivers.wheels import WheelBoards
+from mobets.drivers.wheels import BoardMissing, WheelBoards
+from mobets.drivers.wheels.frames import Fault
 
 # -- faults ----------------------------------------------------------------------------------------
 
@@ -52,6 +53,33 @@ def test_silent_from_zero_holds_in_lockstep_before_any_cycle(cfg, scenario):
         assert wait_for(lambda: em.robot.clock.cycles == 1), em.robot.clock.cycles
         assert em.robot.t == pytest.approx(0.1)
         assert ph.ping(port, 2) == (311, COMM_SUCCESS, 0)  # plugged back in at t = 0.1
+
+
+@pytest.mark.parametrize("realtime", [False, True], ids=["lockstep", "realtime"])
+def test_a_silent_wheel_board_answers_nothing_while_the_other_does(cfg, scenario, realtime):
+    # Real time: the boards live in a process of their own, and the fault goes with them.
+    with session(cfg, scenario, can_bus=True, lockstep=not realtime,
+                 faults=("silent:board=left,from=0",)) as (_, _p, _ph, bus):
+        wb = WheelBoards(bus, cfg.actuators.wheel, SETTINGS)
+        with pytest.raises(BoardMissing) as err:
+            wb.configure(timeout=0.5)
+        assert err.value.sides == ("left",)
+        wb.sync()
+        reading = wb.read(0.3)
+        assert reading.missing == ("left",) and reading.right is not None
+
+
+@pytest.mark.parametrize("realtime", [False, True], ids=["lockstep", "realtime"])
+def test_a_board_fault_is_latched_and_reported(cfg, scenario, realtime):
+    with session(cfg, scenario, can_bus=True, lockstep=not realtime,
+                 faults=("hwerror:board=right,at=0,kind=overtemperature",)) as (_, _p, _ph, bus):
+        wb = WheelBoards(bus, cfg.actuators.wheel, SETTINGS)
+        beats = wb.configure(timeout=0.5)
+        assert beats["right"].faults == Fault.OVERTEMPERATURE
+        assert beats["left"].faults == Fault.NONE
+        wb.enable()  # refused by the board that has a fault
+        wb.poll(0.1)
+        assert wb.faults["right"] == Fault.OVERTEMPERATURE
 
 
 def test_hwerror_sets_alert_and_needs_a_reboot(cfg, scenario):

@@ -23,12 +23,21 @@ class BoardMissing(WheelBusError):
         self.sides = sides
 
 
+# What a person does about a latched fault other than the watchdog's.
+BOARD_FAULT_FIX = "check the motor, its wiring and its supply, then power-cycle the board"
+
+
+def describe_faults(faults: Mapping[str, Fault]) -> str:
+    """'right OVERCURRENT, left WATCHDOG|ENCODER'"""
+    return ", ".join(f"{side} {fault.name}" for side, fault in faults.items())
+
+
 class BoardFault(WheelBusError):
     """A board reports latched faults; it has disabled its motor."""
 
     def __init__(self, faults: Mapping[str, Fault]):
-        listed = "; ".join(f"{side}: {fault!r}" for side, fault in faults.items())
-        super().__init__(f"wheel board fault ({listed}); clear_faults() then enable() to resume")
+        super().__init__(f"wheel board fault: {describe_faults(faults)}; the board switched its motor off; "
+                         f"fix: {BOARD_FAULT_FIX}")
         self.faults = dict(faults)
 
 

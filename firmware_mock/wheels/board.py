@@ -79,7 +79,9 @@ class WheelBoard:
         self.frames_received = 0
         self.bad_frames = 0
         self.setpoints_received = 0
-        self.syncs_received = 0  # lock-step orders the servos' replies after the boards' (see there)
+        # Off the bus (a cable pulled, a transceiver dead): it hears nothing and is not
+        # heard, while its own clock runs on, so its watchdog stops the motor.
+        self.connected = True
         # What the board's CAN controller lets through: broadcasts and its own commands.
         # Other nodes' frames and every board's replies never reach its firmware.
         self._accepted = frozenset((f.NMT, f.SYNC, f.SETPOINT + config.node, f.CONFIG + config.node))
@@ -147,6 +149,8 @@ class WheelBoard:
         """Handle one standard data frame seen on the bus at `now` (its last bit)."""
         with self._lock:
             self._advance(now)
+            if not self.connected:
+                return self._drain(heard=False)
             self.frames_received += 1
             if frame[0] not in self._accepted:  # the CAN controller's acceptance filter
                 return self._drain()
@@ -164,14 +168,13 @@ class WheelBoard:
         """Time passes: the watchdog, the heartbeat, and faults raised meanwhile."""
         with self._lock:
             self._advance(now)
-            return self._drain()
+            return self._drain(heard=self.connected)
 
     # --- internals (called with the lock held) -------------------------------------------------
 
     def _handle(self, msg: f.Message, now: float) -> None:
         c, reply_at = self.config, now + self.config.processing_delay_s
         if isinstance(msg, f.Sync):
-            self.syncs_received += 1
             self._latch(msg.cycle, reply_at)
         elif isinstance(msg, f.Setpoint) and msg.node == c.node:
             self.setpoints_received += 1
@@ -261,6 +264,6 @@ class WheelBoard:
     def _send(self, at: float, frame: f.RawFrame) -> None:
         self._outbox.append((at, frame))
 
-    def _drain(self) -> Output:
+    def _drain(self, heard: bool = True) -> Output:
         out, self._outbox = self._outbox, []
-        return out
+        return out if heard else []
