@@ -338,6 +338,39 @@ def test_configure_names_the_missing_board(wheel):
         r.close()
 
 
+class DeafOnce(WheelBoard):
+    """A board that misses the first CONFIG sent to it, as when its frame or its answer is lost."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.configs_heard = 0
+
+    def receive(self, frame, now):
+        if frame[0] == f.CONFIG + self.config.node:
+            self.configs_heard += 1
+            if self.configs_heard == 1:
+                return []
+        return super().receive(frame, now)
+
+
+@pytest.mark.parametrize("tries", [5, 1])
+def test_configure_asks_a_board_again_when_its_answer_was_lost(wheel, tries):
+    deaf = DeafOnce(BoardConfig.from_actuator(1, wheel))
+    r = Rig(wheel, boards=[deaf, WheelBoard(BoardConfig.from_actuator(2, wheel))],
+            settings=BusSettings(presence_timeout_s=0.5, config_tries=tries))
+    r.bridge.start()
+    try:
+        if tries == 1:
+            with pytest.raises(BoardMissing) as err:
+                r.client.configure()
+            assert err.value.sides == ("right",)
+            return
+        assert set(r.client.configure()) == {"right", "left"}
+        assert deaf.configs_heard == 2 and r.boards[1].frames_received >= 1
+    finally:
+        r.close()
+
+
 # --- python-can's real slcan interface over a pty --------------------------------------------------------
 
 def test_slcan_replies_are_timed_by_the_bus(wheel):

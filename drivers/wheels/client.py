@@ -50,6 +50,9 @@ class BusSettings:
     watchdog_s: float = 0.05  # 25 periods at 500 Hz (docs/wheel-protocol.md, "The watchdog")
     heartbeat_s: float = 0.1
     presence_timeout_s: float = 0.5  # configure() waits this long for both boards
+    # ... sending a missing board its CONFIG again this many times in that time: one lost
+    # acknowledgement or heartbeat on a lossy link must not keep the robot from starting
+    config_tries: int = 5
     send_timeout_s: float = 0.01
 
     def __post_init__(self) -> None:
@@ -64,6 +67,8 @@ class BusSettings:
             raise ValueError("heartbeat_s must be in [0, 65.535] (a u16 in ms; 0 is off)")
         if self.presence_timeout_s <= 0 or self.send_timeout_s <= 0:
             raise ValueError("timeouts must be > 0")
+        if self.config_tries < 1:
+            raise ValueError("config_tries must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -177,14 +182,19 @@ class WheelBoards:
         heartbeat_ms = round(self.settings.heartbeat_s * 1000)
         self._acks.clear()
         self._heartbeats.clear()
-        for node in self.nodes.values():
-            self._send(f.encode_config(node, watchdog_ms, heartbeat_ms))
 
-        def present() -> bool:
-            return len(self._acks) == len(self._heartbeats) == len(SIDES)
+        def missing_sides() -> tuple[str, ...]:
+            return tuple(s for s in SIDES if s not in self._acks or s not in self._heartbeats)
 
-        self._wait(present, self.settings.presence_timeout_s if timeout is None else timeout, None)
-        missing = tuple(s for s in SIDES if s not in self._acks or s not in self._heartbeats)
+        tries = self.settings.config_tries
+        each = (self.settings.presence_timeout_s if timeout is None else timeout) / tries
+        for _ in range(tries):
+            for side in missing_sides():  # a CONFIG again only where its answer was lost
+                self._send(f.encode_config(self.nodes[side], watchdog_ms, heartbeat_ms))
+            self._wait(lambda: not missing_sides(), each, None)
+            if not missing_sides():
+                break
+        missing = missing_sides()
         if missing:
             self.counters.timeouts += 1
             raise BoardMissing(missing, "configuration acknowledgement and heartbeat")
