@@ -100,19 +100,18 @@ class LockstepClock:
     # -- the cycle -----------------------------------------------------------------------------
     def _setpoint_marks(self) -> tuple[int, ...]:
         r = self.robot
-        return tuple(d.goal_writes for d in r.servos) + tuple(b.setpoints_received for b in r.boards)
+        return tuple(d.goal_writes for d in r.servos) + tuple(b.setpoints_sent for b in r.boards)
 
     def _complete(self, bus: str) -> bool:
         """Whether every device of `bus` has its setpoint for the current cycle. A servo
-        or a board that is off the bus (a `silent` fault) cannot get one, so it is not
-        waited for."""
+        that is off the bus (a `silent` fault) cannot get one, so it is not waited for; a
+        board's counts once the host sent it, heard or not."""
         marks, r = self._setpoint_marks(), self.robot
         n = len(r.servos)
         if bus == "dynamixel":
             on_bus = [d in r.dynamixel.devices for d in r.servos]
             return all(m > c or not here for m, c, here in zip(marks[:n], self._cycle_marks[:n], on_bus))
-        # Nor is a board that is off the bus.
-        return all(m > c or not b.connected for m, c, b in zip(marks[n:], self._cycle_marks[n:], r.boards))
+        return all(m > c for m, c in zip(marks[n:], self._cycle_marks[n:]))  # boards: setpoints sent to them
 
     def wait_for_cycle(self, bus: str) -> bool:
         """Hold `bus`'s next traffic until the other bus completes the cycle. Returns

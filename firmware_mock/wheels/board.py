@@ -82,6 +82,10 @@ class WheelBoard:
         # Off the bus (a cable pulled, a transceiver dead): it hears nothing and is not
         # heard, while its own clock runs on, so its watchdog stops the motor.
         self.connected = True
+        # Setpoints the host put on the wire for this board, heard or not: what lock-step
+        # counts a cycle by (a board off the bus must not hold the cycle, nor the frames
+        # the host sends after its setpoint).
+        self.setpoints_sent = 0
         # What the board's CAN controller lets through: broadcasts and its own commands.
         # Other nodes' frames and every board's replies never reach its firmware.
         self._accepted = frozenset((f.NMT, f.SYNC, f.SETPOINT + config.node, f.CONFIG + config.node))
@@ -149,6 +153,8 @@ class WheelBoard:
         """Handle one standard data frame seen on the bus at `now` (its last bit)."""
         with self._lock:
             self._advance(now)
+            if frame[0] == f.SETPOINT + self.config.node:
+                self.setpoints_sent += 1
             if not self.connected:
                 return self._drain(heard=False)
             self.frames_received += 1
