@@ -130,18 +130,21 @@ class FaultyLink:
     injected: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self._rng = random.Random(self.seed)
+        # Replies and unsolicited frames (heartbeats, on the wall clock) draw from streams
+        # of their own: which replies a lock-step run loses depends on the replies alone.
+        self._replies_rng = random.Random(self.seed)
+        self._ticks_rng = random.Random(self.seed + 1)
 
     def receive(self, data: bytes, now: float) -> Output:
-        return self._apply(self.inner.receive(data, now))
+        return self._apply(self.inner.receive(data, now), self._replies_rng)
 
     def tick(self, now: float) -> Output:
-        return self._apply(self.inner.tick(now))
+        return self._apply(self.inner.tick(now), self._ticks_rng)
 
     def _count(self, kind: str) -> None:
         self.injected[kind] = self.injected.get(kind, 0) + 1
 
-    def _apply(self, output: Output) -> Output:
+    def _apply(self, output: Output, rng: random.Random) -> Output:
         t = self.clock()
         active = [f for f in self.faults if f.active(t)]
         if not active:
@@ -150,21 +153,21 @@ class FaultyLink:
         for when, data in output:
             keep = True
             for f in active:
-                if f.kind == "drop" and self._rng.random() < f.p:
+                if f.kind == "drop" and rng.random() < f.p:
                     keep = False
                     self._count("drop")
                 elif f.kind == "delay":
                     when += f.ms / 1000.0
                     self._count("delay")
-                elif f.kind == "corrupt" and data and self._rng.random() < f.p:
-                    i = self._rng.randrange(len(data))
-                    data = data[:i] + bytes([data[i] ^ (1 << self._rng.randrange(8))]) + data[i + 1:]
+                elif f.kind == "corrupt" and data and rng.random() < f.p:
+                    i = rng.randrange(len(data))
+                    data = data[:i] + bytes([data[i] ^ (1 << rng.randrange(8))]) + data[i + 1:]
                     self._count("corrupt")
                 elif f.kind == "noise":
                     noisy = bytearray()
                     for b in data:
-                        if self._rng.random() < f.p:
-                            noisy.append(self._rng.randrange(256))
+                        if rng.random() < f.p:
+                            noisy.append(rng.randrange(256))
                             self._count("noise")
                         noisy.append(b)
                     data = bytes(noisy)
