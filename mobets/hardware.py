@@ -36,7 +36,7 @@ from mobets.drivers.wheels.frames import Fault
 from mobets.loop.hardware import Measurement
 
 RETURN_DELAY_S = 0.0  # configure sets Return Delay Time 0
-ACTIVATE_WAIT_S, ACTIVATE_TRIES = 0.1, 3  # the first state's wait for the wheel boards, and its tries
+ACTIVATE_WAIT_S, ACTIVATE_TRIES = 0.1, 20  # the first state's wait for the wheel boards, and its tries (a lossy link)
 LOCKSTEP_PATIENCE_S = 0.25  # lock-step: how long a reply or a write may take (no deadline to keep)
 # Lock-step: how long the boards' replies may trail the servos' statuses. The emulator
 # answers a cycle's Sync Read only after the boards have answered its SYNC, so they are on
@@ -75,9 +75,10 @@ class RobotHardware:
         self.can_bus: can.BusABC | None = None
         self.wheels: WheelBoards | None = None
         self.m = Measurement()
-        # Real time: how long a wheel's state may be carried forward while its replies are
-        # late. The wheels move slowly next to this (15 rad/s at most: 0.3 rad in 20 ms).
-        self.wheel_hold_s = 0.0 if lockstep else max(0.02, 10 * period)
+        # How long a wheel's state may be carried forward while its replies are late (real
+        # time) or lost (a lossy link, in either mode). The wheels move slowly next to this
+        # (15 rad/s at most: 0.3 rad in 20 ms). Lock-step counts it in robot time.
+        self.wheel_hold_s = max(0.02, 10 * period)
         self._wheel_seen = [float("-inf"), float("-inf")]
         self.wheel_late = 0
         self._synced_at = 0.0
@@ -187,7 +188,7 @@ class RobotHardware:
         problems = []
         if arm.failed:
             problems.append(f"servo(s) {', '.join(map(str, arm.failed))} did not answer")
-        now = time.monotonic()
+        now = t if self.lockstep else time.monotonic()
         for k, side in enumerate(("right", "left")):
             w = wheels.states.get(side)
             if w is not None:
@@ -195,9 +196,9 @@ class RobotHardware:
                 m.sampled_at[k] = self._synced_at
                 self._wheel_seen[k] = now
             elif now - self._wheel_seen[k] <= self.wheel_hold_s:
-                # Late, not lost: the reply to this SYNC comes after the wait. The wheel's
-                # last state stands in for a few periods, with the time it was taken: the
-                # loop moves it on to the present at its velocity.
+                # Late or lost, for a few periods: the wheel's last state stands in, with
+                # the time it was taken, and the loop moves it on to the present at its
+                # velocity.
                 self.wheel_late += 1
             else:
                 problems.append(f"{side} wheel board did not answer")
