@@ -5,7 +5,8 @@
 - `mobets run`'s parent while the loop runs: both signals go on to the loop's process as a
   SIGTERM, which deactivates the motors, and the parent drains to the end (`forwarded_to`);
 - the loop's process: the first signal stops the loop, the rest are ignored, so that a
-  second Ctrl-C cannot cut the deactivation short (`interrupt_once`, `hold_signals`);
+  second Ctrl-C cannot cut the deactivation short (`interrupt_once`, `hold_signals`); and
+  its parent's death is a SIGTERM too (`terminate_with_parent`);
 - `mobets emulate`: either signal sets an event that ends the serving (`stop_event`).
 
 The device side (firmware_mock) imports nothing of the app; its children handle theirs
@@ -14,12 +15,15 @@ where they start (wheels_process.py, physics_process.py).
 
 from __future__ import annotations
 
+import ctypes
+import os
 import signal
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
 STOPPING = (signal.SIGINT, signal.SIGTERM)
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
 class Terminated(KeyboardInterrupt):
@@ -61,6 +65,19 @@ def install_interrupt_once() -> None:
     for sig in STOPPING:
         if signal.getsignal(sig) is not signal.SIG_IGN or sig == signal.SIGTERM:
             signal.signal(sig, interrupt_once)
+
+
+def terminate_with_parent(parent_pid: int) -> None:
+    """The loop's process gets a SIGTERM when its parent dies (a SIGKILL of `mobets run`
+    alone): it stops and switches the motors off, rather than drive the trajectory to its
+    end with nobody watching. Linux only; elsewhere the devices' watchdogs remain."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() != parent_pid:  # it died before the request took
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 @contextmanager

@@ -8,6 +8,7 @@ one-line notes while it sets up and the LoopResult summary at the end.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,7 +23,7 @@ from mobets.loop.rows import WIDTH
 from mobets.core.model import nominal_robot
 from mobets.core.model.dynamics import ReducedDynamics
 from mobets.reference_cache import cached_reference
-from mobets.signals import install_interrupt_once
+from mobets.signals import install_interrupt_once, terminate_with_parent
 from mobets.telemetry.ring import TelemetryRing
 
 
@@ -93,8 +94,9 @@ def summary_of(result, hardware) -> dict:
             "deactivate_errors": result.deactivate_errors, "bus": hardware.counters()}
 
 
-def _child(spec: LoopSpec, conn, stop_request) -> None:
+def _child(spec: LoopSpec, conn, stop_request, parent_pid: int) -> None:
     install_interrupt_once()  # SIGTERM ends a run as Ctrl-C does
+    terminate_with_parent(parent_pid)  # and so does the parent's death
     from mobets.hardware import RobotHardware  # the drivers are the child's alone: not imported by the parent
 
     ring = TelemetryRing.attach(spec.ring_name, spec.ring_capacity, WIDTH)
@@ -131,7 +133,7 @@ def start_loop(spec: LoopSpec) -> LoopHandle:
     ctx = mp.get_context("spawn")  # a clean interpreter: no inherited threads or locks
     parent, child = ctx.Pipe(duplex=False)
     stop = ctx.RawValue("i", 0)
-    proc = ctx.Process(target=_child, args=(spec, child, stop), name="mobets-loop")
+    proc = ctx.Process(target=_child, args=(spec, child, stop, os.getpid()), name="mobets-loop")
     proc.start()
     child.close()
     return LoopHandle(proc, parent, stop)
