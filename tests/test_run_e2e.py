@@ -374,6 +374,38 @@ def _interrupt_mid_run(args: list, out: Path, cwd: Path, sig: int, to_group: boo
     until it shows the loop running, then signal the parent (or, as a terminal's Ctrl-C
     does, its whole process group). Returns (signalled, returncode, terminal output,
     stderr); signalled is False if the run ended before the signal could be sent."""
+
+    def act(proc):
+        if to_group:
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
+
+    return _act_mid_run(args, out, cwd, act, signalled_at)
+
+
+def _children(pid: int) -> list[tuple[int, str]]:
+    """(pid, command line) of a process's children."""
+    out = []
+    for child in Path(f"/proc/{pid}/task/{pid}/children").read_text().split():
+        try:
+            out.append((int(child), Path(f"/proc/{child}/cmdline").read_bytes().replace(b"\0", b" ").decode()))
+        except OSError:
+            pass
+    return out
+
+
+def _loop_process(proc) -> int:
+    """The loop's process among `mobets run`'s children (multiprocessing's spawned ones, less
+    its resource tracker; with --emulate, less the emulator)."""
+    found = [pid for pid, cmd in _children(proc.pid)
+             if "spawn_main" in cmd and "resource_tracker" not in cmd and "emulate" not in cmd]
+    assert len(found) == 1, _children(proc.pid)
+    return found[0]
+
+
+def _act_mid_run(args: list, out: Path, cwd: Path, act, signalled_at: list | None = None):
+    """As _interrupt_mid_run, with act(proc) in the place of the signal."""
     master, slave = pty.openpty()
     proc = subprocess.Popen([str(MOBETS), *map(str, args), "--out", str(out)], cwd=cwd, stdin=subprocess.DEVNULL,
                             stdout=slave, stderr=subprocess.PIPE, text=True, start_new_session=True,
@@ -394,10 +426,7 @@ def _interrupt_mid_run(args: list, out: Path, cwd: Path, sig: int, to_group: boo
         signalled = True
         if signalled_at is not None:
             signalled_at.append(time.monotonic())
-        if to_group:
-            os.killpg(proc.pid, sig)
-        else:
-            proc.send_signal(sig)
+        act(proc)
         deadline = time.monotonic() + 60
         while proc.poll() is None and time.monotonic() < deadline:
             _drain(master, screen, 0.2)
@@ -543,6 +572,111 @@ def test_a_host_killed_with_sigkill_leaves_every_motor_stopped_by_the_devices_ow
     after = t["mono"] > killed_at[0] + 0.100 + 0.010
     assert after.sum() > 100, "the emulator ran on after the kill"
     assert np.abs(tau[after]).max() == 0.0, np.abs(tau[after]).max(axis=0)
+
+
+def _standalone(work: Path, truth: Path) -> tuple[subprocess.Popen, dict]:
+    emu = subprocess.Popen([str(MOBETS), "emulate", "--print-ports", "--truth", str(truth)], cwd=work,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    ready, _, _ = select.select([emu.stdout], [], [], 60)
+    assert ready, "the emulator printed no ports"
+    return emu, json.loads(emu.stdout.readline())
+
+
+def _stop_standalone(emu: subprocess.Popen) -> None:
+    emu.send_signal(signal.SIGINT)
+    try:
+        emu.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        emu.kill()
+        emu.communicate()
+
+
+def _torques(truth: Path) -> tuple[np.ndarray, np.ndarray]:
+    t = read_truth(truth)
+    return t["mono"], np.column_stack([t[f"tau_{j}"] for j in ("R", "L", "1", "2", "3")])
+
+
+def _kill_loop(proc) -> None:
+    os.kill(_loop_process(proc), signal.SIGKILL)
+
+
+def _kill_parent(proc) -> None:
+    proc.send_signal(signal.SIGKILL)
+
+
+@pytest.mark.parametrize("act", [_kill_loop, _kill_parent], ids=["loop-process", "parent"])
+def test_either_process_of_the_host_killed_leaves_every_motor_stopped(work, act):
+    """The loop's process SIGKILLed (the parent lives), or the parent SIGKILLed (the loop's
+    process lives, and gets a SIGTERM from the kernel): within the servos' watchdog time,
+    every motor's torque is zero in the emulator's ground truth."""
+    truth = work / f"killed-{act.__name__}.csv"
+    emu, ports = _standalone(work, truth)
+    killed_at: list[float] = []
+    try:
+        args = ["run", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--duration", "20",
+                "--rate", "250"]
+        signalled, _, _, stderr = _act_mid_run(args, work / f"killed-{act.__name__}", work, act, killed_at)
+        assert signalled, stderr
+        time.sleep(0.5)
+    finally:
+        _stop_standalone(emu)
+    mono, tau = _torques(truth)
+    before = (mono > killed_at[0] - 0.2) & (mono < killed_at[0])
+    assert np.abs(tau[before, 2:]).max() > 0.05  # the arm was pulling against gravity
+    after = mono > killed_at[0] + 0.100 + 0.010  # as in the SIGKILL of the whole host above
+    driving = np.abs(tau).max(axis=1) > 0
+    print("last torque", mono[driving][-1] - killed_at[0] if driving.any() else None, "s after the kill")
+    assert after.sum() > 100, "the emulator ran on after the kill"
+    assert np.abs(tau[after]).max() == 0.0, np.abs(tau[after]).max(axis=0)
+
+
+def test_a_host_hung_for_a_second_is_stopped_by_the_devices_and_stops_safely_when_it_wakes(work):
+    """SIGSTOP to the whole host for 1 s, then SIGCONT: meanwhile the devices' watchdogs stop
+    every motor; woken, the loop finds the boards' latched watchdog fault and stops safely."""
+    truth = work / "hung.csv"
+    emu, ports = _standalone(work, truth)
+    stopped_at: list[float] = []
+
+    def hang(proc):
+        os.killpg(proc.pid, signal.SIGSTOP)
+        time.sleep(1.0)
+        os.killpg(proc.pid, signal.SIGCONT)
+
+    out = work / "hung"
+    try:
+        args = ["run", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--duration", "20",
+                "--rate", "250"]
+        signalled, rc, _, stderr = _act_mid_run(args, out, work, hang, stopped_at)
+        assert signalled, stderr
+    finally:
+        _stop_standalone(emu)
+    assert rc == 3, stderr
+    _assert_no_traceback(stderr)
+    m = _metrics(out)
+    assert m["exit"] == "safe_stop" and "WATCHDOG" in m["exit_reason"], m["exit_reason"]
+    mono, tau = _torques(truth)
+    hung = (mono > stopped_at[0] + 0.110) & (mono < stopped_at[0] + 0.9)
+    assert hung.sum() > 100 and np.abs(tau[hung]).max() == 0.0, np.abs(tau[hung]).max(axis=0)
+
+
+def test_the_emulator_killed_mid_run_is_a_safe_stop_with_the_run_written(work):
+    """`mobets run --emulate` whose emulator is SIGKILLed mid-run (the robot gone at once):
+    the loop's reads fail, it stops safely (exit 3) and names why; timeseries and metrics
+    are written. (No device is left to switch off, or to ask.)"""
+    out = work / "emulator-killed"
+
+    def kill_emulator(proc):
+        (pid,) = [pid for pid, cmd in _children(proc.pid) if " emulate " in cmd]
+        os.kill(pid, signal.SIGKILL)
+
+    args = ["run", "--emulate", "--duration", "20", "--rate", "250"]
+    signalled, rc, _, stderr = _act_mid_run(args, out, work, kill_emulator)
+    assert signalled, stderr
+    assert rc == 3, (rc, stderr)
+    _assert_no_traceback(stderr)
+    m = _metrics(out)
+    assert m["exit"] == "safe_stop" and m["exit_code"] == 3, m["exit_reason"]
+    assert read_csv(out / "timeseries.csv").rows > 0
 
 
 # -- bad input --------------------------------------------------------------------------------
