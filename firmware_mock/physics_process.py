@@ -181,6 +181,9 @@ class _FrameLoop:
 
 def _serve(spec: PhysicsSpec, command: Seqlock, wheels: Seqlock, state: Seqlock, flags) -> None:
     die_with_parent()
+    # A Ctrl-C reaches the whole process group: the emulator stops the physics itself (its
+    # STOP flag), after the links' last packets; a KeyboardInterrupt here printed a traceback.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     truth = RawTruth(spec.truth_path) if spec.truth_path is not None else None
     block = ClockBlock.attach(spec.clock_name, foreign=False) if spec.clock_name is not None else None
     try:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from mobets.core.config import MobetsConfig, ScenarioConfig
 from mobets.emulation import EmulationRequest
+from mobets.exits import Exit
 from mobets.firmware_mock.emulator import Emulator
 from mobets.signals import stop_event
 
@@ -45,4 +46,4 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, request: EmulationR
                                            "realtime_lag_ms": physics.lag if physics is not None else None}) + "\n")
     print(f"mobets emulate: stopped at robot time {emulator.robot.t:.3f} s; "
           f"torque on: {', '.join(on) if on else 'none'}", file=sys.stderr, flush=True)
-    return 0
+    return Exit.INTERRUPTED  # it serves until a signal stops it: Ctrl-C or SIGTERM, as the README's table says

@@ -130,7 +130,7 @@ def zero_goals(port, ph) -> int:
 
 def spawn(*args: str) -> subprocess.Popen:
     return subprocess.Popen([str(MOBETS), "emulate", *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
 
 
 def read_ports_line(proc: subprocess.Popen, timeout: float = 20.0) -> dict[str, str]:
@@ -148,8 +148,12 @@ def read_ports_line(proc: subprocess.Popen, timeout: float = 20.0) -> dict[str, 
     return ports
 
 
-def stop_process(proc: subprocess.Popen, sig: int) -> tuple[str, str]:
-    proc.send_signal(sig)
+def stop_process(proc: subprocess.Popen, sig: int, group: bool = False) -> tuple[str, str]:
+    """Signal the emulator, or (group: as a terminal's Ctrl-C does) its whole process group."""
+    if group:
+        os.killpg(proc.pid, sig)
+    else:
+        proc.send_signal(sig)
     try:
         rest, err = proc.communicate(timeout=10)
     except subprocess.TimeoutExpired:

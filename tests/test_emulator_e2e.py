@@ -104,8 +104,8 @@ def test_cli_p2_sdk_and_slcan_then_sigint(cfg):
         proc.kill()
         proc.communicate()
         raise
-    rest, err = stop_process(proc, signal.SIGINT)
-    assert proc.returncode == 0, err
+    rest, err = stop_process(proc, signal.SIGINT, group=True)  # the physics process hears it too
+    assert proc.returncode == 130, err  # interrupted, as the README's table says
     assert rest == "", "more than the one JSON line on stdout"
     assert "Traceback" not in err, err
     assert "torque on: none" in err
@@ -129,7 +129,7 @@ def test_cli_protocol_1_then_sigterm():
         proc.communicate()
         raise
     rest, err = stop_process(proc, signal.SIGTERM)
-    assert proc.returncode == 0, err
+    assert proc.returncode == 130, err
     assert rest == ""
     assert "Traceback" not in err, err
 

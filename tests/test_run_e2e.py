@@ -532,7 +532,7 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
     assert error[:, 2:].max() < 0.02, error[:, 2:].max(axis=0)
     assert error[:, :2].max() < 0.1, error[:, :2].max(axis=0)
     # The emulator saw every motor switched off when the run ended.
-    assert emu_rc == 0, emu_err
+    assert emu_rc == 130, emu_err  # stopped by its SIGINT
     assert "torque on: none" in emu_err
     status = json.loads(status_file.read_text())
     assert set(status["torque_on"]) == MOTORS and not any(status["torque_on"].values())
@@ -544,32 +544,27 @@ def test_a_host_killed_with_sigkill_leaves_every_motor_stopped_by_the_devices_ow
     motor's torque is zero within its device's watchdog (the servos' Bus Watchdog, 100 ms;
     the boards' own, 50 ms at 250 Hz) of the kill, where the servos were pulling before it."""
     truth = work / "killed_truth.csv"
-    emu = subprocess.Popen([str(MOBETS), "emulate", "--print-ports", "--truth", str(truth)], cwd=work,
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    emu, ports = _standalone(work, truth)
     killed_at: list[float] = []
     try:
-        ready, _, _ = select.select([emu.stdout], [], [], 60)
-        assert ready, "the emulator printed no ports"
-        ports = json.loads(emu.stdout.readline())
         args = ["run", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--duration", "20",
                 "--rate", "250"]
         signalled, _, _, stderr = _interrupt_mid_run(args, work / "killed", work, signal.SIGKILL, True, killed_at)
         assert signalled, stderr
         time.sleep(0.5)  # the devices' watchdogs have their time
     finally:
-        emu.send_signal(signal.SIGINT)
-        try:
-            emu.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            emu.kill()
-            emu.communicate()
-    t = read_truth(truth)
-    tau = np.column_stack([t[f"tau_{j}"] for j in ("R", "L", "1", "2", "3")])
-    before = (t["mono"] > killed_at[0] - 0.2) & (t["mono"] < killed_at[0])
+        _stop_standalone(emu)
+    _assert_stopped_within_the_watchdog(truth, killed_at[0])
+
+
+def _assert_stopped_within_the_watchdog(truth: Path, killed_at: float) -> None:
+    """The arm was pulling before the kill, and no motor's torque is left 110 ms after it: a
+    servo trips 100 ms after the last instruction it heard, seen at its next 5 ms tick, and
+    the physics takes the new torque at its next 1 ms frame."""
+    mono, tau = _torques(truth)
+    before = (mono > killed_at - 0.2) & (mono < killed_at)
     assert np.abs(tau[before, 2:]).max() > 0.05  # the arm was pulling against gravity
-    # a servo trips 100 ms after the last instruction it heard, seen at its next 5 ms tick,
-    # and the physics takes the new torque at its next 1 ms frame
-    after = t["mono"] > killed_at[0] + 0.100 + 0.010
+    after = mono > killed_at + 0.100 + 0.010
     assert after.sum() > 100, "the emulator ran on after the kill"
     assert np.abs(tau[after]).max() == 0.0, np.abs(tau[after]).max(axis=0)
 
@@ -621,13 +616,9 @@ def test_either_process_of_the_host_killed_leaves_every_motor_stopped(work, act)
     finally:
         _stop_standalone(emu)
     mono, tau = _torques(truth)
-    before = (mono > killed_at[0] - 0.2) & (mono < killed_at[0])
-    assert np.abs(tau[before, 2:]).max() > 0.05  # the arm was pulling against gravity
-    after = mono > killed_at[0] + 0.100 + 0.010  # as in the SIGKILL of the whole host above
     driving = np.abs(tau).max(axis=1) > 0
-    print("last torque", mono[driving][-1] - killed_at[0] if driving.any() else None, "s after the kill")
-    assert after.sum() > 100, "the emulator ran on after the kill"
-    assert np.abs(tau[after]).max() == 0.0, np.abs(tau[after]).max(axis=0)
+    print("the last torque", mono[driving][-1] - killed_at[0] if driving.any() else None, "s after the kill")
+    _assert_stopped_within_the_watchdog(truth, killed_at[0])
 
 
 def test_a_host_hung_for_a_second_is_stopped_by_the_devices_and_stops_safely_when_it_wakes(work):
