@@ -198,3 +198,41 @@ def test_a_stalled_consumer_makes_the_loop_drop_and_count_rows_but_never_stall(c
         np.testing.assert_allclose(kept[:, SLICES["t"]][:, 0], np.arange(8) / rate)  # the first 8 were kept
     finally:
         ring.close()
+
+
+def test_a_row_whose_index_is_seen_before_the_row_itself_waits_for_the_next_pop():
+    """On a weakly ordered machine the consumer may see the producer's new write index
+    before the row's own stores: the slot's sequence number, stored after the row, keeps
+    the consumer off that slot until it is whole."""
+    ring = TelemetryRing.create(8, 3)
+    try:
+        for k in range(3):
+            ring.push(np.full(3, float(k)))
+        # The 4th row as a reader on aarch64 may see it: the index moved on, the row half
+        # written and its sequence number not yet.
+        ring._data[3, 0] = 3.0
+        ring._header[0] = 4
+        got = ring.pop()
+        assert got[:, 0].tolist() == [0.0, 1.0, 2.0]
+        assert len(ring.pop()) == 0
+        ring._data[3] = 3.0
+        ring._seq[3] = 4
+        assert ring.pop().tolist() == [[3.0, 3.0, 3.0]]
+    finally:
+        ring.close()
+
+
+@settings(max_examples=100, deadline=None)
+@given(batches=st.lists(st.integers(0, 12), min_size=1, max_size=20))
+def test_rows_come_out_once_in_order_across_wraps(batches):
+    ring = TelemetryRing.create(8, 2)
+    try:
+        sent, got = 0, []
+        for n in batches:
+            for _ in range(n):
+                if ring.push(np.array([sent, -sent], dtype=float)):
+                    sent += 1
+            got += ring.pop()[:, 0].tolist()
+        assert got == list(map(float, range(sent)))
+    finally:
+        ring.close()
