@@ -63,8 +63,9 @@ def _viewer(ctx, param, value):
 
 
 viewer_option = click.option(
-    "--viewer", callback=_viewer, default=None, metavar="spawn|serve|connect[=URL]|none",
-    help="Live view in Rerun: spawn a viewer, serve one (gRPC and web; kept up after the run until Ctrl-C), "
+    "--viewer", callback=_viewer, default=None, metavar="spawn|serve[=ADDR]|connect[=URL]|none",
+    help="Live view in Rerun: spawn a viewer, serve one (gRPC and web, on this machine only; serve=0.0.0.0 "
+         "opens it to the network; kept up after the run until Ctrl-C), "
          "connect to a running one (connect=rerun+http://HOST:9876/proxy; plain connect: this machine), or none. "
          "Every run also records run.rrd in its --out directory. [default: spawn with a display, else none]")
 

@@ -12,6 +12,7 @@ import subprocess
 import sys
 import threading
 from pathlib import Path
+from urllib.parse import urlparse
 
 import pytest
 
@@ -147,6 +148,50 @@ def test_spawn_without_a_display_is_one_warning_and_the_run_records(tmp_path, cf
     out = sink.close()
     assert "no display" in out["viewer_error"] and "--viewer serve" in out["viewer_error"]
     assert (tmp_path / "run.rrd").is_file()
+
+
+def test_serve_keeps_to_this_machine_unless_told_an_address():
+    assert parse_viewer("serve") == ViewerSpec("serve", bind="127.0.0.1")
+    assert not parse_viewer("serve").open_to_the_network
+    wide = parse_viewer("serve=0.0.0.0")
+    assert wide.bind == "0.0.0.0" and wide.open_to_the_network
+    with pytest.raises(ValueError, match="serve= takes an IP address"):
+        parse_viewer("serve=everyone")
+
+
+def _outward_address() -> str | None:
+    """This machine's address on a network interface, if it has one."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.connect(("10.255.255.255", 1))  # no packet is sent: this only picks the interface
+            address = s.getsockname()[0]
+        except OSError:
+            return None
+    return None if address.startswith("127.") else address
+
+
+def _accepts(host: str, port: int) -> bool:
+    try:
+        with socket.create_connection((host, port), timeout=1.0):
+            return True
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("bind", ["127.0.0.1", "0.0.0.0"])
+def test_serve_listens_where_it_was_told(tmp_path, cfg, bind):
+    outward = _outward_address()
+    if outward is None:
+        pytest.skip("no network interface besides loopback to try from")
+    sink = rerun_sink.RerunTelemetry(tmp_path, ViewerSpec("serve", bind=bind), run_name="serve", cfg=cfg,
+                                     rate_hz=cfg.loop.rate_hz)
+    try:
+        assert sink.viewer_error is None, sink.viewer_error
+        port = urlparse(sink.viewer_url).port
+        assert _accepts("127.0.0.1", port)
+        assert _accepts(outward, port) == (bind == "0.0.0.0")
+    finally:
+        sink.close()
 
 
 # -- reports of damaged runs ----------------------------------------------------------------------

@@ -54,6 +54,10 @@ def open_telemetry(out_dir: Path, viewer: ViewerSpec, *, run_name: str, cfg: Mob
     elif telemetry.viewer_url and viewer.mode == "serve":
         where = telemetry.web_viewer_url or telemetry.viewer_url
         print(f"mobets: live view at {where} (rerun --connect {telemetry.viewer_url})", file=sys.stderr)
+        if viewer.open_to_the_network:
+            print(f"mobets: warning: --viewer serve={viewer.bind}: the live view listens on {viewer.bind}, so "
+                  "anyone who can reach this machine can watch the robot's stream, or send to it; "
+                  "plain --viewer serve keeps it to this machine", file=sys.stderr)
     return telemetry
 
 

@@ -184,12 +184,16 @@ class RerunTelemetry:
                 reachable(self.viewer_url)  # else the sink spends 5 s connecting, and 15 s more at close
                 return [rr.GrpcSink(self.viewer_url)]
             if viewer.mode == "serve":
+                # Both servers listen where the user said, this machine alone by default (an
+                # older Rerun listened on every interface unless told).
                 port = free_port(GRPC_PORT)
-                sink = rr.GrpcServerSink(port=port)
+                server = getattr(rr, "RelayServerSink", None) or rr.GrpcServerSink  # renamed in 0.47
+                sink = server(bind_ip=viewer.bind, port=port)
                 self.viewer_url = f"rerun+http://127.0.0.1:{port}/proxy"
                 try:  # the web viewer is a small HTTP server in this process: cheap, and nice to have
                     web = free_port(WEB_PORT)
-                    rr.serve_web_viewer(web_port=web, open_browser=False, connect_to=self.viewer_url)
+                    rr.serve_web_viewer(bind_ip=viewer.bind, web_port=web, open_browser=False,
+                                        connect_to=self.viewer_url)
                     self.web_viewer_url = f"http://127.0.0.1:{web}/?url={quote(self.viewer_url, safe='')}"
                 except Exception as e:  # noqa: BLE001 - the gRPC server alone is still a live view
                     self.errors.append(f"web viewer: {type(e).__name__}: {e}")

@@ -7,6 +7,7 @@ without paying for the SDK's import.
 from __future__ import annotations
 
 import importlib.util
+import ipaddress
 import os
 import shutil
 import socket
@@ -18,6 +19,7 @@ from urllib.parse import urlparse
 
 VIEWER_MODES = ("spawn", "serve", "connect", "none")
 _SCHEMES = ("rerun", "rerun+http", "rerun+https")
+LOOPBACK = "127.0.0.1"
 GRPC_PORT, WEB_PORT = 9876, 9090  # Rerun's defaults; serve moves on to a free port when taken
 
 
@@ -39,9 +41,15 @@ def quiet_analytics(environ: MutableMapping[str, str] = os.environ) -> bool:
 class ViewerSpec:
     mode: str  # "spawn" | "serve" | "connect" | "none"
     url: str | None = None  # connect's gRPC URL; None: Rerun's default (rerun+http://127.0.0.1:9876/proxy)
+    bind: str = LOOPBACK  # serve's interface: this machine alone unless the user opens it (serve=0.0.0.0)
+
+    @property
+    def open_to_the_network(self) -> bool:
+        return self.mode == "serve" and not ipaddress.ip_address(self.bind).is_loopback
 
 
-_FORMS = "expected spawn, serve, none, connect, connect=URL, connect URL, or a URL like rerun+http://HOST:PORT/proxy"
+_FORMS = ("expected spawn, serve, serve=ADDRESS (the interface to listen on; 0.0.0.0 for every one), none, "
+          "connect, connect=URL, connect URL, or a URL like rerun+http://HOST:PORT/proxy")
 
 
 def _check_url(url: str, text: str) -> str:
@@ -55,6 +63,14 @@ def _check_url(url: str, text: str) -> str:
     return url
 
 
+def _check_address(address: str, text: str) -> str:
+    try:
+        return str(ipaddress.ip_address(address))
+    except ValueError:
+        raise ValueError(f"viewer {text!r}: serve= takes an IP address to listen on, such as 127.0.0.1 or "
+                         f"0.0.0.0; {_FORMS}") from None
+
+
 def parse_viewer(text: str) -> ViewerSpec:
     """spawn | serve | none | connect | connect=URL | connect URL | a bare rerun+http:// URL."""
     s = text.strip()
@@ -64,6 +80,8 @@ def parse_viewer(text: str) -> ViewerSpec:
         head, found, rest = s.partition(sep)
         if found and head.strip().lower() == "connect" and rest.strip():
             return ViewerSpec("connect", _check_url(rest.strip(), text))
+        if found and head.strip().lower() == "serve" and rest.strip():
+            return ViewerSpec("serve", bind=_check_address(rest.strip(), text))
     if urlparse(s).scheme in _SCHEMES:
         return ViewerSpec("connect", _check_url(s, text))
     raise ValueError(f"viewer {text!r}: {_FORMS}")
