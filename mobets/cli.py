@@ -226,7 +226,7 @@ def report(run_dirs, out_dir) -> None:
     from mobets.report import ReportError, run_report
 
     try:
-        written = run_report(list(run_dirs), out_dir)
+        written = run_report(list(run_dirs), out_dir, say=lambda line: click.echo(f"mobets report: {line}", err=True))
     except ReportError as e:
         raise ConfigError(str(e)) from None
     click.echo(f"mobets report: {len(written)} files in {out_dir} (open {out_dir / 'report.md'})")

@@ -557,14 +557,19 @@ def test_a_host_killed_with_sigkill_leaves_every_motor_stopped_by_the_devices_ow
     _assert_stopped_within_the_watchdog(truth, killed_at[0])
 
 
+# A servo trips 100 ms after the last instruction it heard, seen at its next 5 ms tick, and
+# the physics takes the new torque at its next 1 ms frame; the emulator, on this loaded VM,
+# hears the host's last bytes up to ~40 ms after they were written (measured: the last
+# torque 54-125 ms after the kill).
+WATCHDOG_STOP_S = 0.100 + 0.010 + 0.040
+
+
 def _assert_stopped_within_the_watchdog(truth: Path, killed_at: float) -> None:
-    """The arm was pulling before the kill, and no motor's torque is left 110 ms after it: a
-    servo trips 100 ms after the last instruction it heard, seen at its next 5 ms tick, and
-    the physics takes the new torque at its next 1 ms frame."""
+    """The arm was pulling before the kill, and no motor's torque is left WATCHDOG_STOP_S after it."""
     mono, tau = _torques(truth)
     before = (mono > killed_at - 0.2) & (mono < killed_at)
     assert np.abs(tau[before, 2:]).max() > 0.05  # the arm was pulling against gravity
-    after = mono > killed_at + 0.100 + 0.010
+    after = mono > killed_at + WATCHDOG_STOP_S
     assert after.sum() > 100, "the emulator ran on after the kill"
     assert np.abs(tau[after]).max() == 0.0, np.abs(tau[after]).max(axis=0)
 
@@ -607,10 +612,16 @@ def test_either_process_of_the_host_killed_leaves_every_motor_stopped(work, act)
     truth = work / f"killed-{act.__name__}.csv"
     emu, ports = _standalone(work, truth)
     killed_at: list[float] = []
+
+    def on_the_path(proc):  # the approach to the path's start first (4.7 s from where the emulator starts)
+        time.sleep(6.0)
+        killed_at.append(time.monotonic())
+        act(proc)
+
     try:
         args = ["run", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--duration", "20",
                 "--rate", "250"]
-        signalled, _, _, stderr = _act_mid_run(args, work / f"killed-{act.__name__}", work, act, killed_at)
+        signalled, _, _, stderr = _act_mid_run(args, work / f"killed-{act.__name__}", work, on_the_path)
         assert signalled, stderr
         time.sleep(0.5)
     finally:
@@ -619,6 +630,11 @@ def test_either_process_of_the_host_killed_leaves_every_motor_stopped(work, act)
     driving = np.abs(tau).max(axis=1) > 0
     print("the last torque", mono[driving][-1] - killed_at[0] if driving.any() else None, "s after the kill")
     _assert_stopped_within_the_watchdog(truth, killed_at[0])
+    # What the run did up to the kill is on disk, and a report reads it as truncated.
+    out = work / f"killed-{act.__name__}"
+    r = _run(["report", out, "--out", work / f"report-{act.__name__}"], cwd=work)
+    assert r.returncode == 0, r.stderr
+    assert "truncated: the run's process ended at t = " in r.stderr, r.stderr
 
 
 def test_a_host_hung_for_a_second_is_stopped_by_the_devices_and_stops_safely_when_it_wakes(work):

@@ -44,10 +44,12 @@ def _prepare_out(out: Path) -> None:
         raise ReportError(f"{out}: cannot create the output directory ({e.strerror}); choose another --out") from None
 
 
-def run_report(dirs: list[Path], out: Path) -> list[Path]:
+def run_report(dirs: list[Path], out: Path, say=lambda line: None) -> list[Path]:
     """Compare the runs in dirs: one PNG per figure, report.md and metrics.csv in out.
 
-    Returns the files written, the figures first in the paper's order. Raises ReportError
+    A run whose process was killed before it wrote its files is read from the ticks it
+    flushed, and say(line) is told that it is truncated. Returns the files written, the
+    figures first in the paper's order. Raises ReportError
     (one line, naming the path) for a directory that is missing or not a run's, a corrupt
     file, or an output directory that cannot be written.
     """
@@ -56,6 +58,9 @@ def run_report(dirs: list[Path], out: Path) -> list[Path]:
 
     out = Path(out)
     runs = load_runs([Path(d) for d in dirs])
+    for r in runs:
+        if r.truncated:
+            say(f"warning: {r.path}: {r.metrics['exit_reason']}")
     _prepare_out(out)
     try:
         pngs = write_figures(runs, out)

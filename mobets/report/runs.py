@@ -37,7 +37,12 @@ class Run:
     @property
     def mode(self) -> str:
         mode = str(self.metrics.get("mode", "?"))
-        return f"{mode}, lock-step" if self.metrics.get("lockstep") else mode
+        mode = f"{mode}, lock-step" if self.metrics.get("lockstep") else mode
+        return f"{mode}, truncated" if self.truncated else mode
+
+    @property
+    def truncated(self) -> bool:
+        return self.metrics.get("exit") == "truncated"
 
 
 def _read_metrics(path: Path) -> dict:
@@ -80,6 +85,38 @@ def _read_timeseries(path: Path) -> Timeseries:
     return ts
 
 
+def _truncated_run(directory: Path) -> Run | None:
+    """A run whose process was killed before it wrote its files, from the ticks it flushed
+    (mobets.run.partial): its tracking as the sensors measured it, marked truncated."""
+    from mobets.core.config import ConfigError, parse_config
+    from mobets.core.model import nominal_robot
+    from mobets.core.model.kinematics import Kinematics
+    from mobets.metrics import run_metrics
+    from mobets.run.partial import PARTIAL_ROWS, read_partial
+    from mobets.run.results import timeseries
+
+    try:
+        found = read_partial(directory)
+    except (OSError, ValueError, UnicodeDecodeError) as e:
+        raise ReportError(f"{directory / PARTIAL_ROWS}: cannot be read ({e}); the run left it damaged") from None
+    if found is None:
+        return None
+    header, rows = found
+    rows = rows[rows[:, 0] >= 0]  # on the path: the approach before it is not the run's
+    if not len(rows):
+        raise ReportError(f"{directory}: a truncated run that flushed no tick on its path — nothing to report")
+    try:
+        cfg = parse_config(header.pop("config"), str(directory / "run.partial.json"))
+    except (ConfigError, KeyError) as e:
+        raise ReportError(f"{directory}: the truncated run's configuration cannot be read ({e})") from None
+    ts = timeseries(rows, None, bool(header.get("lockstep")), Kinematics(nominal_robot(cfg)))
+    reason = (f"truncated: the run's process ended at t = {ts.time[-1]:.3f} s without writing its results; "
+              f"{ts.rows} ticks were flushed")
+    metrics = {**header, "exit": "truncated", "exit_reason": reason, **run_metrics(ts, cfg.metrics.convergence_threshold_mm),
+               "tracking_source": "measured (sensors and odometry)"}
+    return Run(directory, metrics, ts)
+
+
 def load_run(directory: Path) -> Run:
     directory = Path(directory)
     if not directory.exists():
@@ -89,9 +126,15 @@ def load_run(directory: Path) -> Run:
                           f"{TIMESERIES_FILE}, not a file")
     metrics_path = directory / METRICS_FILE
     if not metrics_path.is_file():
+        truncated = _truncated_run(directory)
+        if truncated is not None:
+            return truncated
         raise ReportError(f"{directory}: no {METRICS_FILE} — {_WRITTEN_BY}")
     metrics = _read_metrics(metrics_path)
     ts_path = directory / TIMESERIES_FILE
+    if not ts_path.is_file() and (truncated := _truncated_run(directory)) is not None:
+        return replace(truncated, metrics={**truncated.metrics, "exit_reason": f"{truncated.metrics['exit_reason']} "
+                                           f"(it ended: {metrics.get('exit')}: {metrics.get('exit_reason')})"})
     if not ts_path.is_file():
         # A run that stopped before its first tick writes only its metrics: say why it stopped.
         why = f" (the run ended: {metrics.get('exit')}: {metrics.get('exit_reason')})" if "exit" in metrics else ""

@@ -19,6 +19,7 @@ from mobets.loop.failure import LoopFailure
 from mobets.loop.monitor import LoopMonitor
 from mobets.loop.process import LoopHandle
 from mobets.loop.rows import WIDTH
+from mobets.run.partial import PartialRun
 from mobets.telemetry.ring import TelemetryRing
 
 POLL_S = 0.02
@@ -36,8 +37,9 @@ def warn(line: str | None, tty: bool) -> None:
 
 class Drain:
     def __init__(self, ring: TelemetryRing, loop: LoopHandle, telemetry, monitor: LoopMonitor,
-                 watch: EmulatorWatch | None, cpu: CpuWindow, tty: bool):
+                 watch: EmulatorWatch | None, cpu: CpuWindow, tty: bool, partial: PartialRun | None = None):
         self.ring, self.loop, self.telemetry, self.monitor = ring, loop, telemetry, monitor
+        self.partial = partial  # the ticks on disk as they come (a killed run leaves them)
         self.watch, self.cpu, self.tty = watch, cpu, tty
         self.chunks: list[np.ndarray] = []
         self.result: dict | None = None
@@ -53,6 +55,8 @@ class Drain:
         """Until the loop reports its result or an error, or its process ends."""
         while True:
             self._take_rows()
+            if self.partial is not None:
+                self.partial.flush_due()
             self._take_messages()
             if self.watch is not None and self.watch.check(self.monitor.t) and not self._stop_sent:
                 self.loop.request_stop()
@@ -69,6 +73,8 @@ class Drain:
         if not len(got):
             return
         self.chunks.append(got)
+        if self.partial is not None:
+            self.partial.append(got)
         if self.telemetry is not None:
             self.telemetry.submit_rows(got)
         self.monitor.feed(got)

@@ -30,6 +30,7 @@ from mobets.loop.rows import WIDTH
 from mobets.outputs import prepare_out_dir, write_metrics, write_run
 from mobets.run.drain import Drain
 from mobets.run.emulator_process import EmulatorProcess, links, truth_of
+from mobets.run.partial import PartialRun
 from mobets.run.request import RunRequest
 from mobets.run.results import delays_line, header, loop_line, metrics, timeseries
 from mobets.signals import forwarded_to, sigterm_as_interrupt
@@ -83,8 +84,9 @@ class RunSession:
                               "physics": emulator.physics_pid if emulator else None, "parent": os.getpid()})
         self.tty = sys.stdout.isatty()
         n = int(math.floor(req.duration_s * req.rate_hz + 1e-9)) + 1
+        self.partial = PartialRun(req.out_dir, header(req, "running", "the run has not ended", Exit.FAILURE), cfg)
         self._drain = Drain(self.ring, self.loop, self.telemetry, LoopMonitor(req.rate_hz, n), self.watch,
-                            self.cpu, self.tty)
+                            self.cpu, self.tty, self.partial)
 
     # -- drain -------------------------------------------------------------------------------
     def drain(self) -> None:
@@ -104,6 +106,17 @@ class RunSession:
 
     # -- finish ------------------------------------------------------------------------------
     def finish(self) -> int:
+        written = False
+        try:
+            code = self._finish()
+            # the run's own files are in place of the partial ones, unless the loop's process
+            # died: then its ticks are only there
+            written = self._drain.result is not None or not len(self._drain.rows)
+            return code
+        finally:
+            self.partial.close(done=written)
+
+    def _finish(self) -> int:
         drain = self._drain
         if drain.result is None:
             failure = drain.error or LoopFailure("loop_ended", "LoopProcessEnded",

@@ -1,0 +1,73 @@
+"""The run's ticks on disk as they come, so that a killed run leaves what it did.
+
+`mobets run` writes timeseries.csv and metrics.json at its end; a SIGKILL (or a power cut
+of the host) comes before that. Meanwhile the parent appends every row it drains from the
+ring to ticks.partial.csv, flushed at least every FLUSH_S, beside run.partial.json (the
+run's header and its resolved configuration). That is the parent's work, never the
+loop's: the loop's process only fills the ring. A run that ends writes its files and
+removes these two; `mobets report` reads a folder that holds only them as a truncated run.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mobets.core.config import MobetsConfig
+from mobets.loop.rows import FIELDS, WIDTH
+
+PARTIAL_ROWS = "ticks.partial.csv"
+PARTIAL_HEADER = "run.partial.json"
+FLUSH_S = 0.5
+
+
+def column_names() -> list[str]:
+    return [name if width == 1 else f"{name}_{k}" for name, width in FIELDS.items() for k in range(width)]
+
+
+class PartialRun:
+    def __init__(self, out_dir: Path, header: dict, cfg: MobetsConfig):
+        self.out_dir = out_dir
+        (out_dir / PARTIAL_HEADER).write_text(json.dumps({**header, "config": cfg.model_dump(mode="json")}) + "\n")
+        self._f = (out_dir / PARTIAL_ROWS).open("w")
+        self._f.write(",".join(column_names()) + "\n")
+        self._f.flush()
+        self._flushed = time.monotonic()
+
+    def append(self, rows: np.ndarray) -> None:
+        np.savetxt(self._f, rows, fmt="%.17g", delimiter=",")
+        self.flush_due()
+
+    def flush_due(self) -> None:
+        """Called with each batch and each poll of the drain, rows or none."""
+        now = time.monotonic()
+        if now - self._flushed >= FLUSH_S:
+            self._f.flush()  # the kernel has it: a SIGKILL of this process loses none of it
+            self._flushed = now
+
+    def close(self, done: bool) -> None:
+        """done: the run's own files are written, and these are no longer needed."""
+        self._f.close()
+        if done:
+            for name in (PARTIAL_ROWS, PARTIAL_HEADER):
+                (self.out_dir / name).unlink(missing_ok=True)
+
+
+def read_partial(directory: Path) -> tuple[dict, np.ndarray] | None:
+    """(header, rows) of a run that left only its partial files, None if it left none.
+    A last line cut short by the kill is left out. Raises ValueError for a damaged file."""
+    header_path, rows_path = directory / PARTIAL_HEADER, directory / PARTIAL_ROWS
+    if not (header_path.is_file() and rows_path.is_file()):
+        return None
+    header = json.loads(header_path.read_text())
+    lines = rows_path.read_text().split("\n")
+    if lines[0].split(",") != column_names():
+        raise ValueError(f"{rows_path}: its columns are not this version's")
+    body = [line for line in lines[1:] if line.count(",") == WIDTH - 1]
+    if body and not lines[-1] == "" and body[-1] == lines[-1]:
+        body = body[:-1]  # the last line had no end: the kill came while it was written
+    rows = np.array([[float(x) for x in line.split(",")] for line in body]).reshape(-1, WIDTH)
+    return header, rows
