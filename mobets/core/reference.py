@@ -224,8 +224,10 @@ def build_reference(cfg: MobetsConfig, robot: MobileManipulator, horizon_s: floa
     path = path_from_config(cfg)
     nominal_arm = np.array(cfg.robot.arm.nominal_posture_rad, dtype=float)
     field = _Clik(robot, path, nominal_arm)
-    end = max(tr.duration_s, horizon_s or 0.0)
-    n = int(math.ceil(end / NODE_STEP_S)) + 2
+    # Past the path's end the tool is at rest and the posture pull is off: the field holds
+    # the state where it is (to the IK's residual, ~1e-9). So it is integrated to the end
+    # only, and held from there; a 60 s run's reference took minutes to integrate.
+    n = int(math.ceil(tr.duration_s / NODE_STEP_S)) + 2
     t = np.arange(n) * NODE_STEP_S
     x = np.empty((n, 8))
     x[0] = _initial_state(robot, path, nominal_arm)
@@ -253,4 +255,15 @@ def build_reference(cfg: MobetsConfig, robot: MobileManipulator, horizon_s: floa
     if worst > 1e-5:
         raise ConfigError(f"trajectory: inverse kinematics cannot follow the path (error {worst * 1e3:.3f} mm); "
                           "it passes too close to a singular posture or too fast for the platform")
-    return Reference(t, x, xd, xdd, path)
+    return Reference(*_held_to(max(tr.duration_s, horizon_s or 0.0), t, x, xd, xdd), path)
+
+
+def _held_to(end: float, t: np.ndarray, x: np.ndarray, xd: np.ndarray, xdd: np.ndarray):
+    """The nodes on to `end`: the last state held, at rest."""
+    n = int(math.ceil(end / NODE_STEP_S)) + 2
+    if n <= len(t):
+        return t, x, xd, xdd
+    extra = n - len(t)
+    rest = np.zeros((extra, x.shape[1]))
+    return (np.arange(n) * NODE_STEP_S, np.vstack([x, np.repeat(x[-1:], extra, axis=0)]),
+            np.vstack([xd, rest]), np.vstack([xdd, rest]))
