@@ -261,5 +261,6 @@ class RobotHardware:
             "wheel_replies_late": self.wheel_late,
             "arm": arm,
             "wheels": {**{k: v for k, v in wheels.items() if isinstance(v, (int, float)) and math.isfinite(v)},
-                       "garbled_lines": getattr(self.can_bus, "garbled_lines", 0)},  # slcan lines a noisy link broke
+                       "garbled_lines": getattr(self.can_bus, "garbled_lines", 0),  # slcan lines a noisy link broke
+                       "writes_deferred": getattr(self.can_bus, "writes_deferred", 0)},  # the adapter's buffer full
         }

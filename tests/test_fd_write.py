@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import select
 import threading
 import time
 import tty
@@ -130,5 +131,66 @@ def test_fast_slcan_sends_a_frame_the_kernel_took_even_when_preempted(pty_pair, 
         monkeypatch.setattr(fd_write, "_clock", preempted_clock())
         bus.send(can.Message(arbitration_id=0x080, data=b"\x01", is_extended_id=False), timeout=0.01)
         assert read_all(master, 8) == b"t080101\r"
+    finally:
+        bus.shutdown()
+
+
+def fill_to_the_byte(fd: int) -> None:
+    """fill(), then byte by byte: a tty with no room for 4 KiB may still take a short line."""
+    fill(fd)
+    full_since = None
+    while full_since is None or time.monotonic() - full_since < 0.05:
+        try:
+            os.write(fd, b"x")
+            full_since = None
+        except BlockingIOError:
+            full_since = full_since or time.monotonic()
+            time.sleep(0.005)
+
+
+def _frame(k: int) -> can.Message:
+    return can.Message(arbitration_id=0x200 + k, data=bytes([k]), is_extended_id=False)
+
+
+def _drain(master: int) -> bytes:
+    got = b""
+    while True:
+        ready = select.select([master], [], [], 0.05)[0]
+        if not ready:
+            return got
+        got += os.read(master, 65536)
+
+
+def test_fast_slcan_rides_out_a_full_adapter_buffer_and_sends_what_waited_first(pty_pair):
+    """Back-pressure, not a dead bus: frames the adapter has no room for wait, in order,
+    ahead of the next; nothing is lost or cut, and the write that finds a backlog does not
+    block the loop."""
+    master, path = pty_pair
+    bus = FastSlcanBus(channel=path, sleep_after_open=0, bitrate=1_000_000, backlog_limit_s=5.0)
+    try:
+        _drain(master)  # the open's own commands
+        fill_to_the_byte(bus.serialPortOrig.fd)
+        for k in range(3):
+            bus.send(_frame(k), timeout=0.01)
+        assert bus.writes_deferred >= 2
+        stream = _drain(master)
+        bus.send(_frame(3), timeout=0.01)  # room again: the backlog goes out, then this one
+        stream += _drain(master)
+        lines = stream.replace(b"x", b"").split(b"\r")
+        assert lines[:4] == [b"t%03X1%02X" % (0x200 + k, k) for k in range(4)], lines[:5]
+    finally:
+        bus.shutdown()
+
+
+def test_fast_slcan_fails_a_backlog_older_than_its_limit_with_the_reason(pty_pair):
+    master, path = pty_pair
+    bus = FastSlcanBus(channel=path, sleep_after_open=0, bitrate=1_000_000, backlog_limit_s=0.05)
+    try:
+        _drain(master)
+        fill_to_the_byte(bus.serialPortOrig.fd)
+        bus.send(_frame(0), timeout=0.01)
+        time.sleep(0.06)
+        with pytest.raises(can.CanOperationError, match="has taken no bytes for"):
+            bus.send(_frame(1), timeout=0.01)
     finally:
         bus.shutdown()

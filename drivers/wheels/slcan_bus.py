@@ -15,18 +15,25 @@ replaces only those two: `_read` takes whatever has arrived in one read and spli
 lines itself, keeping the remainder for the next call; `_write` hands the line to the
 kernel and returns, as the kernel sends it anyway, and on a local tty goes straight to
 its fd (drivers.transport.fd_write: pyserial 3.5's write costs a select() per line and can
-report a timeout for a line that went out). Register name: `interface="mobets-slcan"`
+report a timeout for a line that went out). A full adapter buffer is back-pressure: what
+it has no room for waits, in order, ahead of the next line, and fails only once it has
+waited BACKLOG_LIMIT_S; a line a noisy link broke is dropped and counted, not raised.
+Register name: `interface="mobets-slcan"`
 (see pyproject's `can.interface` entry point); `slcan` keeps python-can's own.
 """
 
 from __future__ import annotations
 
+import time
+
 import serial
-from can.exceptions import error_check
+from can.exceptions import CanOperationError, error_check
 from can.interfaces.slcan import slcanBus
 from mobets.drivers.transport.fd_write import write_all
 from mobets.drivers.transport.urlhandler import register_url_handlers
 
+# A full adapter buffer is back-pressure, as a late reply is: ridden out this long, then an error.
+BACKLOG_LIMIT_S = 0.1
 # What an adapter answers to a transmit ('t'/'T'): no frame, nothing for recv to return.
 TRANSMIT_ACKS = frozenset({"z\r", "Z\r"})
 
@@ -36,9 +43,15 @@ class FastSlcanBus(slcanBus):
     may be any of our transport URLs too (xbee://, pty://, null://): python-can opens it with
     pyserial's serial_for_url, which our URL handlers serve."""
 
-    def __init__(self, channel: str, *args, **kwargs):
+    def __init__(self, channel: str, *args, backlog_limit_s: float = BACKLOG_LIMIT_S, **kwargs):
         register_url_handlers()
         self.garbled_lines = 0  # lines the link broke: dropped (slcan has no checksum)
+        # Back-pressure: what the adapter had no room for, sent first at the next write; a
+        # write that finds it there does not wait. Only a backlog older than the limit fails.
+        self.backlog_limit_s = backlog_limit_s
+        self.writes_deferred = 0
+        self._backlog = b""
+        self._backlog_since: float | None = None
         super().__init__(channel, *args, **kwargs)
 
     def _recv_internal(self, timeout: float | None):
@@ -90,12 +103,23 @@ class FastSlcanBus(slcanBus):
     def _write(self, string: str) -> None:
         port = self.serialPortOrig
         line = string.encode() + self.LINE_TERMINATOR
-        with error_check("Could not write to serial device"):
-            fd = getattr(port, "fd", None)  # a local tty (pyserial's PosixSerial); URLs such as socket:// have none
-            if not isinstance(fd, int) or fd < 0:
+        fd = getattr(port, "fd", None)  # a local tty (pyserial's PosixSerial); URLs such as socket:// have none
+        if not isinstance(fd, int) or fd < 0:
+            with error_check("Could not write to serial device"):
                 port.write(line)
-                return
-            sent = write_all(fd, line, port.write_timeout)
-            if sent < len(line):
-                raise serial.SerialTimeoutException(
-                    f"only {sent} of {len(line)} bytes went out in {port.write_timeout} s: the adapter is not taking data")
+            return
+        data = self._backlog + line
+        with error_check("Could not write to serial device"):
+            sent = write_all(fd, data, 0.0 if self._backlog else port.write_timeout)
+        self._backlog = data[sent:]
+        if not self._backlog:
+            self._backlog_since = None
+            return
+        self.writes_deferred += 1
+        now = time.monotonic()
+        self._backlog_since = self._backlog_since or now
+        if now - self._backlog_since > self.backlog_limit_s:
+            waited, self._backlog, self._backlog_since = now - self._backlog_since, b"", None  # said once
+            raise CanOperationError(
+                f"the wheel boards' adapter has taken no bytes for {1e3 * waited:.0f} ms: its buffer is full and "
+                "nothing reads it; check the adapter and its USB link")
