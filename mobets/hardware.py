@@ -247,7 +247,10 @@ class RobotHardware:
             except Exception:  # noqa: BLE001 - closing must not mask the run's outcome
                 pass
         if self.can_bus is not None:
-            self.can_bus.shutdown()
+            try:
+                self.can_bus.shutdown()  # its close command: a dead link fails it, and that is no news
+            except (can.CanError, OSError):
+                pass
         self.state = Lifecycle.FINALIZED
 
     def counters(self) -> dict:

@@ -1,7 +1,9 @@
-"""The ticks a run flushes as it goes (mobets.run.partial): read back whole, a line the
+"""The ticks a run flushes as it goes (mobets.run.partial): read back whole, a row the
 kill cut left out, and removed once the run has written its own files."""
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import pytest
@@ -29,13 +31,12 @@ def test_flushed_ticks_read_back_exactly(tmp_path, cfg):
     assert (tmp_path / PARTIAL_ROWS).is_file()  # kept: the run did not write its own
 
 
-def test_a_line_the_kill_cut_short_is_left_out(tmp_path, cfg):
+def test_a_row_the_kill_cut_short_is_left_out(tmp_path, cfg):
     partial = PartialRun(tmp_path, {"controller": "nftsm"}, cfg)
     partial.append(_rows(3))
     partial.close(done=False)
     path = tmp_path / PARTIAL_ROWS
-    text = path.read_text()
-    path.write_text(text + text.splitlines()[-1][:40])  # the next line, half written
+    path.write_bytes(path.read_bytes() + _rows(1, 3).tobytes()[:40])  # the next row, half written
     _, rows = read_partial(tmp_path)
     np.testing.assert_array_equal(rows, _rows(3))
 
@@ -50,6 +51,7 @@ def test_a_run_that_wrote_its_files_leaves_no_partial_ones(tmp_path, cfg):
 
 def test_columns_of_another_version_are_refused(tmp_path, cfg):
     PartialRun(tmp_path, {}, cfg).close(done=False)
-    (tmp_path / PARTIAL_ROWS).write_text("t,x,y\n1,2,3\n")
+    header = json.loads((tmp_path / PARTIAL_HEADER).read_text())
+    (tmp_path / PARTIAL_HEADER).write_text(json.dumps({**header, "columns": ["t", "x", "y"]}))
     with pytest.raises(ValueError, match="columns"):
         read_partial(tmp_path)

@@ -158,7 +158,7 @@ def test_open_can_bus_gives_slcan_our_bus_and_others_python_cans():
         bus.shutdown()
 
 
-GARBLED = [b"t18Z80001020304050607\r", b"t1818\x9f\x00\xff01\r", b"tXYZ\r", b"t\r"]
+GARBLED = [b"t18Z80001020304050607\r", b"t1818\x9f\x00\xff01\r", b"tXYZ\r", b"t\r", b"t0\r"]
 
 
 @pytest.mark.parametrize("cls", [slcanBus, FastSlcanBus])

@@ -57,10 +57,10 @@ class FastSlcanBus(slcanBus):
     def _recv_internal(self, timeout: float | None):
         """python-can's parse, but a line that a noisy link broke (a bad hex digit, a cut
         line, a byte that is not ASCII) is dropped and counted as a lost frame; python-can
-        4.6 raises a bare ValueError out of recv() for it, which ended a run."""
+        4.6 raises a bare ValueError or IndexError out of recv() for it, which ended a run."""
         try:
             return super()._recv_internal(timeout)
-        except ValueError:
+        except (ValueError, IndexError):  # IndexError: a line cut shorter than its fields (fuzzing found it)
             self.garbled_lines += 1
             return None, False
 

@@ -2,8 +2,9 @@
 
 `mobets run` writes timeseries.csv and metrics.json at its end; a SIGKILL (or a power cut
 of the host) comes before that. Meanwhile the parent appends every row it drains from the
-ring to ticks.partial.csv, flushed at least every FLUSH_S, beside run.partial.json (the
-run's header and its resolved configuration). That is the parent's work, never the
+ring to ticks.partial.f64 (the rows' float64 values as they lie in memory: no formatting,
+a copy's cost), flushed at least every FLUSH_S, beside run.partial.json (the run's header,
+the rows' columns and its resolved configuration). That is the parent's work, never the
 loop's: the loop's process only fills the ring. A run that ends writes its files and
 removes these two; `mobets report` reads a folder that holds only them as a truncated run.
 """
@@ -19,7 +20,7 @@ import numpy as np
 from mobets.core.config import MobetsConfig
 from mobets.loop.rows import FIELDS, WIDTH
 
-PARTIAL_ROWS = "ticks.partial.csv"
+PARTIAL_ROWS = "ticks.partial.f64"
 PARTIAL_HEADER = "run.partial.json"
 FLUSH_S = 0.5
 
@@ -31,14 +32,13 @@ def column_names() -> list[str]:
 class PartialRun:
     def __init__(self, out_dir: Path, header: dict, cfg: MobetsConfig):
         self.out_dir = out_dir
-        (out_dir / PARTIAL_HEADER).write_text(json.dumps({**header, "config": cfg.model_dump(mode="json")}) + "\n")
-        self._f = (out_dir / PARTIAL_ROWS).open("w")
-        self._f.write(",".join(column_names()) + "\n")
-        self._f.flush()
+        (out_dir / PARTIAL_HEADER).write_text(json.dumps({**header, "columns": column_names(),
+                                                          "config": cfg.model_dump(mode="json")}) + "\n")
+        self._f = (out_dir / PARTIAL_ROWS).open("wb")
         self._flushed = time.monotonic()
 
     def append(self, rows: np.ndarray) -> None:
-        np.savetxt(self._f, rows, fmt="%.17g", delimiter=",")
+        self._f.write(np.ascontiguousarray(rows, dtype=np.float64).tobytes())
         self.flush_due()
 
     def flush_due(self) -> None:
@@ -58,16 +58,13 @@ class PartialRun:
 
 def read_partial(directory: Path) -> tuple[dict, np.ndarray] | None:
     """(header, rows) of a run that left only its partial files, None if it left none.
-    A last line cut short by the kill is left out. Raises ValueError for a damaged file."""
+    A last row cut short by the kill is left out. Raises ValueError for a damaged file."""
     header_path, rows_path = directory / PARTIAL_HEADER, directory / PARTIAL_ROWS
     if not (header_path.is_file() and rows_path.is_file()):
         return None
     header = json.loads(header_path.read_text())
-    lines = rows_path.read_text().split("\n")
-    if lines[0].split(",") != column_names():
+    if header.pop("columns", None) != column_names():
         raise ValueError(f"{rows_path}: its columns are not this version's")
-    body = [line for line in lines[1:] if line.count(",") == WIDTH - 1]
-    if body and not lines[-1] == "" and body[-1] == lines[-1]:
-        body = body[:-1]  # the last line had no end: the kill came while it was written
-    rows = np.array([[float(x) for x in line.split(",")] for line in body]).reshape(-1, WIDTH)
-    return header, rows
+    values = np.fromfile(rows_path, dtype=np.float64)
+    n = len(values) // WIDTH  # a row the kill cut short is left out
+    return header, values[:n * WIDTH].reshape(n, WIDTH)
