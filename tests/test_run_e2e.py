@@ -502,7 +502,7 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
             ports = json.loads(emu.stdout.readline())
             # 250 Hz: the rate is not what this test is about, and it leaves the emulator more room
             _leave_watchdog_latched(ports["can"])  # as a session that died without disabling the boards
-            r = _run(["run", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--duration", "1",
+            r = _run(["run", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--duration", "2",
                       "--rate", "250", "--out", out], cwd=work)
         finally:
             emu.send_signal(signal.SIGINT)
@@ -525,9 +525,10 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
     assert m["tracking"]["ee_rms_mm"] is not None and m["tracking"]["ee_rms_mm"] >= 0
     assert "emulator" not in m
     # What the sensors say must be tracking: the arm's measured joints on theta_d over the
-    # last 0.3 s (converged by ~0.35 s; 2-3 mrad RMS), the wheels within 0.1 rad of theirs.
+    # last 0.5 s of 2 (converged by ~0.35 s; 2-3 mrad RMS; a loaded machine converges later,
+    # and a 1 s run's last 0.3 s caught it still converging), the wheels within 0.1 rad.
     ts = read_csv(out / "timeseries.csv")
-    late = ts.time >= ts.time[-1] - 0.3
+    late = ts.time >= ts.time[-1] - 0.5
     error = np.abs(ts["theta_meas"][late] - ts["theta_d"][late])
     assert error[:, 2:].max() < 0.02, error[:, 2:].max(axis=0)
     assert error[:, :2].max() < 0.1, error[:, :2].max(axis=0)
