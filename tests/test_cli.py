@@ -49,7 +49,8 @@ def test_bad_value_via_set(tmp_path):
     out = tmp_path / "out"
     result = run("simulate", "--set", "controller.sigma2=2.5", "--out", str(out), cwd=tmp_path)
     (line,) = config_errors(result)
-    assert "controller.sigma2 = 2.5" in line
+    # the value came from the command line: the line says so, not the configuration file
+    assert line.startswith("mobets: error: --set: controller.sigma2 = 2.5"), line
     assert "1 < sigma2 < 2" in line
     # Refused before anything ran: no output directory, no summary.
     assert not out.exists()

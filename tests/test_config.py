@@ -44,8 +44,9 @@ def error_lines(*overrides: str) -> list[str]:
 def single_error(*overrides: str) -> str:
     lines = error_lines(*overrides)
     assert len(lines) == 1, f"expected one line for one bad value, got {lines}"
-    # Every line says which file it is about, so a user with several configs knows where to look.
-    assert lines[0].startswith(f"{SOURCE}: "), lines[0]
+    # Every line says where the bad value came from: the `--set` that put it there (a user
+    # who typed it looks there, not in the file), or the file for a rule across keys.
+    assert lines[0].startswith(("--set: ", f"{SOURCE} with --set ")), lines[0]
     return lines[0]
 
 
@@ -288,9 +289,22 @@ def test_unknown_key_without_near_miss_lists_the_known_ones(data):
     assert msg.endswith("; known keys: " + ", ".join(known))
 
 
-def test_unknown_key_via_set_names_the_file():
+def test_unknown_key_via_set_names_the_set():
     line = single_error("controler.k1=1")
-    assert line == f"{SOURCE}: unknown key 'controler'; did you mean 'controller'?"
+    assert line == "--set: unknown key 'controler'; did you mean 'controller'?"
+
+
+def test_a_bad_value_in_the_file_is_still_the_file_s_beside_a_set(tmp_path):
+    path = tmp_path / "mine.toml"
+    path.write_text(DEFAULT_CONFIG.read_text().replace("w0 = ", "w0 = -", 1))
+    with pytest.raises(ConfigError) as info:
+        load_config(path, overrides=("controller.sigma2=1.5",))
+    assert str(info.value).startswith(f"{path}: eso.w0 = -"), str(info.value)
+
+
+def test_a_list_too_short_says_how_many_items_it_needs():
+    # pydantic reports a fixed-length tuple short of an item as the item "missing"
+    assert single_error("dynamixel.ids=[1, 2]") == "--set: dynamixel.ids = [1, 2]: needs exactly 3 items, got 2"
 
 
 def test_missing_keys_are_named(data):
@@ -314,7 +328,7 @@ def test_optional_sections_have_defaults(data):
 def test_several_bad_values_give_one_line_each():
     lines = error_lines("controller.sigma2=2.5", "eso.w0=0", "loop.rate_hz=-1", "eso.typo=1")
     assert len(lines) == 4, lines
-    assert all(line.startswith(f"{SOURCE}: ") for line in lines)
+    assert all(line.startswith("--set: ") for line in lines)
     expected = ["controller.sigma2 = 2.5: must satisfy 1 < sigma2 < 2",
                 "eso.w0 = 0: Input should be greater than 0",
                 "loop.rate_hz = -1: Input should be greater than 0",

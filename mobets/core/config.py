@@ -27,7 +27,7 @@ from mobets.core.config_messages import describe_errors
 from mobets.core.errors import (
     ConfigError as ConfigError,  # defined there (overrides need it too), re-exported
 )
-from mobets.core.overrides import apply_overrides
+from mobets.core.overrides import apply_overrides, override_sources
 
 N_JOINTS = 5  # theta = [theta_R, theta_L, theta_1, theta_2, theta_3]
 N_ARM = 3
@@ -426,15 +426,16 @@ def _as_tuples(x: Any) -> Any:
     return x
 
 
-def _validate(model: type[Frozen], data: dict, source: str):
+def _validate(model: type[Frozen], data: dict, source: str, overrides: dict[str, str] | None = None):
     try:
         return model.model_validate(_as_tuples(data))
     except ValidationError as e:
-        raise ConfigError(describe_errors(e, data, source, model)) from None
+        raise ConfigError(describe_errors(e, data, source, model, overrides)) from None
 
 
-def parse_config(data: dict, source: str = "config") -> MobetsConfig:
-    return _validate(MobetsConfig, data, source)
+def parse_config(data: dict, source: str = "config", overrides: dict[str, str] | None = None) -> MobetsConfig:
+    """overrides: key -> the `--set KEY=VALUE` that put it in data, for the messages."""
+    return _validate(MobetsConfig, data, source, overrides)
 
 
 def parse_scenario(data: dict, source: str = "scenario") -> ScenarioConfig:
@@ -457,7 +458,7 @@ def load_config(path: str | Path | None = None, overrides: tuple[str, ...] = ())
 
     path = Path(path) if path is not None else DEFAULT_CONFIG
     data = apply_overrides(_read_toml(path), overrides)
-    return parse_config(data, str(path))
+    return parse_config(data, str(path), override_sources(overrides))
 
 
 def scenario_path(cfg: MobetsConfig, config_path: str | Path | None = None) -> Path:

@@ -31,3 +31,8 @@ def apply_overrides(data: dict, assignments: tuple[str, ...]) -> dict:
             node = child
         node[parts[-1]] = parse_value(text.strip())
     return out
+
+
+def override_sources(assignments: tuple[str, ...]) -> dict[str, str]:
+    """key -> the assignment that set it (the last one, as applied), for error messages."""
+    return {item.partition("=")[0].strip(): item for item in assignments}
