@@ -21,7 +21,7 @@ from mobets.loop.pose_feedback import Odometry, pose_feedback
 from mobets.core.model import nominal_robot
 from mobets.core.model.dynamics import ReducedDynamics
 from mobets.core.model.kinematics import Kinematics
-from mobets.core.reference import Reference
+from mobets.core.reference import Reference, end_of_run
 from mobets.reference_cache import cached_reference
 from mobets.timeseries import Timeseries
 
@@ -63,7 +63,7 @@ class Simulation:
         feedback = pose_feedback(self.cfg, self.nominal)
         ts = Timeseries.allocate(n)
         c = ts.columns
-        exit, reason = "completed", "end of the run"
+        exit, reason = "completed", end_of_run(self.duration_s, self.cfg.trajectory.duration_s)
         start = time.perf_counter()
         try:
             for k in range(n):

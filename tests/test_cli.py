@@ -149,7 +149,9 @@ def test_metrics_schema(completed):
     assert type(m["rate_hz"]) is float and m["rate_hz"] == RATE
     assert type(m["duration_s"]) is float and m["duration_s"] == DURATION
     assert m["exit"] == "completed"
-    assert isinstance(m["exit_reason"], str) and m["exit_reason"]
+    # 0.5 s of the path: a run cut short by --duration says so, not "end of the trajectory"
+    path_s = load_config().trajectory.duration_s
+    assert m["exit_reason"] == f"end of the run's 0.5 s (--duration), before the trajectory's end at {path_s:g} s"
 
     t = m["tracking"]
     for key in ("ee_rms_mm", "ee_max_mm_after_convergence", "mp_max_mm"):

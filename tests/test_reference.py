@@ -11,7 +11,7 @@ from mobets.core.config import ConfigError, MobetsConfig, load_config
 from mobets.core.model import nominal_robot
 from mobets.core.model.kinematics import Kinematics
 from mobets.core.model.multibody import MobileManipulator
-from mobets.core.reference import Reference, ReferenceSamples, build_reference, quintic
+from mobets.core.reference import Reference, ReferenceSamples, build_reference, end_of_run, quintic
 
 # A short path that turns and climbs down: unlike the shipped one (straight along x at
 # phi = 0), it makes the platform's heading and lateral motion non-trivial. 1.1 m in 2 s
@@ -234,3 +234,12 @@ def test_path_beyond_joint_limits_rejected(turning_cfg: MobetsConfig, turning_re
     cfg = load_config(overrides=TURNING + ("robot.arm.lower_limits_rad=[-2.6, 0.75, -2.6]",))
     with pytest.raises(ConfigError, match=r"^trajectory: joint 2 leaves its limits"):
         build_reference(cfg, nominal_robot(cfg))
+
+
+@pytest.mark.parametrize(("duration", "says"), [
+    (4.0, "end of the trajectory"),
+    (1.5, "end of the run's 1.5 s (--duration), before the trajectory's end at 4 s"),
+    (6.0, "end of the run's 6 s, the trajectory's end held since 4 s"),
+])
+def test_a_run_that_ran_its_course_says_where_it_ended(duration, says):
+    assert end_of_run(duration, 4.0) == says

@@ -267,3 +267,14 @@ def _held_to(end: float, t: np.ndarray, x: np.ndarray, xd: np.ndarray, xdd: np.n
     rest = np.zeros((extra, x.shape[1]))
     return (np.arange(n) * NODE_STEP_S, np.vstack([x, np.repeat(x[-1:], extra, axis=0)]),
             np.vstack([xd, rest]), np.vstack([xdd, rest]))
+
+
+def end_of_run(duration_s: float, path_s: float) -> str:
+    """Why a run that ran its course stopped, for its exit reason: at the trajectory's end,
+    before it (a --duration shorter than the path), or after holding its end a while."""
+    if math.isclose(duration_s, path_s, rel_tol=0.0, abs_tol=1e-9):
+        return "end of the trajectory"
+    if duration_s < path_s:
+        return f"end of the run's {duration_s:g} s (--duration), before the trajectory's end at {path_s:g} s"
+    return f"end of the run's {duration_s:g} s, the trajectory's end held since {path_s:g} s"
+

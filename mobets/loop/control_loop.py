@@ -155,7 +155,8 @@ class ControlLoop:
                  robot: MobileManipulator, ring: TelemetryRing, rate_hz: float, *, lockstep: bool = False,
                  budget: FaultBudget = FaultBudget(), spin_s: float = 0.0002, start_tolerance: float = 0.3,
                  approach_rate: float = 1.0, stop_request=None, pose_feedback: PoseFeedback | None = None,
-                 write_delay_s: float | None = None, compensate_latency: bool = True):
+                 write_delay_s: float | None = None, compensate_latency: bool = True,
+                 end_reason: str = "end of the trajectory"):
         self.hw, self.ctl, self.ref, self.robot, self.ring = hardware, controller, reference, robot, ring
         self.rate_hz, self.dt = rate_hz, 1.0 / rate_hz
         self.lockstep, self.budget, self.spin_s = lockstep, budget, spin_s
@@ -164,6 +165,7 @@ class ControlLoop:
         self._row = np.zeros(WIDTH)
         # a shared value (multiprocessing RawValue) another process sets to stop the run
         self.stop_request = stop_request
+        self.end_reason = end_reason  # what a run that ran its course says (core.reference.end_of_run)
         self.pose_feedback = pose_feedback
         # Real time measures its latency; lock-step playing a real-time run's delays
         # (--latency-ms) is told them. Plain lock-step has none: nothing moves meanwhile.
@@ -172,7 +174,7 @@ class ControlLoop:
         self._compensate = compensate_latency and (not lockstep or write_delay_s is not None)
 
     def run(self) -> LoopResult:
-        exit, reason = "completed", "end of the trajectory"
+        exit, reason = "completed", self.end_reason
         k = 0
         errors: list[str] = []
         schedule: Schedule | None = None

@@ -22,6 +22,7 @@ from mobets.loop.realtime import enter_realtime, leave_realtime
 from mobets.loop.rows import WIDTH
 from mobets.core.model import nominal_robot
 from mobets.core.model.dynamics import ReducedDynamics
+from mobets.core.reference import end_of_run
 from mobets.reference_cache import cached_reference
 from mobets.signals import install_interrupt_once, terminate_with_parent
 from mobets.telemetry.ring import TelemetryRing
@@ -84,7 +85,8 @@ def make_loop(spec: LoopSpec, parts: LoopParts, hardware, ring: TelemetryRing, s
                        approach_rate=lc.approach_rate_rad_s, stop_request=stop_request,
                        pose_feedback=pose_feedback(spec.cfg, parts.robot),
                        write_delay_s=spec.delays_s[1] if spec.lockstep and any(spec.delays_s) else None,
-                       compensate_latency=lc.compensate_latency)
+                       compensate_latency=lc.compensate_latency,
+                       end_reason=end_of_run(spec.duration_s, spec.cfg.trajectory.duration_s))
 
 
 def summary_of(result, hardware) -> dict:
