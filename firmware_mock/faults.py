@@ -28,19 +28,16 @@ from dataclasses import dataclass, field, replace
 
 from mobets.drivers.wheels.frames import Fault as BoardFault
 from mobets.firmware_mock.dynamixel import HardwareError
+from mobets.firmware_mock.fault_grammar import BOARD_ERRORS, BUS_KINDS, BUSES, DEVICE_KINDS, PHYSICS_KINDS, SERVO_ERRORS, SIDES
 from mobets.firmware_mock.pty_link import Endpoint, Output
 
 from mobets.core.config import ConfigError
 
-BUS_KINDS = ("drop", "corrupt", "delay", "noise")
-DEVICE_KINDS = ("silent", "hwerror")
-PHYSICS_KINDS = ("stall",)
-BUSES = ("dynamixel", "can")
 HW_KINDS = {"overload": HardwareError.OVERLOAD, "overheat": HardwareError.OVERHEATING,
             "voltage": HardwareError.INPUT_VOLTAGE}
 BOARD_KINDS = {"overcurrent": BoardFault.OVERCURRENT, "encoder": BoardFault.ENCODER,
                "undervoltage": BoardFault.UNDERVOLTAGE, "overtemperature": BoardFault.OVERTEMPERATURE}
-SIDES = ("right", "left")  # the boards in [can] nodes order
+assert tuple(HW_KINDS) == SERVO_ERRORS and tuple(BOARD_KINDS) == BOARD_ERRORS  # the grammar names these
 
 
 class FaultSpecError(ConfigError):

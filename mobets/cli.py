@@ -17,6 +17,7 @@ from mobets.core.config import (
 )
 from mobets.core.control.law import CONTROLLERS
 from mobets.exits import Exit
+from mobets.firmware_mock.fault_grammar import FAULT_HELP
 from mobets.signals import sigterm_as_interrupt
 
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_INTERRUPTED = Exit.OK, Exit.FAILURE, Exit.BAD_INPUT, Exit.INTERRUPTED
@@ -47,8 +48,10 @@ latency_option = click.option(
          "run's own are in its metrics.json (loop.delays_ms).")
 
 
-controller_option = click.option("--controller", type=click.Choice(sorted(CONTROLLERS)), default="eso-nftsm",
-                                 show_default=True)
+controller_option = click.option(
+    "--controller", type=click.Choice(sorted(CONTROLLERS)), default="eso-nftsm", show_default=True,
+    help="The control law: the paper's ESO-NFTSM (an extended state observer feeding the sliding mode), or plain "
+         "NFTSM, its baseline.")
 
 
 def _viewer(ctx, param, value):
@@ -86,7 +89,7 @@ def emulation_options(within_run: bool):
         click.option("--link", type=click.Choice(["serial", "xbee"]), default="serial", show_default=True,
                      help=f"{emulated}the arm's link: a serial adapter, or Zigbee radios (latency, throughput)."),
         click.option("--fault", "faults", multiple=True, metavar="SPEC",
-                     help=f"{emulated}inject a fault, e.g. silent:id=2,from=4 or drop:bus=dynamixel,p=0.1 (repeatable)."),
+                     help=f"{emulated}inject a fault: {FAULT_HELP}"),
         click.option("--lockstep", is_flag=True,
                      help=f"{emulated}one physics period per control cycle, so that a run is reproducible."),
         click.option("--no-wire-time", is_flag=True,
