@@ -1,0 +1,43 @@
+"""The README's usage names every option each command takes, and completion works as it says."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mobets.cli import cli
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def _usage_lines(command: str) -> str:
+    block = re.search(r"## Usage\n\n```sh\n(.*?)```", README.read_text(), re.S).group(1)
+    joined = block.replace("\\\n", " ")
+    return " ".join(line for line in joined.splitlines() if line.startswith(f"mobets {command} "))
+
+
+@pytest.mark.parametrize("command", sorted(cli.commands))
+def test_the_usage_names_every_option(command):
+    usage = _usage_lines(command)
+    assert usage, f"README's usage has no line for mobets {command}"
+    options = [o for p in cli.commands[command].params for o in p.opts if o.startswith("--") and o != "--help"]
+    missing = [o for o in options if not re.search(re.escape(o) + r"\b", usage)]
+    assert not missing, f"mobets {command}: the README's usage leaves out {missing}"
+
+
+def test_bash_completion_as_the_readme_says():
+    assert "_MOBETS_COMPLETE=bash_source mobets" in README.read_text()
+    mobets = Path(sys.executable).with_name("mobets")
+    script = subprocess.run([str(mobets)], env={**os.environ, "_MOBETS_COMPLETE": "bash_source"},
+                            capture_output=True, text=True, timeout=60).stdout
+    assert "complete -o nosort -F" in script and "_mobets_completion" in script
+    # and the script's callback completes a command's options
+    done = subprocess.run([str(mobets)], env={**os.environ, "_MOBETS_COMPLETE": "bash_complete",
+                                                "COMP_WORDS": "mobets run --lock", "COMP_CWORD": "2"},
+                          capture_output=True, text=True, timeout=60).stdout
+    assert "--lockstep" in done, done
