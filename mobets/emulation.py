@@ -2,7 +2,7 @@
 
 `mobets run --emulate` builds an `EmulationRequest` from its options and starts the child
 `mobets emulate` with `argv()`; `mobets emulate` parses the same options (one click
-decorator, `mobets.cli.emulation_options`) back into an equal request, and hands it whole
+decorator, `mobets.cli.options.emulation_options`) back into an equal request, and hands it whole
 to the device side as `EmulatorOptions`. tests/test_emulation_request.py holds the round
 trip.
 """

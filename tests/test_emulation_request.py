@@ -9,7 +9,8 @@ import click
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mobets.cli import cli, emulation_request
+from mobets.cli import cli
+from mobets.cli.options import emulation_request
 from mobets.emulation import EmulationRequest
 
 FAULTS = ["silent:id=2,from=4", "drop:bus=dynamixel,p=0.1", "corrupt:bus=can,p=0.02", "stall:at=2,ms=50"]

@@ -1,0 +1,50 @@
+"""The `mobets` command line: the group, its commands, and the one place errors become exit codes."""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import click
+
+from mobets.cli.commands import emulate, report, run, simulate, urdf
+from mobets.core.config import ConfigError
+from mobets.exits import Exit
+
+EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_INTERRUPTED = Exit.OK, Exit.FAILURE, Exit.BAD_INPUT, Exit.INTERRUPTED
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="mobets")
+def cli() -> None:
+    """mobets: ESO-NFTSM control of the Mob-ETS mobile manipulator."""
+
+
+for _command in (simulate, run, emulate, report, urdf):
+    cli.add_command(_command)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point: one line and a non-zero exit for anything a user can fix."""
+    try:
+        cli.main(args=argv, prog_name="mobets", standalone_mode=False)
+    except click.exceptions.Exit as e:
+        sys.exit(e.exit_code)
+    except click.ClickException as e:
+        e.show()
+        sys.exit(EXIT_BAD_INPUT)
+    except click.exceptions.Abort:  # click's name for a KeyboardInterrupt inside a command
+        click.echo("mobets: interrupted", err=True)
+        sys.exit(EXIT_INTERRUPTED)
+    except ConfigError as e:
+        for line in str(e).splitlines():
+            click.echo(f"mobets: error: {line}", err=True)
+        sys.exit(EXIT_BAD_INPUT)
+    except KeyboardInterrupt:
+        click.echo("mobets: interrupted", err=True)
+        sys.exit(EXIT_INTERRUPTED)
+    except Exception as e:  # a bug: say so in one line unless asked for the traceback
+        if os.environ.get("MOBETS_DEBUG"):
+            raise
+        click.echo(f"mobets: internal error: {type(e).__name__}: {e} (set MOBETS_DEBUG=1 for the traceback)", err=True)
+        sys.exit(EXIT_FAILURE)
