@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
 from mobets.core.config import MobetsConfig, ScenarioConfig
 from mobets.emulation import EmulationRequest
+from mobets.emulator_registry import RunningEmulator, register, unregister
 from mobets.exits import Exit
 from mobets.firmware_mock.emulator import Emulator
 from mobets.signals import stop_event
@@ -22,6 +24,9 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, request: EmulationR
     stop = stop_event()
     emulator = Emulator(cfg, scenario, options).start()
     try:
+        # so that `mobets ports` lists this emulator and the options to reach it
+        register(RunningEmulator(os.getpid(), emulator.ports["dynamixel"], emulator.ports["can"],
+                                 emulator.robot.protocol, options.link, options.lockstep))
         if print_ports:
             print(json.dumps({**emulator.ports, **emulator.clock_handles()}), flush=True)
         else:
@@ -36,6 +41,7 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, request: EmulationR
                 print(f"mobets emulate: error: {emulator.error}", file=sys.stderr)
                 return 1
     finally:
+        unregister(os.getpid())
         emulator.stop()
     states = emulator.torque_states()
     on = [k for k, v in states.items() if v]

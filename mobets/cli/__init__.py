@@ -8,6 +8,7 @@ import sys
 import click
 
 from mobets.cli.commands import emulate, report, run, simulate, urdf
+from mobets.cli.lab import ports
 from mobets.core.config import ConfigError
 from mobets.exits import Exit
 
@@ -20,7 +21,7 @@ def cli() -> None:
     """mobets: ESO-NFTSM control of the Mob-ETS mobile manipulator."""
 
 
-for _command in (simulate, run, emulate, report, urdf):
+for _command in (simulate, run, emulate, report, urdf, ports):
     cli.add_command(_command)
 
 
