@@ -10,6 +10,7 @@ from pathlib import Path
 from mobets.core.config import MobetsConfig, ScenarioConfig
 from mobets.emulation import EmulationRequest
 from mobets.emulator_registry import RunningEmulator, register, unregister
+from mobets.emulator_watch import StandaloneWatch
 from mobets.exits import Exit
 from mobets.firmware_mock.emulator import Emulator
 from mobets.signals import stop_event
@@ -23,6 +24,7 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, request: EmulationR
     sys.setswitchinterval(0.0002)
     stop = stop_event()
     emulator = Emulator(cfg, scenario, options).start()
+    watch = StandaloneWatch(emulator, cfg.emulator.max_lag_ms)
     try:
         # so that `mobets ports` lists this emulator and the options to reach it
         register(RunningEmulator(os.getpid(), emulator.ports["dynamixel"], emulator.ports["can"],
@@ -33,7 +35,10 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, request: EmulationR
             print(f"mobets emulate: Dynamixel (Protocol {emulator.robot.protocol}.0) on {emulator.ports['dynamixel']}, "
                   f"wheel boards (SLCAN) on {emulator.ports['can']}; Ctrl-C stops", file=sys.stderr, flush=True)
         said: set[str] = set()
-        while not stop.wait(0.2):
+        while not stop.wait(0.05):
+            warning = watch.poll()
+            if warning is not None:
+                print(f"mobets emulate: {warning}", file=sys.stderr, flush=True)
             for note in emulator.scheduling_notes() - said:
                 print(f"mobets emulate: {note}", file=sys.stderr, flush=True)
                 said.add(note)
@@ -42,6 +47,8 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, request: EmulationR
                 return 1
     finally:
         unregister(os.getpid())
+        lag = watch.status()
+        watch.close()
         emulator.stop()
     states = emulator.torque_states()
     on = [k for k, v in states.items() if v]
@@ -49,7 +56,8 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, request: EmulationR
         physics = emulator.robot.clock.physics
         status_path.write_text(json.dumps({"robot_time_s": emulator.robot.t, "cycles": emulator.robot.clock.cycles,
                                            "torque_on": states,
-                                           "realtime_lag_ms": physics.lag if physics is not None else None}) + "\n")
+                                           "realtime_lag_ms": physics.lag if physics is not None else None,
+                                           **lag}) + "\n")
     print(f"mobets emulate: stopped at robot time {emulator.robot.t:.3f} s; "
           f"torque on: {', '.join(on) if on else 'none'}", file=sys.stderr, flush=True)
     return Exit.INTERRUPTED  # it serves until a signal stops it: Ctrl-C or SIGTERM, as the README's table says

@@ -18,8 +18,8 @@ WATCHING, DONE = 1.0, 2.0  # values of the block's WATCH slot
 
 
 class EmulatorWatch:
-    def __init__(self, clock_name: str, max_lag_ms: float):
-        self.block = ClockBlock.attach(clock_name)
+    def __init__(self, clock_name: str, max_lag_ms: float, foreign: bool = True):
+        self.block = ClockBlock.attach(clock_name, foreign)  # foreign: not the emulator's own process
         self.max_lag_s = max_lag_ms / 1000.0
         self.breach: tuple[float, float] | None = None  # (lag s, the loop's t) when first past the bound
 
@@ -56,6 +56,51 @@ class EmulatorWatch:
 
     def close(self) -> None:
         self.block.close()
+
+
+class StandaloneWatch:
+    """`mobets emulate` serving a host of its own (`run --port` on its ptys): the same
+    watch, armed by the emulator itself from the host's first control cycle to the moment
+    the host has switched every motor off, so that the emulator can say when it fell
+    behind (once, on stderr) and put the figures in its --status file."""
+
+    def __init__(self, emulator, max_lag_ms: float):
+        handles = emulator.clock_handles()
+        self.emulator = emulator
+        self.watch = EmulatorWatch(handles["clock"], max_lag_ms, foreign=False) if "clock" in handles else None
+        self.state = "waiting"  # -> "watching" -> "done"
+        self.peak_ms: float | None = None
+
+    def poll(self) -> str | None:
+        """Called now and then; a warning line the first time the bound is passed."""
+        if self.watch is None or self.state == "done":
+            return None
+        robot = self.emulator.robot
+        if self.state == "waiting" and robot.control_origin is not None:
+            self.watch.arm()
+            self.state = "watching"
+        elif self.state == "watching":
+            self.peak_ms = 1e3 * self.watch.block[PEAK]
+            if not any(self.emulator.torque_states().values()):
+                self.watch.end()  # the host let go: its run is over
+                self.state = "done"
+            elif self.watch.breach is None and self.watch.check(robot.t - robot.control_origin):
+                lag_s, t = self.watch.breach
+                return (f"warning: the emulated robot fell {1e3 * lag_s:.1f} ms behind the wall clock at t = {t:.2f} s "
+                        f"of control (emulator.max_lag_ms = {1e3 * self.watch.max_lag_s:g}): the host's run is no "
+                        "real-time test from here; fewer programs running, or a lower --rate")
+        return None
+
+    def status(self) -> dict:
+        """For the --status file: the largest lag while the host controlled, and the bound."""
+        if self.watch is None:
+            return {}
+        return {"lag_over_control_max_ms": self.peak_ms, "max_lag_ms": 1e3 * self.watch.max_lag_s,
+                "lag_bound_passed": self.watch.breach is not None}
+
+    def close(self) -> None:
+        if self.watch is not None:
+            self.watch.close()
 
 
 def lag_over_control(figures: dict | None, truth: dict[str, np.ndarray] | None, first_mono: float,

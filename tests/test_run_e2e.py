@@ -113,14 +113,17 @@ def _timing_trouble(returncode: int, stderr: str) -> bool:
             or returncode == 5 and "behind the wall clock" in stderr)
 
 
-def _retrying(attempt, out: Path):
-    """attempt() -> (result, returncode, stderr); again while the host's timing stopped it."""
+def _retrying(attempt, out: Path, off_time=lambda result: None):
+    """attempt() -> (result, returncode, stderr); again while the host's timing stopped it,
+    or while off_time(result) says why the attempt was no real-time test though it completed."""
     for n in range(1, ATTEMPTS + 1):
         shutil.rmtree(out, ignore_errors=True)
         result, returncode, stderr = attempt()
-        if n == ATTEMPTS or not _timing_trouble(returncode, stderr):
+        why = f"stopped on the host's timing: {stderr.strip().splitlines()[-1]}" \
+            if _timing_trouble(returncode, stderr) else off_time(result) if returncode == 0 else None
+        if n == ATTEMPTS or why is None:
             return result
-        print(f"attempt {n} stopped on the host's timing, run again: {stderr.strip().splitlines()[-1]}")
+        print(f"attempt {n} {why}; run again")
 
 
 def _realtime_run(args, out: Path, cwd: Path) -> subprocess.CompletedProcess:
@@ -500,10 +503,13 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
             ready, _, _ = select.select([emu.stdout], [], [], 60)
             assert ready, "the emulator printed no ports"
             ports = json.loads(emu.stdout.readline())
-            # 250 Hz: the rate is not what this test is about, and it leaves the emulator more room
+            # 100 Hz: the rate is not what this test is about. At 250 Hz on a 2-core machine
+            # the loop, its parent, the emulator's servers and its physics share the cores;
+            # measured: 9 % of the ticks missed, the arm 37 mrad off in the last 0.5 s (at
+            # 100 Hz: none missed, 5-9 mrad), though no process lagged past its bound.
             _leave_watchdog_latched(ports["can"])  # as a session that died without disabling the boards
             r = _run(["run", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--duration", "2",
-                      "--rate", "250", "--out", out], cwd=work)
+                      "--rate", "100", "--out", out], cwd=work)
         finally:
             emu.send_signal(signal.SIGINT)
             try:
@@ -513,7 +519,17 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
                 _, emu_err = emu.communicate()
         return (r, emu.returncode, emu_err), r.returncode, r.stderr
 
-    r, emu_rc, emu_err = _retrying(attempt, out)
+    def off_time(result) -> str | None:
+        # A run that completed on a machine that stalled is no measure of tracking: the
+        # emulator says when it fell behind its bound while the host controlled, the loop
+        # how many deadlines it missed.
+        status = json.loads(status_file.read_text())
+        missed = _metrics(out)["loop"]["missed"] / max(1, _metrics(out)["loop"]["ticks"])
+        if status.get("lag_bound_passed"):
+            return f"was no real-time test: the emulator fell {status['lag_over_control_max_ms']:.1f} ms behind"
+        return f"was no real-time test: the loop missed {100 * missed:.0f} % of its ticks" if missed > 0.05 else None
+
+    r, emu_rc, emu_err = _retrying(attempt, out, off_time)
     assert r.returncode == 0, r.stderr
     _assert_no_traceback(r.stderr)
     assert "cleared the watchdog fault latched when the last session stopped" in r.stderr
@@ -537,6 +553,8 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
     assert "torque on: none" in emu_err
     status = json.loads(status_file.read_text())
     assert set(status["torque_on"]) == MOTORS and not any(status["torque_on"].values())
+    # and it watched its own lag over the run's control (from its first cycle to torque off)
+    assert status["lag_over_control_max_ms"] is not None and status["max_lag_ms"] == 5.0
 
 
 def test_a_host_killed_with_sigkill_leaves_every_motor_stopped_by_the_devices_own_watchdogs(work):
