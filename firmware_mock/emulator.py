@@ -81,7 +81,10 @@ class Emulator:
         for name, endpoint in attach_faults(self.robot, faults, buses).items():
             if options.link == "xbee" and name == "dynamixel":  # the paper's arm ran over Zigbee
                 endpoint = XbeeLink(endpoint, options.xbee)
-            self.links[name] = PtyLink(endpoint, fifo_priority=options.fifo_priority)
+            # on a serial adapter the host's UART is the bus: its rate is the bus's (over
+            # Zigbee the host talks to its radio, whose rate is no servo's business)
+            follow = self.robot.dynamixel.set_line_baud if name == "dynamixel" and options.link == "serial" else None
+            self.links[name] = PtyLink(endpoint, fifo_priority=options.fifo_priority, on_line_speed=follow)
         if options.lockstep:
             self.robot.clock.boards_input_pending = self.links["can"].input_pending
 

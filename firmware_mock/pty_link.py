@@ -19,7 +19,9 @@ import select
 import threading
 import time
 import tty
-from typing import Protocol
+from typing import Callable, Protocol
+
+from mobets.firmware_mock.line_speed import line_speed
 
 Output = list[tuple[float, bytes]]
 DRAIN_LIMIT_S = 0.5  # what stop() gives the bytes already written (its join waits 2 s)
@@ -32,8 +34,12 @@ class Endpoint(Protocol):
 
 
 class PtyLink:
-    def __init__(self, endpoint: Endpoint, tick_interval: float = 0.005, fifo_priority: int | None = None):
+    def __init__(self, endpoint: Endpoint, tick_interval: float = 0.005, fifo_priority: int | None = None,
+                 on_line_speed: Callable[[int], None] | None = None):
         self.endpoint = endpoint
+        # told the rate the client set on its end whenever it changes (a serial bus's baud)
+        self.on_line_speed = on_line_speed
+        self._line_speed: int | None = None
         self.tick_interval = tick_interval
         self.fifo_priority = fifo_priority  # SCHED_FIFO for the serving thread, if permitted
         self.scheduling_note: str | None = None  # why it was refused
@@ -80,6 +86,8 @@ class PtyLink:
                     except OSError:  # the client side went away for good
                         data = b""
                     if data:
+                        if self.on_line_speed is not None:
+                            self._follow_line_speed()
                         self._schedule(self.endpoint.receive(data, time.monotonic()))
                         self._flush_due(time.monotonic())
                     self._handling = False
@@ -87,6 +95,12 @@ class PtyLink:
         except BaseException as e:  # surfaced to whoever owns the link
             self.error = e
             raise
+
+    def _follow_line_speed(self) -> None:
+        speed = line_speed(self.master)  # one ioctl; the bytes just read were sent at it
+        if speed is not None and speed != self._line_speed:
+            self._line_speed = speed
+            self.on_line_speed(speed)
 
     def input_pending(self, within_s: float) -> bool:
         """Whether bytes the client wrote are still to be handled, or replies due within

@@ -32,6 +32,8 @@ and return delays, so that a later link model can replace it.
 
 from __future__ import annotations
 
+import math
+
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -116,6 +118,14 @@ class DynamixelBus:
         # sensors sample then (an emulated robot in real time fills their registers here,
         # and only for the packets that read them: a Sync Write needs no fresh sample).
         self.sample: Callable[[float], None] | None = None
+
+    def set_line_baud(self, baud: int) -> None:
+        """The host's UART changed rate: the wire runs at it now (the devices at another
+        rate stop hearing), and replies take its wire time (unless that model is off)."""
+        with self.lock:
+            self.baud = baud
+            if self.timing_baud != math.inf:
+                self.timing_baud = baud
 
     @property
     def devices_by_id(self) -> dict[int, Mx64]:
