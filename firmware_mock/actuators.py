@@ -95,4 +95,4 @@ class Mx64Actuator:
         load = None
         if d.protocol == 1:
             load = round(1000.0 * m.direction * torque / self._stall_nm)
-        d.set_present(counts, vel_units, round(amps / unit), 120, 35, load_units=load)
+        d.set_present(counts, vel_units, round(amps / unit), d.supply_dv, 35, load_units=load)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from mobets.firmware_mock.faults import FaultSpecError, attach_faults, on_the_boards_side, parse_fault
 from mobets.firmware_mock.links import XbeeLink, XbeeLinkConfig
+from mobets.firmware_mock.servo_variants import parse_servo
 from mobets.firmware_mock.pty_link import PtyLink
 from mobets.firmware_mock.lockstep import Delays, lockstep
 from mobets.firmware_mock.realtime import RealtimeClock
@@ -41,6 +42,7 @@ class EmulatorOptions:
     fifo_priority: int | None = None  # SCHED_FIFO for the pty servers (real time), if permitted
     physics_fifo_priority: int | None = None  # and for the physics' frame loop
     delays: Delays = Delays()  # lock-step: a real-time loop's delays, played every cycle
+    servos: tuple[str, ...] = ()  # --servo specs: servos that differ from the configuration, or spares
 
 
 class Emulator:
@@ -52,6 +54,7 @@ class Emulator:
             if fault.id is not None and fault.id not in cfg.dynamixel.ids:
                 raise FaultSpecError(f"--fault {spec!r}: no servo has id {fault.id}; the bus has "
                                      f"{', '.join(map(str, cfg.dynamixel.ids))}")
+        variants = tuple(parse_servo(spec) for spec in options.servos)
         self.options = options
         self.truth = TruthFile(options.truth_path) if options.truth_path is not None else None
         rate = options.rate_hz or cfg.loop.rate_hz
@@ -61,7 +64,8 @@ class Emulator:
             except ValueError as e:
                 raise ConfigError(f"--latency-ms at {rate:g} Hz: {e}") from None
         clocking = lockstep(1.0 / rate, options.delays) if options.lockstep else RealtimeClock
-        self.robot = EmulatedRobot(cfg, scenario, clocking, truth=self.truth, protocol=options.protocol)
+        self.robot = EmulatedRobot(cfg, scenario, clocking, truth=self.truth, protocol=options.protocol,
+                                   servo_variants=variants)
         if not options.wire_time:
             self.robot.dynamixel.timing_baud = math.inf
         stalls = [f for f in faults if f.kind == "stall"]

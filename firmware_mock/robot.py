@@ -31,6 +31,7 @@ from mobets.core.plant import N, Plant
 from mobets.firmware_mock.actuators import Mount, Mx64Actuator
 from mobets.firmware_mock.dynamixel import DynamixelBus, Mx64
 from mobets.firmware_mock.pty_link import Output
+from mobets.firmware_mock.servo_variants import ServoVariant
 from mobets.firmware_mock.truth import TruthFile
 from mobets.firmware_mock.wheels import BoardConfig, SlcanAdapter, WheelBoard
 
@@ -48,6 +49,23 @@ class Clock(Protocol):
     def tick(self, endpoint: Coupled, now: float) -> Output: ...
     def on_control_origin(self, origin: float) -> None: ...
     def stop(self) -> None: ...
+
+
+def _baud(variant: ServoVariant | None, default: int) -> int:
+    return variant.baud if variant is not None and variant.baud is not None else default
+
+
+def _vary(servo: Mx64, variant: ServoVariant | None) -> Mx64:
+    if variant is not None:
+        servo.set_identity(variant.model, variant.firmware)
+        if variant.voltage_v is not None:
+            servo.supply_dv = round(10 * variant.voltage_v)
+    return servo
+
+
+def _at_rest(servo: Mx64) -> Mx64:
+    servo.set_present(2048, 0, 0, servo.supply_dv, 30)
+    return servo
 
 
 class _PhysicalMx64(Mx64):
@@ -71,7 +89,8 @@ class _CycleBus(DynamixelBus):
 
 class EmulatedRobot:
     def __init__(self, cfg: MobetsConfig, scenario: ScenarioConfig, clocking: Callable[[EmulatedRobot], Clock], *,
-                 truth: TruthFile | None = None, protocol: int | None = None, shared_origin=None):
+                 truth: TruthFile | None = None, protocol: int | None = None, shared_origin=None,
+                 servo_variants: tuple[ServoVariant, ...] = ()):
         self.cfg = cfg
         self.scenario = scenario
         self.truth = truth
@@ -80,10 +99,15 @@ class EmulatedRobot:
 
         bus_cfg = cfg.dynamixel
         self.protocol = protocol if protocol is not None else bus_cfg.protocol
-        self.servos = [_PhysicalMx64(self.protocol, i, bus_cfg.baud) for i in bus_cfg.ids]
+        variants = {v.id: v for v in servo_variants}
+        self.servos = [_vary(_PhysicalMx64(self.protocol, i, _baud(variants.get(i), bus_cfg.baud)), variants.get(i))
+                       for i in bus_cfg.ids]
         self.actuators = [Mx64Actuator(d, cfg.actuators.arm, Mount(z, s))
                           for d, z, s in zip(self.servos, bus_cfg.zero_counts, bus_cfg.directions)]
-        self.dynamixel = _CycleBus(self.protocol, self.servos, bus_cfg.baud)
+        # servos on the cable with no joint behind them (--servo with an ID the arm has not)
+        self.spares = [_at_rest(_vary(Mx64(self.protocol, v.id, _baud(v, bus_cfg.baud)), v))
+                       for v in servo_variants if v.id not in bus_cfg.ids]
+        self.dynamixel = _CycleBus(self.protocol, [*self.servos, *self.spares], bus_cfg.baud)
         self.boards = [WheelBoard(BoardConfig.from_actuator(n, cfg.actuators.wheel)) for n in cfg.can.nodes]
         self.can = SlcanAdapter(self.boards, bitrate=cfg.can.bitrate)
 

@@ -31,6 +31,7 @@ class EmulationRequest:
     rate_hz: float | None = None  # the control rate (lock-step's period); None: loop.rate_hz
     wire_time: bool = True  # False: the servos' replies leave at once (benchmarks)
     latency_ms: tuple[float, ...] | None = None  # lock-step: READ,WRITE[,WHEELS] of a real-time loop
+    servos: tuple[str, ...] = ()  # --servo: servos that differ from the configuration, or spares
 
     def argv(self) -> list[str]:
         """The `mobets emulate` options that ask for this request."""
@@ -51,6 +52,8 @@ class EmulationRequest:
             args += ["--latency-ms", ",".join(map(repr, self.latency_ms))]
         for spec in self.faults:
             args += ["--fault", spec]
+        for spec in self.servos:
+            args += ["--servo", spec]
         for override in self.overrides:
             args += ["--set", override]
         return args
@@ -76,4 +79,4 @@ class EmulationRequest:
                                rate_hz=self.rate_hz, truth_path=truth_path, wire_time=self.wire_time,
                                fifo_priority=SERVER_FIFO_PRIORITY if realtime else None,
                                physics_fifo_priority=PHYSICS_FIFO_PRIORITY if realtime else None,
-                               delays=self.delays)
+                               delays=self.delays, servos=self.servos)

@@ -24,6 +24,8 @@ requests = st.builds(
     protocol=st.sampled_from([None, 1, 2]),
     link=st.sampled_from(["serial", "xbee"]),
     faults=st.lists(st.sampled_from(FAULTS), max_size=3).map(tuple),
+    servos=st.lists(st.sampled_from(["id=4", "id=2,model=29", "id=1,voltage=9.5", "id=3,baud=57600"]),
+                    max_size=2).map(tuple),
     lockstep=st.booleans(),
     rate_hz=st.none() | st.floats(min_value=1.0, max_value=2000.0),
     wire_time=st.booleans(),

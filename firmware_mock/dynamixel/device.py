@@ -98,6 +98,8 @@ class Mx64:
     """One servo. `id` and `baud_bps` (and any other EEPROM items by name, in `eeprom`) are
     its configuration at power-on; a factory reset returns to the e-manual's values."""
 
+    supply_dv = 120  # the supply its sensor measures, 0.1 V (the robot's 12 V)
+
     def __init__(self, protocol: int = 2, id: int = 1, baud_bps: int | None = None, *,
                  eeprom: Mapping[str, int] | None = None, present: Present = Present()):
         self.protocol = protocol
@@ -136,7 +138,16 @@ class Mx64:
     # -- configuration the bus needs ---------------------------------------------------
     @property
     def model_number(self) -> int:
-        return self.table.model_number
+        return self.value("Model Number")
+
+    def set_identity(self, model: int | None = None, firmware: int | None = None) -> None:
+        """Another model number or firmware version than this table's: what the factory
+        burnt in (read-only to a host, kept by a factory reset), to emulate a bus that
+        holds another servo than the host expects."""
+        self._identity = {"Model Number": model, "Firmware Version": firmware}
+        for name, value in self._identity.items():
+            if value is not None:
+                self._put(name, value)
 
     @property
     def id(self) -> int:
@@ -355,7 +366,7 @@ class Mx64:
         if option not in (0xFF, 0x01, 0x02):
             return InstructionFault.RANGE
         kept_names = {0xFF: (), 0x01: ("ID",), 0x02: ("ID", "Baud Rate")}[option]
-        kept = {name: self.value(name) for name in kept_names}
+        kept = {name: self.value(name) for name in (*kept_names, "Model Number", "Firmware Version")}
         for item in self.table.items:
             if item.area is Area.EEPROM:
                 self._put(item, kept.get(item.name, item.initial))

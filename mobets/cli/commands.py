@@ -53,7 +53,7 @@ def simulate(config_path, scenario_file, controller, duration, rate, out_dir, vi
 @viewer_option
 @set_option
 def run(config_path, emulate, port, can_spec, scenario_file, controller, duration, rate, out_dir, lockstep, faults,
-        protocol, link, no_wire_time, latency_ms, viewer, overrides):
+        servos, protocol, link, no_wire_time, latency_ms, viewer, overrides):
     """Run the hard-timed control loop on the emulator (--emulate) or on the robot (--port)."""
     from mobets.outputs import default_out_dir
     from mobets.run.request import RunRequest, default_rate
@@ -61,8 +61,8 @@ def run(config_path, emulate, port, can_spec, scenario_file, controller, duratio
 
     if emulate == (port is not None):
         raise click.UsageError("give exactly one of --emulate or --port DEV")
-    if not emulate and (lockstep or faults or scenario_file or no_wire_time):
-        raise click.UsageError("--lockstep, --fault, --scenario and --no-wire-time need --emulate")
+    if not emulate and (lockstep or faults or servos or scenario_file or no_wire_time):
+        raise click.UsageError("--lockstep, --fault, --servo, --scenario and --no-wire-time need --emulate")
     if latency_ms is not None and not lockstep:
         raise click.UsageError("--latency-ms needs --lockstep: a real-time run has delays of its own")
     if port is not None and can_spec is None:
@@ -92,8 +92,8 @@ def run(config_path, emulate, port, can_spec, scenario_file, controller, duratio
               help="On exit, write which motors still had torque, as JSON, to this file.")
 @click.option("--print-ports", is_flag=True, help="Print one JSON line with the pty paths once they are ready.")
 @set_option
-def emulate(config_path, scenario_file, protocol, link, faults, lockstep, rate, truth_path, no_wire_time, status_path,
-            print_ports, latency_ms, overrides):
+def emulate(config_path, scenario_file, protocol, link, faults, servos, lockstep, rate, truth_path, no_wire_time,
+            status_path, print_ports, latency_ms, overrides):
     """Emulate the robot on two ptys, until SIGINT or SIGTERM."""
     from mobets.emulate_command import run_emulate
 

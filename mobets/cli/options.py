@@ -9,6 +9,7 @@ import click
 from mobets.core.config import DEFAULT_CONFIG
 from mobets.core.control.law import CONTROLLERS
 from mobets.firmware_mock.fault_grammar import FAULT_HELP
+from mobets.firmware_mock.servo_variants import SERVO_HELP
 
 
 config_option = click.option("--config", "config_path", type=click.Path(dir_okay=False, path_type=Path),
@@ -78,6 +79,7 @@ def emulation_options(within_run: bool):
                      help=f"{emulated}the arm's link: a serial adapter, or Zigbee radios (latency, throughput)."),
         click.option("--fault", "faults", multiple=True, metavar="SPEC",
                      help=f"{emulated}inject a fault: {FAULT_HELP}"),
+        click.option("--servo", "servos", multiple=True, metavar="SPEC", help=f"{emulated}{SERVO_HELP}"),
         click.option("--lockstep", is_flag=True,
                      help=f"{emulated}one physics period per control cycle, so that a run is reproducible."),
         click.option("--no-wire-time", is_flag=True,
@@ -101,7 +103,8 @@ def emulation_request(params: dict, rate_hz: float | None):
     return EmulationRequest(config_path=params["config_path"], scenario_path=params["scenario_file"],
                             overrides=tuple(params["overrides"]), protocol=int(protocol) if protocol else None,
                             link=params["link"], faults=tuple(params["faults"]), lockstep=params["lockstep"],
-                            rate_hz=rate_hz, wire_time=not params["no_wire_time"], latency_ms=params["latency_ms"])
+                            rate_hz=rate_hz, wire_time=not params["no_wire_time"], latency_ms=params["latency_ms"],
+                            servos=tuple(params["servos"]))
 
 
 def run_options(verb: str, rate_default: str, out_default: str):
