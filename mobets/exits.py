@@ -12,6 +12,7 @@ class Exit(IntEnum):
     SAFE_STOP = 3  # mobets run: the bus failed beyond its budget, or a device reported a fault
     LOOP_ERROR = 4  # the control loop could not start (a device missing or misconfigured)
     EMULATOR_LAG = 5  # the emulated robot fell behind the wall clock: no real-time test
+    NOT_READY = 6  # a lab command found the robot not ready: no servo found, a check failed, a write not read back
     INTERRUPTED = 130  # Ctrl-C, as a shell reports SIGINT
 
 
@@ -27,3 +28,8 @@ def exit_for(outcome: str) -> Exit:
         return OUTCOME_EXIT[outcome]
     except KeyError:
         raise ValueError(f"no exit code for the outcome {outcome!r}") from None
+
+
+class NotReady(Exception):
+    """A lab command's finding that the robot is not ready (exit 6); str() is its one line."""
+

@@ -8,9 +8,18 @@ import sys
 import click
 
 from mobets.cli.commands import emulate, report, run, simulate, urdf
-from mobets.cli.lab import ports
+from mobets.cli.lab import ports, scan
 from mobets.core.config import ConfigError
-from mobets.exits import Exit
+from mobets.drivers.dynamixel.errors import DynamixelError
+from mobets.drivers.transport import TransportError
+from mobets.drivers.wheels.errors import WheelBusError
+from mobets.exits import Exit, NotReady
+from mobets.loop.failure import BAD_INPUT
+
+# Typed, never by their text: the user's to fix (a port that is not there, not ours), and
+# what a device or its link refused (exit 4, as a run that could not start).
+BAD_INPUT_ERRORS = BAD_INPUT
+DEVICE_ERRORS = (DynamixelError, WheelBusError, TransportError)
 
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_INTERRUPTED = Exit.OK, Exit.FAILURE, Exit.BAD_INPUT, Exit.INTERRUPTED
 
@@ -21,7 +30,7 @@ def cli() -> None:
     """mobets: ESO-NFTSM control of the Mob-ETS mobile manipulator."""
 
 
-for _command in (simulate, run, emulate, report, urdf, ports):
+for _command in (simulate, run, emulate, report, urdf, ports, scan):
     cli.add_command(_command)
 
 
@@ -41,6 +50,15 @@ def main(argv: list[str] | None = None) -> None:
         for line in str(e).splitlines():
             click.echo(f"mobets: error: {line}", err=True)
         sys.exit(EXIT_BAD_INPUT)
+    except NotReady as e:
+        click.echo(f"mobets: not ready: {e}", err=True)
+        sys.exit(Exit.NOT_READY)
+    except BAD_INPUT_ERRORS as e:
+        click.echo(f"mobets: error: {e}", err=True)
+        sys.exit(EXIT_BAD_INPUT)
+    except DEVICE_ERRORS as e:
+        click.echo(f"mobets: error: {e}", err=True)
+        sys.exit(Exit.LOOP_ERROR)
     except KeyboardInterrupt:
         click.echo("mobets: interrupted", err=True)
         sys.exit(EXIT_INTERRUPTED)
