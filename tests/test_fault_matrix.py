@@ -11,7 +11,9 @@ checks that those exist.
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import re
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -75,15 +77,36 @@ ROWS = {
 }
 
 
+ROWS_AT_ONCE = 2  # lock-step runs are deterministic, whatever else the cores do: one per core
+
+
+def _run_row(tmp: Path, name: str) -> Outcome:
+    case = ROWS[name] if name else Case((), "rides")
+    return run_with_faults(tmp, case.faults, **case.run)
+
+
 @pytest.fixture(scope="module")
-def fault_free(tmp_path_factory) -> Outcome:
-    return run_with_faults(tmp_path_factory.mktemp("fault-free"), ())
+def outcomes(request, tmp_path_factory) -> dict[str, Future]:
+    """Every selected row (and the fault-free run, under ""), started at once on a pool of
+    fresh processes; a test waits for its own."""
+    selected = [item.callspec.params["name"] for item in request.session.items
+                if item.module is request.module and item.originalname == "test_row"]
+    pool = ProcessPoolExecutor(ROWS_AT_ONCE, mp_context=mp.get_context("spawn"))
+    futures = {name: pool.submit(_run_row, tmp_path_factory.mktemp(name or "fault-free"), name)
+               for name in ["", *selected]}
+    yield futures
+    pool.shutdown(cancel_futures=True)
+
+
+@pytest.fixture(scope="module")
+def fault_free(outcomes) -> Outcome:
+    return outcomes[""].result()
 
 
 @pytest.mark.parametrize("name", list(ROWS))
-def test_row(name, tmp_path, fault_free):
+def test_row(name, outcomes, fault_free):
     case = ROWS[name]
-    o = run_with_faults(tmp_path, case.faults, **case.run)
+    o = outcomes[name].result()
     print(f"{name}: {o.exit} ({o.exit_code}) after {o.ticks} ticks: {o.reason}; converged {o.converged}"
           + (f" at {o.metrics['tracking']['convergence_time_s']:.3f} s" if o.converged else "")
           + (f", after convergence RMS/max {o.after_convergence_mm[0]:.3f}/{o.after_convergence_mm[1]:.3f} mm"
