@@ -96,6 +96,9 @@ MX64_P2 = ControlTable(311, 2, "MX-64(2.0)", (
     Register("Return Delay Time", 9, 1, E, True),  # 2 us per unit
     Register("Operating Mode", 11, 1, E, True),
     Register("Homing Offset", 20, 4, E, True, S),  # added to what Present Position reports
+    Register("Temperature Limit", 31, 1, E, True),  # 1 degC: above it, Overheating Error
+    Register("Max Voltage Limit", 32, 2, E, True),  # 0.1 V: outside the two, Input Voltage Error
+    Register("Min Voltage Limit", 34, 2, E, True),
     Register("Current Limit", 38, 2, E, True),  # 3.36 mA
     Register("Velocity Limit", 44, 4, E, True),  # 0.229 rpm
     Register("Torque Enable", 64, 1, M, True),
@@ -118,6 +121,9 @@ MX64_P1 = ControlTable(310, 1, "MX-64T/AT (Protocol 1.0)", (
     Register("Return Delay Time", 5, 1, E, True),
     Register("CW Angle Limit", 6, 2, E, True),
     Register("CCW Angle Limit", 8, 2, E, True),
+    Register("Temperature Limit", 11, 1, E, True),  # 1 degC ("Highest Limit Temperature")
+    Register("Min Voltage Limit", 12, 1, E, True),  # 0.1 V ("Lowest Limit Voltage")
+    Register("Max Voltage Limit", 13, 1, E, True),  # 0.1 V ("Highest Limit Voltage")
     Register("Max Torque", 14, 2, E, True),  # 0.1 %; Torque Limit starts from it at power-on
     Register("Status Return Level", 16, 1, E, True),  # EEPROM on this firmware, RAM on P2
     Register("Torque Enable", 24, 1, M, True),

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
 
 import click
 
+from mobets.cli.options import config_option, set_option
+from mobets.core.config import DEFAULT_CONFIG, load_config, load_scenario, scenario_path
 from mobets.exits import NotReady
+from mobets.firmware_mock.servo_variants import SERVO_HELP
 from mobets.lab.scan import DEFAULT_BAUDS
 
 quiet_option = click.option("--quiet", "-q", is_flag=True, help="No progress line on stderr.")
@@ -42,6 +46,23 @@ class Progress:
         if self.enabled and self._width:
             sys.stderr.write("\r" + " " * self._width + "\r")
             sys.stderr.flush()
+
+
+@contextlib.contextmanager
+def _robot_or_emulator(cfg, config_path, port, can_spec, emulate: bool, servos=()):
+    """(servos' port, wheel bus spec): the robot's as given, or those of an emulator
+    started here in lock-step (nothing moves unless a command drives it) and stopped after."""
+    if not emulate:
+        yield port, can_spec
+        return
+    from mobets.firmware_mock.emulator import Emulator, EmulatorOptions
+
+    scenario = load_scenario(scenario_path(cfg, config_path))
+    emulator = Emulator(cfg, scenario, EmulatorOptions(lockstep=True, servos=tuple(servos))).start()
+    try:
+        yield emulator.ports["dynamixel"], f"slcan:{emulator.ports['can']}"
+    finally:
+        emulator.stop()
 
 
 def _parsed(parse, value):
@@ -80,3 +101,31 @@ def scan(port: str, protocol: str, bauds: str, ids: str, as_json: bool, quiet: b
         asked = f"Protocol {' and '.join(f'{p}.0' for p in protocols)} at {', '.join(map(str, rates))} bps"
         raise NotReady(f"no servo answered on {port} ({asked}, IDs {ids}); check the servos' power (their LED "
                        "blinks once at power-on) and cable, or try --baud all")
+
+
+@click.command(short_help="Check everything `run` needs: port, servos, wheel boards; OK/WARN/FAIL.")
+@config_option
+@click.option("--port", default=None, metavar="DEV|URL", help="The servos' port, e.g. /dev/ttyUSB0.")
+@click.option("--can", "can_spec", default=None, metavar="IFACE:CHANNEL",
+              help="The wheel boards' bus, e.g. slcan:/dev/ttyACM0 [default: the servos only].")
+@click.option("--emulate", is_flag=True, help="Check the emulated robot (started and stopped here).")
+@click.option("--servo", "servos", multiple=True, metavar="SPEC", help=f"With --emulate: {SERVO_HELP}")
+@click.option("--json", "as_json", is_flag=True, help="One JSON list of findings on stdout, for scripts.")
+@set_option
+def check(config_path, port, can_spec, emulate, servos, as_json, overrides) -> None:
+    """One line per thing `mobets run` needs, OK, WARN or FAIL, read-only (nothing is
+    written, nothing moves). Exit 0 when nothing failed, 6 when something did."""
+    from mobets.lab.check import Level, describe, run_check, worst
+
+    if emulate == (port is not None):
+        raise click.UsageError("give exactly one of --emulate or --port DEV")
+    if servos and not emulate:
+        raise click.UsageError("--servo needs --emulate")
+    cfg = load_config(config_path, overrides)
+    source = str(config_path or DEFAULT_CONFIG) + (f" with {len(overrides)} --set" if overrides else "")
+    with _robot_or_emulator(cfg, config_path, port, can_spec, emulate, servos) as (port, can_spec):
+        findings = run_check(cfg, port, can_spec, source)
+    click.echo(json.dumps([f.as_dict() for f in findings], indent=2) if as_json else "\n".join(describe(findings)))
+    if worst(findings) is Level.FAIL:
+        failed = [f"{f.subject} {f.item}" for f in findings if f.level is Level.FAIL]
+        raise NotReady(f"{len(failed)} check(s) failed: {', '.join(failed)}")
