@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from mobets.core.config import DEFAULT_CONFIG
-from mobets.core.control.law import CONTROLLERS
+from mobets.core.control.names import CONTROLLER_NAMES
 from mobets.firmware_mock.fault_grammar import FAULT_HELP
 from mobets.firmware_mock.servo_variants import SERVO_HELP
 
@@ -38,7 +38,7 @@ latency_option = click.option(
 
 
 controller_option = click.option(
-    "--controller", type=click.Choice(sorted(CONTROLLERS)), default="eso-nftsm", show_default=True,
+    "--controller", type=click.Choice(CONTROLLER_NAMES), default="eso-nftsm", show_default=True,
     help="The control law: the paper's ESO-NFTSM (an extended state observer feeding the sliding mode), or plain "
          "NFTSM, its baseline.")
 

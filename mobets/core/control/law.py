@@ -22,6 +22,7 @@ import numpy as np
 from mobets.core.config import MobetsConfig
 from mobets.core.control import compiled as kernel
 from mobets.core.control.eso import EsoParams, eso_step
+from mobets.core.control.names import CONTROLLER_NAMES
 from mobets.core.control.nftsm import (
     NftsmGains,
     equivalent_acceleration,
@@ -191,6 +192,7 @@ class EsoNftsmController(Controller):
 
 
 CONTROLLERS: dict[str, type[Controller]] = {c.name: c for c in (NftsmController, EsoNftsmController)}
+assert tuple(sorted(CONTROLLERS)) == CONTROLLER_NAMES, "names.py lists the laws by name"
 
 
 def gains_from_config(cfg: MobetsConfig) -> NftsmGains:
