@@ -21,6 +21,15 @@ from enum import Enum, IntEnum
 from functools import cached_property
 from types import MappingProxyType
 
+from mobets.drivers.dynamixel.baud import (  # the e-manual's codes, defined once with the drivers
+    BAUD_TOLERANCE as BAUD_TOLERANCE,
+    P1_BAUD_EXTRA as P1_BAUD_EXTRA,
+    P2_BAUD as P2_BAUD,
+    baud_bps as baud_bps,
+    baud_code as baud_code,
+    baud_matches as baud_matches,
+)
+
 
 class Access(Enum):
     R = "R"
@@ -310,35 +319,6 @@ def _p2_indirect() -> dict[int, int]:
 MX64_P2 = ControlTable(311, 2, _p2_items(), "Torque Enable", "Registered Instruction", "Shutdown",
                        _p2_indirect())
 MX64_P1 = ControlTable(310, 1, _p1_items(), "Torque Enable", "Registered", "Shutdown")
-
-# Baud Rate(8) codes of the P2 firmware; P1 uses 2 Mbps / (value + 1) with three extras.
-P2_BAUD = {0: 9600, 1: 57600, 2: 115200, 3: 1_000_000, 4: 2_000_000, 5: 3_000_000, 6: 4_000_000, 7: 4_500_000}
-P1_BAUD_EXTRA = {250: 2_250_000, 251: 2_500_000, 252: 3_000_000}
-
-
-def baud_bps(protocol: int, code: int) -> int:
-    if protocol == 2:
-        return P2_BAUD[code]
-    return P1_BAUD_EXTRA.get(code, round(2_000_000 / (code + 1)))
-
-
-def baud_matches(a_bps: float, b_bps: float) -> bool:
-    """Whether two UARTs at these rates understand each other (a few % of mismatch is fine,
-    as P1's 57,143 bps against a host's 57,600)."""
-    return abs(a_bps - b_bps) <= BAUD_TOLERANCE * b_bps
-
-
-BAUD_TOLERANCE = 0.03
-
-
-def baud_code(protocol: int, bps: int) -> int:
-    """The Baud Rate value closest to bps; ValueError if none is within tolerance."""
-    codes = P2_BAUD if protocol == 2 else {c: baud_bps(1, c) for c in range(253)}
-    code = min(codes, key=lambda c: abs(codes[c] - bps))
-    if not baud_matches(codes[code], bps):
-        raise ValueError(f"no Protocol {protocol} MX-64 Baud Rate value gives {bps} bps")
-    return code
-
 
 def table_for(protocol: int) -> ControlTable:
     if protocol not in (1, 2):
