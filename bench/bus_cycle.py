@@ -1,4 +1,5 @@
-"""One full bus cycle over the ptys, against `mobets emulate` in its own process.
+"""One full bus cycle over the ptys, against `mobets emulate` in its own process, ours
+against the plain libraries'. (`mobets bench` times ours alone, on a robot or emulator.)
 
     python bench/bus_cycle.py [--cycles N]
 
@@ -42,17 +43,14 @@ from mobets.drivers.wheels.client import BusSettings, WheelBoards
 
 from mobets.core.config import load_config
 from mobets.hardware import RobotHardware
+from mobets.lab.bench import can_cycle_bits, dxl_cycle_bytes
 from mobets.loop.cpu import cpu_seconds
 from mobets.loop.realtime import enter_realtime, leave_realtime
 
 IDS = (1, 2, 3)
-# Protocol 2.0 bytes of one cycle: Sync Read 14 + N, N statuses of 11 + 10, Sync Write
-# 14 + N (1 + 2) (docs/performance-notes.md §2).
-DXL_READ_BYTES = (14 + 3) + 3 * (11 + 10)
-DXL_BYTES = DXL_READ_BYTES + (14 + 3 * 3)
-# CAN bits: SYNC (1 B), 2 x ENCODER (8 B), 2 x DRIVE (4 B), 2 x SETPOINT (2 B), at
-# 47 + 8 n bits plus worst-case stuffing (docs/wheel-protocol.md).
-CAN_BITS = sum(47 + 8 * n + (34 + 8 * n - 1) // 4 for n in (1, 8, 8, 4, 4, 2, 2))
+# The bytes and bits of one cycle, as `mobets bench` counts them (mobets/lab/bench.py).
+DXL_READ_BYTES, DXL_BYTES = dxl_cycle_bytes(2, len(IDS))
+CAN_BITS = can_cycle_bits()
 
 
 def start_emulator(baud: int) -> tuple[subprocess.Popen, dict]:

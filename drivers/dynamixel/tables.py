@@ -149,6 +149,10 @@ KNOWN_MODELS: Mapping[int, str] = MappingProxyType({
 })
 
 P2_OPERATING_MODE_CURRENT = 0
+# Operating Mode(11) of the MX-64(2.0), by name (e-manual).
+P2_OPERATING_MODES: Mapping[str, int] = MappingProxyType({
+    "current": P2_OPERATING_MODE_CURRENT, "velocity": 1, "position": 3, "extended-position": 4,
+    "current-position": 5, "pwm": 16})
 STATUS_RETURN_ALL = 2  # every instruction is answered
 
 

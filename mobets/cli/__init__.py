@@ -8,7 +8,7 @@ import sys
 import click
 
 from mobets.cli.commands import emulate, report, run, simulate, urdf
-from mobets.cli.lab import check, ports, scan
+from mobets.cli.lab import bench, check, ports, scan, setup
 from mobets.core.config import ConfigError
 from mobets.drivers.dynamixel.errors import DynamixelError
 from mobets.drivers.transport import TransportError
@@ -30,7 +30,7 @@ def cli() -> None:
     """mobets: ESO-NFTSM control of the Mob-ETS mobile manipulator."""
 
 
-for _command in (simulate, run, emulate, report, urdf, ports, scan, check):
+for _command in (simulate, run, emulate, report, urdf, ports, scan, setup, check, bench):
     cli.add_command(_command)
 
 

@@ -5,14 +5,17 @@ from __future__ import annotations
 import contextlib
 import json
 import sys
+import tempfile
+from pathlib import Path
 
 import click
 
 from mobets.cli.options import config_option, set_option
-from mobets.core.config import DEFAULT_CONFIG, load_config, load_scenario, scenario_path
+from mobets.core.config import DEFAULT_CONFIG, load_config
 from mobets.exits import NotReady
 from mobets.firmware_mock.servo_variants import SERVO_HELP
 from mobets.lab.scan import DEFAULT_BAUDS
+from mobets.drivers.dynamixel.tables import P2_OPERATING_MODES as P2_MODES
 
 quiet_option = click.option("--quiet", "-q", is_flag=True, help="No progress line on stderr.")
 
@@ -49,20 +52,25 @@ class Progress:
 
 
 @contextlib.contextmanager
-def _robot_or_emulator(cfg, config_path, port, can_spec, emulate: bool, servos=()):
-    """(servos' port, wheel bus spec): the robot's as given, or those of an emulator
-    started here in lock-step (nothing moves unless a command drives it) and stopped after."""
+def _robot_or_emulator(config_path, overrides, port, can_spec, emulate: bool, servos=(), lockstep: bool = True):
+    """(servos' port, wheel bus spec): the robot's as given, or those of a `mobets emulate`
+    started here (a process of its own, as the robot is) and stopped after: in lock-step
+    (nothing moves unless a command drives it), or in real time where the link's time is
+    what is measured."""
     if not emulate:
         yield port, can_spec
         return
-    from mobets.firmware_mock.emulator import Emulator, EmulatorOptions
+    from mobets.emulation import EmulationRequest
+    from mobets.run.emulator_process import EmulatorProcess
 
-    scenario = load_scenario(scenario_path(cfg, config_path))
-    emulator = Emulator(cfg, scenario, EmulatorOptions(lockstep=True, servos=tuple(servos))).start()
-    try:
-        yield emulator.ports["dynamixel"], f"slcan:{emulator.ports['can']}"
-    finally:
-        emulator.stop()
+    request = EmulationRequest(config_path=config_path, overrides=tuple(overrides), servos=tuple(servos),
+                               lockstep=lockstep)
+    with tempfile.TemporaryDirectory(prefix="mobets-emulate-") as folder:
+        emulator = EmulatorProcess(request, 0.0, Path(folder))
+        try:
+            yield emulator.ports["dynamixel"], f"slcan:{emulator.ports['can']}"
+        finally:
+            emulator.stop()
 
 
 def _parsed(parse, value):
@@ -123,9 +131,108 @@ def check(config_path, port, can_spec, emulate, servos, as_json, overrides) -> N
         raise click.UsageError("--servo needs --emulate")
     cfg = load_config(config_path, overrides)
     source = str(config_path or DEFAULT_CONFIG) + (f" with {len(overrides)} --set" if overrides else "")
-    with _robot_or_emulator(cfg, config_path, port, can_spec, emulate, servos) as (port, can_spec):
+    with _robot_or_emulator(config_path, overrides, port, can_spec, emulate, servos) as (port, can_spec):
         findings = run_check(cfg, port, can_spec, source)
     click.echo(json.dumps([f.as_dict() for f in findings], indent=2) if as_json else "\n".join(describe(findings)))
     if worst(findings) is Level.FAIL:
         failed = [f"{f.subject} {f.item}" for f in findings if f.level is Level.FAIL]
         raise NotReady(f"{len(failed)} check(s) failed: {', '.join(failed)}")
+
+
+@click.command(short_help="Time run's bus cycle against the bytes-on-wire limit.")
+@config_option
+@click.option("--port", default=None, metavar="DEV|URL", help="The servos' port, e.g. /dev/ttyUSB0.")
+@click.option("--can", "can_spec", default=None, metavar="IFACE:CHANNEL",
+              help="The wheel boards' bus, e.g. slcan:/dev/ttyACM0.")
+@click.option("--emulate", is_flag=True, help="Bench the emulated robot's link (started and stopped here, in real time).")
+@click.option("--cycles", type=click.IntRange(min=10), default=1000, show_default=True, help="Cycles to time.")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout, for scripts.")
+@quiet_option
+@set_option
+def bench(config_path, port, can_spec, emulate, cycles, as_json, quiet, overrides) -> None:
+    """The bus cycle `mobets run` makes every period (zero setpoints: the motors are enabled
+    but drive nothing, and are off at the end), CYCLES times: p50/p99 against the wire
+    limit at the configured baud, the failed cycles, retries and timeouts."""
+    from mobets.lab.bench import bench_bus, describe
+
+    if emulate == (port is not None):
+        raise click.UsageError("give exactly one of --emulate or --port DEV (with --can)")
+    if port is not None and can_spec is None:
+        raise click.UsageError("--port needs --can IFACE:CHANNEL for the wheel boards, e.g. --can slcan:/dev/ttyACM0")
+    cfg = load_config(config_path, overrides)
+    progress = Progress(not quiet)
+    with _robot_or_emulator(config_path, overrides, port, can_spec, emulate, lockstep=False) as (port, can_spec):
+        try:
+            result = bench_bus(cfg, port, can_spec, cycles, lambda k: progress.say(f"bench: {k}/{cycles} cycles"))
+        finally:
+            progress.done()
+    click.echo(json.dumps(result.as_dict(), indent=2) if as_json else "\n".join(describe(result)))
+
+
+@click.command(short_help="Give one servo its ID, baud, return delay, mode, limits; written and read back.")
+@config_option
+@click.option("--port", required=True, metavar="DEV|URL", help="The servos' port, e.g. /dev/ttyUSB0.")
+@click.option("--protocol", type=click.Choice(["1", "2"]), default=None,
+              help="The servo's firmware [default: dynamixel.protocol].")
+@click.option("--baud", type=click.IntRange(min=1), default=None, help="Its baud now [default: dynamixel.baud].")
+@click.option("--id", "servo_id", type=click.IntRange(0, 252), required=True, help="Its ID now (`mobets scan` finds it).")
+@click.option("--from-config", "joint", type=click.IntRange(1, 3), default=None, metavar="JOINT",
+              help="Everything run expects of the servo on arm joint JOINT (1-3): its ID and baud from "
+                   "[dynamixel], return delay 0 and, on 2.0, current mode, the current limit and the Bus Watchdog.")
+@click.option("--new-id", type=int, default=None, help="The ID to give it.")
+@click.option("--new-baud", type=int, default=None, help="The baud to give it, in bit/s.")
+@click.option("--return-delay-us", type=int, default=None, help="Return Delay Time, us (2 us steps).")
+@click.option("--mode", type=click.Choice(sorted(P2_MODES)), default=None, help="Operating Mode (Protocol 2.0).")
+@click.option("--current-limit-a", type=float, default=None, help="Current Limit, A (Protocol 2.0).")
+@click.option("--bus-watchdog-ms", type=int, default=None,
+              help="Bus Watchdog, ms in 20 ms steps (Protocol 2.0; in RAM: until power-off).")
+@click.option("--yes", is_flag=True, help="Write without asking (for scripts).")
+@set_option
+def setup(config_path, port, protocol, baud, servo_id, joint, new_id, new_baud, return_delay_us, mode,
+          current_limit_a, bus_watchdog_ms, yes, overrides) -> None:
+    """Show what would change on servo --id, ask, write it (EEPROM: torque goes off first),
+    and read every value back. Exit 6 when a value reads back otherwise."""
+    from mobets.lab.setup import ServoSetup, Wanted
+
+    cfg = load_config(config_path, overrides)
+    protocol = int(protocol) if protocol else cfg.dynamixel.protocol
+    flags = Wanted(new_id, new_baud, return_delay_us, mode, current_limit_a, bus_watchdog_ms)
+    wanted = _from_config(cfg, joint, protocol, flags) if joint is not None else flags
+    if wanted == Wanted():
+        raise click.UsageError("nothing to set: give --from-config JOINT or one of --new-id, --new-baud, "
+                               "--return-delay-us, --mode, --current-limit-a, --bus-watchdog-ms")
+    try:
+        wanted.registers(protocol)
+    except ValueError as e:
+        raise click.BadParameter(str(e)) from None
+    servo = ServoSetup(port, protocol, baud or cfg.dynamixel.baud, servo_id)
+    try:
+        changes = servo.plan(wanted)
+        where = f"servo {servo_id} on {port} (Protocol {protocol}.0 at {servo.baud} bps)"
+        if not changes:
+            click.echo(f"{where}: already set; nothing to write")
+            return
+        click.echo(f"{where}:\n" + "\n".join(f"  {c.shown(protocol)}" for c in changes))
+        if not yes:
+            if not sys.stdin.isatty():
+                raise click.UsageError("not at a terminal to ask: give --yes to write these")
+            if not click.confirm("Write these to the servo?", default=False):
+                click.echo("nothing written")
+                return
+        for line in servo.apply(changes):
+            click.echo(f"  {line}")
+    finally:
+        servo.close()
+
+
+def _from_config(cfg, joint: int, protocol: int, flags):
+    """What run expects of the servo on arm joint `joint`; a flag given wins."""
+    from mobets.lab.setup import Wanted
+
+    bus = cfg.dynamixel
+    p2 = protocol == 2
+    base = Wanted(id=bus.ids[joint - 1], baud=bus.baud, return_delay_us=0, mode="current" if p2 else None,
+                  current_limit_a=cfg.actuators.arm.current_limit_a if p2 else None,
+                  bus_watchdog_ms=bus.bus_watchdog_ms if p2 and bus.bus_watchdog_ms > 0 else None)
+    given = {k: v for k, v in vars(flags).items() if v is not None}
+    return Wanted(**{**vars(base), **given})
