@@ -28,6 +28,7 @@ from mobets.core.config import ConfigError, MobetsConfig
 from mobets.drivers.dynamixel.mx64 import Mx64Arm
 from mobets.drivers.dynamixel.port import TransportPortHandler
 from mobets.drivers.dynamixel.state import Lifecycle
+from mobets.drivers.dynamixel.tables import model_name
 from mobets.drivers.dynamixel.timing import PacketTiming
 from mobets.drivers.wheels.can_io import open_can_bus
 from mobets.drivers.wheels.client import BusSettings, WheelBoards
@@ -127,8 +128,31 @@ class RobotHardware:
                                                                              watchdog_s=self.watchdog_s, **send))
         beats = self.wheels.configure()
         notes += self._clear_stale_watchdog(beats)
+        self._beats = dict(beats)
         self.state = Lifecycle.INACTIVE
         return notes
+
+    def found(self) -> dict:
+        """What configure found, for metrics.json's `robot` (and `mobets check`'s reader)."""
+        bus = self.cfg.dynamixel
+        return {"port": self.dynamixel_url, "baud": bus.baud, "protocol": bus.protocol,
+                "can": f"{self.can_interface}:{self.can_channel}",
+                "servos": [{"id": i.servo_id, "joint": i.joint, "model_number": i.model_number,
+                            "model_name": model_name(i.model_number), "firmware": i.firmware_version}
+                           for i in self.arm.servos.values()],
+                "wheel_boards": [{"side": side, "node": b.node, "state": b.state.name.lower(),
+                                  "faults": b.faults.name if b.faults else None, "protocol_version": b.protocol_version}
+                                 for side, b in self._beats.items()]}
+
+    def found_line(self) -> str:
+        """found() in one line, said at the start of a run."""
+        f = self.found()
+        servos = f["servos"]
+        models = sorted({f"{s['model_name']} firmware {s['firmware']}" for s in servos})
+        boards = ", ".join(f"{b['side']} (node {b['node']})" for b in f["wheel_boards"])
+        return (f"robot: servos {', '.join(str(s['id']) for s in servos)} ({'; '.join(models)}) at {f['baud']} bps "
+                f"on {f['port']}; wheel boards {boards}, protocol "
+                f"{', '.join(sorted({str(b['protocol_version']) for b in f['wheel_boards']}))} on {f['can']}")
 
     def _bus_watchdog_s(self) -> float:
         """The servos' own watchdog: the configured one in real time. Lock-step waits on the

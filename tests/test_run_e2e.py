@@ -494,6 +494,7 @@ def _leave_watchdog_latched(can_port: str) -> None:
 def test_run_on_ports_of_a_standalone_emulator(batch, work):
     out = work / "robot"
     status_file = work / "standalone_status.json"
+    ports_seen: list[dict] = []
 
     def attempt():
         # a fresh emulator each time: a retried run would find the boards' latched WATCHDOG
@@ -503,6 +504,7 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
             ready, _, _ = select.select([emu.stdout], [], [], 60)
             assert ready, "the emulator printed no ports"
             ports = json.loads(emu.stdout.readline())
+            ports_seen[:] = [ports]
             # 100 Hz: the rate is not what this test is about. At 250 Hz on a 2-core machine
             # the loop, its parent, the emulator's servers and its physics share the cores;
             # measured: 9 % of the ticks missed, the arm 37 mrad off in the last 0.5 s (at
@@ -540,6 +542,12 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
     assert m["tracking_source"] == "measured (sensors and odometry)"
     assert m["tracking"]["ee_rms_mm"] is not None and m["tracking"]["ee_rms_mm"] >= 0
     assert "emulator" not in m
+    # What configure found, said at the start and kept in the metrics.
+    robot = m["robot"]
+    assert (robot["port"], robot["baud"], robot["protocol"]) == (ports_seen[0]["dynamixel"], 1_000_000, 2)
+    assert [(s["id"], s["joint"], s["model_number"]) for s in robot["servos"]] == [(1, 1, 311), (2, 2, 311), (3, 3, 311)]
+    assert [(b["side"], b["node"], b["protocol_version"]) for b in robot["wheel_boards"]] == [("right", 1, 1), ("left", 2, 1)]
+    assert f"mobets: robot: servos 1, 2, 3 (MX-64(2.0) firmware 44) at 1000000 bps on {robot['port']}" in r.stderr
     # What the sensors say must be tracking: the arm's measured joints on theta_d over the
     # last 0.5 s of 2 (converged by ~0.35 s; 2-3 mrad RMS; a loaded machine converges later,
     # and a 1 s run's last 0.3 s caught it still converging), the wheels within 0.1 rad.

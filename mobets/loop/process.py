@@ -93,7 +93,7 @@ def summary_of(result, hardware) -> dict:
     """The loop's result as the parent takes it (plain values, through the pipe)."""
     return {"exit": result.exit, "exit_reason": result.exit_reason, "ticks": result.ticks, "missed": result.missed,
             **result.stats.summary(), "cpu_s": result.cpu_s, "wall_s": result.wall_s,
-            "deactivate_errors": result.deactivate_errors, "bus": hardware.counters()}
+            "deactivate_errors": result.deactivate_errors, "bus": hardware.counters(), "robot": hardware.found()}
 
 
 def _child(spec: LoopSpec, conn, stop_request, parent_pid: int) -> None:
@@ -109,6 +109,7 @@ def _child(spec: LoopSpec, conn, stop_request, parent_pid: int) -> None:
                                  rate_hz=spec.rate_hz, lockstep=spec.lockstep, delays_s=spec.delays_s)
         for note in hardware.configure():
             conn.send(("note", note))
+        conn.send(("note", hardware.found_line()))
         loop = make_loop(spec, parts, hardware, ring, stop_request)
         for note in enter_realtime(spec.cpu) if not spec.lockstep else []:
             conn.send(("note", note))

@@ -104,6 +104,8 @@ def metrics(cfg: MobetsConfig, req: RunRequest, result: dict, ts: Timeseries | N
         "deactivate_errors": result.get("deactivate_errors", []),
     }
     m["bus"] = result.get("bus", {})
+    if result.get("robot") is not None:
+        m["robot"] = result["robot"]  # what configure found: port, baud, servos, wheel boards
     if status:
         m["emulator"] = {"torque_on_at_exit": [k for k, v in status.get("torque_on", {}).items() if v],
                          "robot_time_s": status.get("robot_time_s"), "cycles": status.get("cycles"),
