@@ -43,7 +43,7 @@ from mobets.drivers.wheels.client import BusSettings, WheelBoards
 
 from mobets.core.config import load_config
 from mobets.hardware import RobotHardware
-from mobets.lab.bench import can_cycle_bits, dxl_cycle_bytes
+from mobets.lab.bench import can_cycle_bits, dxl_cycle_bytes, time_cycles
 from mobets.loop.cpu import cpu_seconds
 from mobets.loop.realtime import enter_realtime, leave_realtime
 
@@ -114,20 +114,11 @@ def _hardware_cycles(cfg, ports: dict, cycles: int, cpu: Cpu) -> tuple:
     (the arm's Sync Read with the wheels' frames taken in between), the failed cycles, and
     the CPU over the cycles."""
     hw = RobotHardware(cfg, ports["dynamixel"], "slcan", ports["can"], rate_hz=cfg.loop.rate_hz)
-    times, arm_times = np.empty(cycles), np.empty(cycles)
-    failures = 0
-    hold = np.zeros(5)
     try:
         hw.configure()
         hw.activate()
         cpu.start()
-        for k in range(cycles):
-            t0 = time.perf_counter()
-            m = hw.read(t0, 0.0)
-            arm_times[k] = time.perf_counter() - t0
-            hw.write(t0, 0.0, hold)
-            times[k] = time.perf_counter() - t0
-            failures += not m.ok
+        times, arm_times, failures = time_cycles(hw, cycles)
         spent = cpu.stop()
     finally:
         hw.deactivate()

@@ -72,25 +72,32 @@ def bench_bus(cfg: MobetsConfig, port: str, can_spec: str, cycles: int,
               progress: Callable[[int], None] | None = None) -> BenchResult:
     interface, _, channel = can_spec.partition(":")
     hw = RobotHardware(cfg, port, interface, channel, rate_hz=cfg.loop.rate_hz)
-    times, reads = np.empty(cycles), np.empty(cycles)
-    failed = 0
-    zero = np.zeros(5)
     try:
         hw.configure()
         hw.activate()
-        for k in range(cycles):
-            t0 = time.perf_counter()
-            measured = hw.read(t0, 0.0)
-            reads[k] = time.perf_counter() - t0
-            hw.write(t0, 0.0, zero)
-            times[k] = time.perf_counter() - t0
-            failed += not measured.ok
-            if progress is not None and (k + 1) % 100 == 0:
-                progress(k + 1)
+        times, reads, failed = time_cycles(hw, cycles, progress)
         counters = hw.counters()
     finally:
         hw.close()  # every motor off, whatever ended the cycles
     return _result(cfg, cycles, times, reads, failed, counters)
+
+
+def time_cycles(hw: RobotHardware, cycles: int, progress: Callable[[int], None] | None = None
+                ) -> tuple[np.ndarray, np.ndarray, int]:
+    """On active hardware: each cycle's time, its read's, and the cycles whose read failed."""
+    times, reads = np.empty(cycles), np.empty(cycles)
+    failed = 0
+    zero = np.zeros(5)
+    for k in range(cycles):
+        t0 = time.perf_counter()
+        measured = hw.read(t0, 0.0)
+        reads[k] = time.perf_counter() - t0
+        hw.write(t0, 0.0, zero)
+        times[k] = time.perf_counter() - t0
+        failed += not measured.ok
+        if progress is not None and (k + 1) % 100 == 0:
+            progress(k + 1)
+    return times, reads, failed
 
 
 def _result(cfg: MobetsConfig, cycles: int, times: np.ndarray, reads: np.ndarray, failed: int,
