@@ -23,7 +23,8 @@ ROOT = Path(__file__).resolve().parents[1]
 FOLDERS = {"mobets": "mobets", "drivers": "mobets.drivers", "firmware_mock": "mobets.firmware_mock"}
 DRIVERS, DEVICE_SIDE = "mobets.drivers", "mobets.firmware_mock"
 CORE = ("mobets.core",)
-CODECS = ("mobets.drivers.protocol", "mobets.drivers.wheels.frames", "mobets.drivers.wheels.can_io")
+CODECS = ("mobets.drivers.protocol", "mobets.drivers.wheels.frames", "mobets.drivers.wheels.can_io",
+          "mobets.drivers.dynamixel.baud")  # baud: the e-manual's Baud Rate codes, pure data
 
 
 def module_name(path: Path) -> str:
