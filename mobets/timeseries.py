@@ -30,6 +30,17 @@ FIELDS: dict[str, tuple[str, ...]] = {
     "loop": LOOP,             # the loop's tick: wake-up lateness (s), fresh read (1) or held (0),
                               # periods skipped just before it (missed deadlines); NaN in simulate
 }
+# Each field's unit, per element (theta's wheels and joints are all angles).
+_ANGLES, _RATES = ("rad",) * 5, ("rad/s",) * 5
+UNITS: dict[str, tuple[str, ...]] = {
+    "theta": _ANGLES, "theta_meas": _ANGLES, "theta_d": _ANGLES, "e1": _ANGLES, "e2": _RATES, "s": _RATES,
+    "tau": ("N m",) * 5, "x3_hat": ("rad/s^2",) * 5, "f": ("rad/s^2",) * 5,  # f: an acceleration (eq. 11)
+    "P_e": ("m", "m", "m", "rad"), "P_d": ("m", "m", "m", "rad"),
+    "pose": ("m", "m", "rad"), "pose_d": ("m", "m", "rad"),
+    "loop": ("s", "1 = fresh", "periods"),
+}
+UNITS_PREFIX = "# units: "  # the file's first line; numpy's loadtxt/genfromtxt and pandas (comment="#") skip it
+assert all(len(UNITS[k]) == len(v) for k, v in FIELDS.items()), "a unit per column"
 # Columns that runs written before them lack; read back as NaN ("not known").
 ADDED_LATER = frozenset({"loop_skipped"})
 
@@ -56,16 +67,26 @@ class Timeseries:
     def header(self) -> list[str]:
         return ["t"] + [f"{k}_{s}" for k, v in FIELDS.items() for s in v]
 
+    @staticmethod
+    def units() -> list[str]:
+        """Each column's unit, in header() order."""
+        return ["s"] + [u for k in FIELDS for u in UNITS[k]]
+
     def write_csv(self, path: Path) -> None:
         data = np.column_stack([self.time] + [self[k] for k in FIELDS])
-        np.savetxt(path, data, delimiter=",", header=",".join(self.header()), comments="", fmt="%.9g")
+        header = UNITS_PREFIX + ",".join(self.units()) + "\n" + ",".join(self.header())
+        np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.9g")
 
 
 def read_csv(path: Path) -> Timeseries:
     """A timeseries file back as columns (for reports and tests)."""
     with Path(path).open() as f:
-        header = f.readline().strip().split(",")
-    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+        line = f.readline()
+        skip = 1
+        while line.startswith("#"):  # the units line (and any other comment) before the header
+            line, skip = f.readline(), skip + 1
+        header = line.strip().split(",")
+    data = np.loadtxt(path, delimiter=",", skiprows=skip, ndmin=2)
     index = {name: i for i, name in enumerate(header)}
     ts = Timeseries(data[:, index["t"]].copy(), {}, rows=len(data))
     for k, v in FIELDS.items():

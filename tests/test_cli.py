@@ -181,7 +181,10 @@ def test_timeseries_columns_and_rows(completed):
     controller, _, out = completed
     with (out / "timeseries.csv").open() as f:
         rows = list(csv.reader(f))
-    header, body = rows[0], rows[1:]
+    units, header, body = rows[0], rows[1], rows[2:]
+    # the first line gives each column's unit, for readers that skip '#' lines (numpy, pandas)
+    assert units[0] == "# units: s" and len(units) == len(header)
+    assert dict(zip(header, units))["tau_2"] == "N m" and dict(zip(header, units))["P_e_X"] == "m"
 
     required = ["t"] + [f"theta_{j}" for j in JOINTS]
     for name in ("theta_d", "e1", "e2", "s", "tau", "x3_hat", "f"):
@@ -281,7 +284,7 @@ def test_signal_mid_run_writes_what_ran(tmp_path, sig):
     assert "end-effector RMS error" in stdout
 
     with (out / "timeseries.csv").open() as f:
-        rows = list(csv.reader(f))[1:]
+        rows = list(csv.reader(f))[2:]  # after the units and the header
     assert 1 <= len(rows) < duration * rate + 1
     # The file holds the ticks that ran, not the preallocated tail of NaN.
     assert all(math.isfinite(float(r[1])) for r in rows)

@@ -76,7 +76,7 @@ def run(config_path, emulate, port, can_spec, scenario_file, controller, duratio
     emulation = emulation_request(click.get_current_context().params, rate) if emulate else None
     req = RunRequest(controller=controller, duration_s=duration or cfg.trajectory.duration_s, rate_hz=rate,
                      out_dir=out_dir or default_out_dir(mode, controller), port=port, can=can_spec, emulation=emulation,
-                     scenario_name=scenario.name if scenario is not None else None, viewer=viewer)
+                     scenario_name=scenario.name if scenario is not None else None, viewer=viewer, scenario=scenario)
     sys.exit(run_loop(cfg, req))
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from mobets.core.config import MobetsConfig
+from mobets.core.config import MobetsConfig, ScenarioConfig
 from mobets.emulation import EmulationRequest
 from mobets.telemetry.viewer import ViewerSpec
 
@@ -30,6 +30,7 @@ class RunRequest:
     emulation: EmulationRequest | None = None  # --emulate: what the emulator is asked for, whole
     scenario_name: str | None = None
     viewer: ViewerSpec = ViewerSpec("none")
+    scenario: ScenarioConfig | None = None  # --emulate: the emulated robot's, for the run folder
 
     @property
     def emulate(self) -> bool:
