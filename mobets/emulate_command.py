@@ -7,6 +7,7 @@ import os
 import sys
 from pathlib import Path
 
+from mobets import log
 from mobets.core.config import MobetsConfig, ScenarioConfig
 from mobets.emulation import EmulationRequest
 from mobets.emulator_registry import RunningEmulator, register, unregister
@@ -23,6 +24,7 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, request: EmulationR
     # busy with a packet could keep the other's waiting reply out for that long.
     sys.setswitchinterval(0.0002)
     stop = stop_event()
+    say = log.get("emulate")
     emulator = Emulator(cfg, scenario, options).start()
     watch = StandaloneWatch(emulator, cfg.emulator.max_lag_ms)
     try:
@@ -32,18 +34,18 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, request: EmulationR
         if print_ports:
             print(json.dumps({**emulator.ports, **emulator.clock_handles()}), flush=True)
         else:
-            print(f"mobets emulate: Dynamixel (Protocol {emulator.robot.protocol}.0) on {emulator.ports['dynamixel']}, "
-                  f"wheel boards (SLCAN) on {emulator.ports['can']}; Ctrl-C stops", file=sys.stderr, flush=True)
+            say.info(f"Dynamixel (Protocol {emulator.robot.protocol}.0) on {emulator.ports['dynamixel']}, "
+                     f"wheel boards (SLCAN) on {emulator.ports['can']}; Ctrl-C stops")
         said: set[str] = set()
         while not stop.wait(0.05):
             warning = watch.poll()
             if warning is not None:
-                print(f"mobets emulate: {warning}", file=sys.stderr, flush=True)
+                say.warning(warning)
             for note in emulator.scheduling_notes() - said:
-                print(f"mobets emulate: {note}", file=sys.stderr, flush=True)
+                say.info(note)
                 said.add(note)
             if emulator.error is not None:
-                print(f"mobets emulate: error: {emulator.error}", file=sys.stderr)
+                say.error(emulator.error)
                 return 1
     finally:
         unregister(os.getpid())
@@ -58,6 +60,9 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, request: EmulationR
                                            "torque_on": states,
                                            "realtime_lag_ms": physics.lag if physics is not None else None,
                                            **lag}) + "\n")
-    print(f"mobets emulate: stopped at robot time {emulator.robot.t:.3f} s; "
-          f"torque on: {', '.join(on) if on else 'none'}", file=sys.stderr, flush=True)
+    stopped = f"stopped at robot time {emulator.robot.t:.3f} s; torque on: {', '.join(on) if on else 'none'}"
+    if on:
+        say.warning(stopped)  # a motor still driving when the emulator stops is news
+    else:
+        say.info(stopped)
     return Exit.INTERRUPTED  # it serves until a signal stops it: Ctrl-C or SIGTERM, as the README's table says

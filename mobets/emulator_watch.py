@@ -86,7 +86,7 @@ class StandaloneWatch:
                 self.state = "done"
             elif self.watch.breach is None and self.watch.check(robot.t - robot.control_origin):
                 lag_s, t = self.watch.breach
-                return (f"warning: the emulated robot fell {1e3 * lag_s:.1f} ms behind the wall clock at t = {t:.2f} s "
+                return (f"the emulated robot fell {1e3 * lag_s:.1f} ms behind the wall clock at t = {t:.2f} s "
                         f"of control (emulator.max_lag_ms = {1e3 * self.watch.max_lag_s:g}): the host's run is no "
                         "real-time test from here; fewer programs running, or a lower --rate")
         return None

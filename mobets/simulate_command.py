@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 from mobets.core.config import MobetsConfig, ScenarioConfig
 from mobets.metrics import run_metrics
+from mobets import log
 from mobets.outputs import default_out_dir, prepare_out_dir, write_metrics, write_run
+from mobets.provenance import write_provenance
 from mobets.simulate import Simulation
 from mobets.summary import summary_table
 from mobets.telemetry.live import close_into, hold_serving, open_telemetry
@@ -45,9 +46,10 @@ def run_simulate(cfg: MobetsConfig, scenario: ScenarioConfig, controller: str, d
     rate_hz = rate_hz if rate_hz is not None else cfg.loop.rate_hz
     out_dir = out_dir or default_out_dir("simulate", controller)
     prepare_out_dir(out_dir)
+    write_provenance(out_dir, cfg, scenario, None)
     result = Simulation(cfg, scenario, controller, duration_s, rate_hz).run()
     if result.timeseries.rows == 0:
-        print("mobets: interrupted before the first tick; nothing to write", file=sys.stderr)
+        log.get().info("interrupted before the first tick; nothing to write")
         return 130
     metrics = simulation_metrics(cfg, scenario, controller, rate_hz, duration_s, result)
     metrics["config"] = str(config_path)

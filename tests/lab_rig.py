@@ -27,7 +27,8 @@ def mobets(*args: str, env: dict | None = None, timeout: float = 120, cwd: Path 
 
 @contextlib.contextmanager
 def standalone_emulator(*args: str, env: dict | None = None):
-    """`mobets emulate ARGS --print-ports`: yields (its ports, the process); SIGINT at the end."""
+    """`mobets emulate ARGS --print-ports`: yields (its ports, the process); SIGINT at the end,
+    after which `proc.said` holds what it wrote (stdout, stderr)."""
     proc = subprocess.Popen([str(MOBETS), "emulate", "--print-ports", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True,
                             env={**os.environ, **(env or {})})
@@ -37,7 +38,7 @@ def standalone_emulator(*args: str, env: dict | None = None):
         if proc.poll() is None:
             proc.send_signal(signal.SIGINT)
         try:
-            proc.communicate(timeout=30)
+            proc.said = proc.communicate(timeout=30)
         except subprocess.TimeoutExpired:
             proc.kill()
-            proc.communicate()
+            proc.said = proc.communicate()

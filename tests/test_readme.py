@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from mobets.cli import cli
+from mobets.cli import VERBOSITY, cli
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -25,7 +25,9 @@ def _usage_lines(command: str) -> str:
 def test_the_usage_names_every_option(command):
     usage = _usage_lines(command)
     assert usage, f"README's usage has no line for mobets {command}"
-    options = [o for p in cli.commands[command].params for o in p.opts if o.startswith("--") and o != "--help"]
+    shared = {o for p in VERBOSITY for o in p.opts}  # on every command: the README says so once
+    options = [o for p in cli.commands[command].params for o in p.opts
+               if o.startswith("--") and o != "--help" and o not in shared]
     missing = [o for o in options if not re.search(re.escape(o) + r"\b", usage)]
     assert not missing, f"mobets {command}: the README's usage leaves out {missing}"
 
@@ -41,3 +43,7 @@ def test_bash_completion_as_the_readme_says():
                                                 "COMP_WORDS": "mobets run --lock", "COMP_CWORD": "2"},
                           capture_output=True, text=True, timeout=60).stdout
     assert "--lockstep" in done, done
+
+
+def test_the_readme_says_once_that_every_command_takes_the_verbosity():
+    assert "Every command also takes `-v`/`--verbose` and `-q`/`--quiet`" in README.read_text()

@@ -711,6 +711,9 @@ def test_the_emulator_killed_mid_run_is_a_safe_stop_with_the_run_written(work):
     m = _metrics(out)
     assert m["exit"] == "safe_stop" and m["exit_code"] == 3, m["exit_reason"]
     assert read_csv(out / "timeseries.csv").rows > 0
+    # and the run says why its links failed: the emulator had gone
+    assert "mobets: error: the emulator had exited (code -9) before the run ended" in stderr, stderr
+    assert m["emulator"]["ended_by_itself"]["exit_code"] == -9
 
 
 # -- bad input --------------------------------------------------------------------------------

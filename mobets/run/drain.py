@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from mobets import log
 from mobets.emulator_watch import EmulatorWatch
 from mobets.loop.cpu import CpuWindow
 from mobets.loop.failure import LoopFailure
@@ -30,9 +31,9 @@ def warn(line: str | None, tty: bool) -> None:
     if line is None:
         return
     if tty:  # over the progress line, which its next update redraws
-        sys.stdout.write("\r\x1b[K")
-        sys.stdout.flush()
-    print(line, file=sys.stderr, flush=True)
+        sys.stderr.write("\r\x1b[K")
+        sys.stderr.flush()
+    log.get().warning(line, extra={"raw": True})
 
 
 class Drain:
@@ -80,9 +81,9 @@ class Drain:
         self.monitor.feed(got)
         now = time.monotonic()
         warn(self.monitor.warning(now), self.tty)
-        if self.tty and now - self._last_progress > PROGRESS_EVERY_S:
-            sys.stdout.write(self.monitor.progress_line())
-            sys.stdout.flush()
+        if self.tty and now - self._last_progress > PROGRESS_EVERY_S and not log.quiet():
+            sys.stderr.write(self.monitor.progress_line())
+            sys.stderr.flush()
             self._last_progress = now
 
     def _take_messages(self) -> None:
@@ -93,7 +94,7 @@ class Drain:
             except EOFError:  # the child closed its end: it has finished, or died
                 break
             if kind == "note":
-                print(f"mobets: {payload}", file=sys.stderr)
+                log.get().info(payload)
             elif kind == "running":  # control starts: the lag and the CPU count from here
                 if self.watch is not None:
                     self.watch.arm()

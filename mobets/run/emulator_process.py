@@ -39,14 +39,23 @@ class EmulatorProcess:
         self.wheels_pid: int | None = self.ports.get("wheels_pid")  # real time: the wheel boards' process
 
     def stop(self) -> dict:
-        if self.proc.poll() is None:
+        """Stop it; its status (torque states, lag), with `ended_by_itself` (its exit code and
+        last line on stderr) when it had exited before it was asked to: the run's link
+        failures then have their cause."""
+        ended = self.proc.poll()
+        if ended is None:
             self.proc.send_signal(signal.SIGTERM)
         try:
             # it writes the ground truth's CSV as it stops: ~15 ms per second of robot time
-            self.proc.wait(timeout=10 + 0.03 * self.duration_s)
+            _, err = self.proc.communicate(timeout=10 + 0.03 * self.duration_s)
         except subprocess.TimeoutExpired:
             self.proc.kill()
-        return json.loads(self.status.read_text()) if self.status.exists() else {}
+            _, err = self.proc.communicate()
+        status = json.loads(self.status.read_text()) if self.status.exists() else {}
+        if ended is not None:
+            lines = [line for line in (err or "").splitlines() if line.strip()]
+            status["ended_by_itself"] = {"exit_code": ended, "last_line": lines[-1] if lines else None}
+        return status
 
 
 

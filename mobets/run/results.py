@@ -110,7 +110,8 @@ def metrics(cfg: MobetsConfig, req: RunRequest, result: dict, ts: Timeseries | N
         m["emulator"] = {"torque_on_at_exit": [k for k, v in status.get("torque_on", {}).items() if v],
                          "robot_time_s": status.get("robot_time_s"), "cycles": status.get("cycles"),
                          "realtime_lag_ms": status.get("realtime_lag_ms"),
-                         "max_lag_ms": cfg.emulator.max_lag_ms if not req.lockstep else None}
+                         "max_lag_ms": cfg.emulator.max_lag_ms if not req.lockstep else None,
+                         "ended_by_itself": status.get("ended_by_itself")}
     return m
 
 

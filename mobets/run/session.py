@@ -27,7 +27,9 @@ from mobets.loop.failure import LoopFailure
 from mobets.loop.monitor import LoopMonitor
 from mobets.loop.process import LoopSpec, start_loop
 from mobets.loop.rows import WIDTH
+from mobets import log
 from mobets.outputs import prepare_out_dir, write_metrics, write_run
+from mobets.provenance import add_devices, write_provenance
 from mobets.run.drain import Drain
 from mobets.run.emulator_process import EmulatorProcess, links, truth_of
 from mobets.run.partial import PartialRun
@@ -67,6 +69,7 @@ class RunSession:
         if req.emulation is not None:
             self.emulator = EmulatorProcess(req.emulation, req.duration_s, req.out_dir)
         dxl_url, can_if, can_ch = links(req, self.emulator)
+        write_provenance(req.out_dir, cfg, req.scenario, {"dynamixel": dxl_url, "can": f"{can_if}:{can_ch}"})
         self.ring = TelemetryRing.create(max(256, int(RING_SECONDS * req.rate_hz)), WIDTH)
         spec = LoopSpec(cfg, req.controller, req.duration_s, req.rate_hz, dxl_url, can_if, can_ch, req.lockstep,
                         self.ring.name, self.ring.capacity, delays_s=req.delays_s)
@@ -82,7 +85,7 @@ class RunSession:
         self.cpu = CpuWindow({"loop": self.loop.proc.pid, "emulator": emulator.proc.pid if emulator else None,
                               "wheels": emulator.wheels_pid if emulator else None,
                               "physics": emulator.physics_pid if emulator else None, "parent": os.getpid()})
-        self.tty = sys.stdout.isatty()
+        self.tty = sys.stderr.isatty()  # the progress line's terminal
         n = int(math.floor(req.duration_s * req.rate_hz + 1e-9)) + 1
         self.partial = PartialRun(req.out_dir, header(req, "running", "the run has not ended", Exit.FAILURE), cfg)
         self._drain = Drain(self.ring, self.loop, self.telemetry, LoopMonitor(req.rate_hz, n), self.watch,
@@ -99,10 +102,14 @@ class RunSession:
         finally:
             self.ring.close()
             self.status = self.emulator.stop() if self.emulator is not None else {}
+            ended = self.status.get("ended_by_itself")
+            if ended is not None:
+                log.get().error(f"the emulator had exited (code {ended['exit_code']}) before the run ended: "
+                                f"{ended['last_line'] or 'it said nothing'}")
             if self.watch is not None:
                 self.watch.close()
-        if self.tty:
-            sys.stdout.write("\n")
+        if self.tty and not log.quiet():
+            sys.stderr.write("\n")
 
     # -- finish ------------------------------------------------------------------------------
     def finish(self) -> int:
@@ -144,7 +151,7 @@ class RunSession:
         """The loop's process gave no result (it could not start, or it died): the reason on
         stderr and in metrics.json (no tick ran), and the exit code its type chose."""
         close_telemetry(self.telemetry)
-        print(f"mobets: error: {failure.line}", file=sys.stderr)
+        log.get().error(failure.line)
         write_metrics(self.req.out_dir, {**header(self.req, failure.outcome, failure.line, failure.exit_code),
                                          "loop": {"ticks": 0}})
         return failure.exit_code
@@ -164,12 +171,13 @@ class RunSession:
             write_run(req.out_dir, m, ts)
         else:
             write_metrics(req.out_dir, m)
+        add_devices(req.out_dir, m.get("robot"))
         self._report(m, result)
         self._close_recording(m, ts if truth is not None else None)
         code = exit_for(result["exit"])
         if code in (Exit.EMULATOR_LAG, Exit.SAFE_STOP):
             kind = "emulator lag" if code is Exit.EMULATOR_LAG else "safe stop"
-            print(f"mobets: {kind}: {result['exit_reason']}", file=sys.stderr)
+            log.get().error(result["exit_reason"], extra={"label": kind})
         return code
 
     def _report(self, m: dict, result: dict) -> None:
@@ -180,7 +188,7 @@ class RunSession:
             print(delays_line(m["loop"]["delays_ms"], self.req.rate_hz))
         # A motor that could not be switched off is for the terminal too, not only the file.
         for e in result.get("deactivate_errors", []):
-            print(f"mobets: warning: switching the motors off: {e}", file=sys.stderr)
+            log.get().warning(f"switching the motors off: {e}")
 
     def _close_recording(self, m: dict, truth_ts: Timeseries | None) -> None:
         telemetry, out_dir = self.telemetry, self.req.out_dir
