@@ -8,11 +8,12 @@ import sys
 import click
 
 from mobets.cli.commands import emulate, report, run, simulate, urdf
-from mobets.cli.lab import bench, check, ports, scan, setup
+from mobets.cli.lab import bench, check, jog, ports, scan, setup
 from mobets.core.config import ConfigError
 from mobets.drivers.dynamixel.errors import DynamixelError
 from mobets.drivers.transport import TransportError
 from mobets.drivers.wheels.errors import WheelBusError
+from mobets import log
 from mobets.exits import Exit, NotReady
 from mobets.loop.failure import BAD_INPUT
 
@@ -30,12 +31,28 @@ def cli() -> None:
     """mobets: ESO-NFTSM control of the Mob-ETS mobile manipulator."""
 
 
-for _command in (simulate, run, emulate, report, urdf, ports, scan, setup, check, bench):
+def _verbosity(level: int):
+    def set_level(ctx, param, value):
+        if value:
+            log.configure(level)
+    return set_level
+
+
+VERBOSITY = (  # defined once, on every command: what is said on stderr besides the warnings
+    click.Option(["--verbose", "-v"], is_flag=True, expose_value=False, is_eager=True, callback=_verbosity(log.VERBOSE),
+                 help="Say more on stderr: the details of each step."),
+    click.Option(["--quiet", "-q"], is_flag=True, expose_value=False, is_eager=True, callback=_verbosity(log.QUIET),
+                 help="Only warnings and errors on stderr: no notes, no progress line."),
+)
+
+for _command in (simulate, run, emulate, report, urdf, ports, scan, setup, check, jog, bench):
+    _command.params.extend(VERBOSITY)
     cli.add_command(_command)
 
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point: one line and a non-zero exit for anything a user can fix."""
+    say = log.get()
     try:
         cli.main(args=argv, prog_name="mobets", standalone_mode=False)
     except click.exceptions.Exit as e:
@@ -44,26 +61,26 @@ def main(argv: list[str] | None = None) -> None:
         e.show()
         sys.exit(EXIT_BAD_INPUT)
     except click.exceptions.Abort:  # click's name for a KeyboardInterrupt inside a command
-        click.echo("mobets: interrupted", err=True)
+        say.warning("mobets: interrupted", extra={"raw": True})
         sys.exit(EXIT_INTERRUPTED)
     except ConfigError as e:
         for line in str(e).splitlines():
-            click.echo(f"mobets: error: {line}", err=True)
+            say.error(line)
         sys.exit(EXIT_BAD_INPUT)
     except NotReady as e:
-        click.echo(f"mobets: not ready: {e}", err=True)
+        say.error(str(e), extra={"label": "not ready"})
         sys.exit(Exit.NOT_READY)
     except BAD_INPUT_ERRORS as e:
-        click.echo(f"mobets: error: {e}", err=True)
+        say.error(str(e))
         sys.exit(EXIT_BAD_INPUT)
     except DEVICE_ERRORS as e:
-        click.echo(f"mobets: error: {e}", err=True)
+        say.error(str(e))
         sys.exit(Exit.LOOP_ERROR)
     except KeyboardInterrupt:
-        click.echo("mobets: interrupted", err=True)
+        say.warning("mobets: interrupted", extra={"raw": True})
         sys.exit(EXIT_INTERRUPTED)
     except Exception as e:  # a bug: say so in one line unless asked for the traceback
         if os.environ.get("MOBETS_DEBUG"):
             raise
-        click.echo(f"mobets: internal error: {type(e).__name__}: {e} (set MOBETS_DEBUG=1 for the traceback)", err=True)
+        say.error(f"{type(e).__name__}: {e} (set MOBETS_DEBUG=1 for the traceback)", extra={"label": "internal error"})
         sys.exit(EXIT_FAILURE)

@@ -10,14 +10,16 @@ from pathlib import Path
 
 import click
 
+from mobets import log
 from mobets.cli.options import config_option, set_option
 from mobets.core.config import DEFAULT_CONFIG, load_config
 from mobets.exits import NotReady
 from mobets.firmware_mock.servo_variants import SERVO_HELP
 from mobets.lab.scan import DEFAULT_BAUDS
+
+JOG_JOINTS = ("R", "L", "1", "2", "3")  # mobets.lab.jog.JOINTS, without loading the model to list them
 from mobets.drivers.dynamixel.tables import P2_OPERATING_MODES as P2_MODES
 
-quiet_option = click.option("--quiet", "-q", is_flag=True, help="No progress line on stderr.")
 
 
 @click.command(short_help="The serial ports, CAN interfaces and running emulators.")
@@ -35,8 +37,8 @@ class Progress:
     """One line on stderr, rewritten in place on a terminal; nothing when --quiet or piped
     (a log has no use for a hundred updates)."""
 
-    def __init__(self, enabled: bool):
-        self.enabled = enabled and sys.stderr.isatty()
+    def __init__(self):
+        self.enabled = not log.quiet() and sys.stderr.isatty()
         self._width = 0
 
     def say(self, text: str) -> None:
@@ -63,8 +65,9 @@ def _robot_or_emulator(config_path, overrides, port, can_spec, emulate: bool, se
     from mobets.emulation import EmulationRequest
     from mobets.run.emulator_process import EmulatorProcess
 
-    request = EmulationRequest(config_path=config_path, overrides=tuple(overrides), servos=tuple(servos),
-                               lockstep=lockstep)
+    # the robot on a bench: friction and the model's errors, nothing pushing it
+    request = EmulationRequest(config_path=config_path, scenario_path=DEFAULT_CONFIG.parent / "scenarios" / "lab.toml",
+                               overrides=tuple(overrides), servos=tuple(servos), lockstep=lockstep)
     with tempfile.TemporaryDirectory(prefix="mobets-emulate-") as folder:
         emulator = EmulatorProcess(request, 0.0, Path(folder))
         try:
@@ -88,14 +91,13 @@ def _parsed(parse, value):
               help="The rates to try, in bit/s, comma-separated; 'all' for every Dynamixel rate.")
 @click.option("--ids", default="0-252", show_default=True, metavar="RANGE", help="The IDs to look for, e.g. 1-3,10.")
 @click.option("--json", "as_json", is_flag=True, help="One JSON list on stdout, for scripts.")
-@quiet_option
-def scan(port: str, protocol: str, bauds: str, ids: str, as_json: bool, quiet: bool) -> None:
+def scan(port: str, protocol: str, bauds: str, ids: str, as_json: bool) -> None:
     """Find every Dynamixel servo on PORT. Exit 6 when none answers."""
     from mobets.lab.scan import describe, parse_bauds, parse_ids, scan as scan_port
 
     rates, wanted = _parsed(parse_bauds, bauds), _parsed(parse_ids, ids)
     protocols = (2, 1) if protocol == "both" else (int(protocol),)
-    progress = Progress(not quiet)
+    progress = Progress()
     try:
         found = scan_port(port, protocols, rates, wanted, progress=lambda s: progress.say(
             f"scan: Protocol {s.protocol}.0 at {s.baud} bps: {s.done}/{s.total} IDs; {s.found} found"))
@@ -147,9 +149,8 @@ def check(config_path, port, can_spec, emulate, servos, as_json, overrides) -> N
 @click.option("--emulate", is_flag=True, help="Bench the emulated robot's link (started and stopped here, in real time).")
 @click.option("--cycles", type=click.IntRange(min=10), default=1000, show_default=True, help="Cycles to time.")
 @click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout, for scripts.")
-@quiet_option
 @set_option
-def bench(config_path, port, can_spec, emulate, cycles, as_json, quiet, overrides) -> None:
+def bench(config_path, port, can_spec, emulate, cycles, as_json, overrides) -> None:
     """The bus cycle `mobets run` makes every period (zero setpoints: the motors are enabled
     but drive nothing, and are off at the end), CYCLES times: p50/p99 against the wire
     limit at the configured baud, the failed cycles, retries and timeouts."""
@@ -160,7 +161,7 @@ def bench(config_path, port, can_spec, emulate, cycles, as_json, quiet, override
     if port is not None and can_spec is None:
         raise click.UsageError("--port needs --can IFACE:CHANNEL for the wheel boards, e.g. --can slcan:/dev/ttyACM0")
     cfg = load_config(config_path, overrides)
-    progress = Progress(not quiet)
+    progress = Progress()
     with _robot_or_emulator(config_path, overrides, port, can_spec, emulate, lockstep=False) as (port, can_spec):
         try:
             result = bench_bus(cfg, port, can_spec, cycles, lambda k: progress.say(f"bench: {k}/{cycles} cycles"))
@@ -236,3 +237,49 @@ def _from_config(cfg, joint: int, protocol: int, flags):
                   bus_watchdog_ms=bus.bus_watchdog_ms if p2 and bus.bus_watchdog_ms > 0 else None)
     given = {k: v for k, v in vars(flags).items() if v is not None}
     return Wanted(**{**vars(base), **given})
+
+
+@click.command(short_help="Move one joint (arm or wheel) to a target, slowly, then switch every motor off.")
+@click.argument("joint", type=click.Choice(JOG_JOINTS))
+@config_option
+@click.option("--to", "to_rad", type=float, default=None, help="The target angle, rad (an arm joint's, inside its limits).")
+@click.option("--by", "by_rad", type=float, default=None, help="Or a move from where it stands, rad.")
+@click.option("--speed", "speed_rad_s", type=click.FloatRange(min=0.01, max=2.0), default=0.3, show_default=True,
+              help="The profile's peak speed, rad/s.")
+@click.option("--torque-fraction", type=click.FloatRange(min=0.05, max=1.0), default=0.3, show_default=True,
+              help="Of each joint's torque limit, the most the jog uses.")
+@click.option("--port", default=None, metavar="DEV|URL", help="The servos' port, e.g. /dev/ttyUSB0.")
+@click.option("--can", "can_spec", default=None, metavar="IFACE:CHANNEL", help="The wheel boards' bus.")
+@click.option("--emulate", is_flag=True, help="Jog the emulated robot (started and stopped here, in real time).")
+@click.option("--json", "as_json", is_flag=True, help="One JSON object on stdout, for scripts.")
+@set_option
+def jog(joint, config_path, to_rad, by_rad, speed_rad_s, torque_fraction, port, can_spec, emulate, as_json,
+        overrides) -> None:
+    """Move JOINT (R, L: the wheels; 1, 2, 3: the arm's) to --to or --by on a smooth profile,
+    holding the others where they stand, at a low torque limit; every motor off at the end
+    and on every way out. A wheel turning moves the robot: give it room. Exit 6 when the
+    joint ends more than one encoder count off its target."""
+    from mobets.lab.jog import JogRequest, describe, jog as jog_joint
+
+    if (to_rad is None) == (by_rad is None):
+        raise click.UsageError("give exactly one of --to RAD or --by RAD")
+    if joint in ("R", "L") and to_rad is not None:
+        raise click.UsageError("a wheel turns without end: give it --by RAD")
+    if emulate == (port is not None):
+        raise click.UsageError("give exactly one of --emulate or --port DEV (with --can)")
+    if port is not None and can_spec is None:
+        raise click.UsageError("--port needs --can IFACE:CHANNEL for the wheel boards, e.g. --can slcan:/dev/ttyACM0")
+    cfg = load_config(config_path, overrides)
+    request = JogRequest(joint, to_rad, by_rad, speed_rad_s, torque_fraction)
+    progress = Progress()
+    with _robot_or_emulator(config_path, overrides, port, can_spec, emulate, lockstep=False) as (port, can_spec):
+        try:
+            result = jog_joint(cfg, port, can_spec, request, lambda t, q: progress.say(f"jog: {t:.1f} s, {q:+.4f} rad"))
+        except ValueError as e:  # a target outside the joint's limits: refused before anything moved
+            raise click.BadParameter(str(e)) from None
+        finally:
+            progress.done()
+    click.echo(json.dumps(result.as_dict(), indent=2) if as_json else describe(result))
+    if not result.arrived:
+        raise NotReady(f"joint {joint} ended {result.error_counts:.1f} counts off its target "
+                       f"{result.target_rad:+.4f} rad after {result.seconds:.1f} s")
