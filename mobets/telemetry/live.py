@@ -7,11 +7,11 @@ still records run.rrd, but `mobets --help` stays quick.
 from __future__ import annotations
 
 import os
-import sys
 import threading
 import time
 from pathlib import Path
 
+from mobets import log
 from mobets.core.config import MobetsConfig
 from mobets.signals import sigterm_as_interrupt
 from mobets.telemetry.viewer import ViewerSpec
@@ -45,19 +45,18 @@ def open_telemetry(out_dir: Path, viewer: ViewerSpec, *, run_name: str, cfg: Mob
     builder.join()
     if "error" in made:
         e = made["error"]
-        print(f"mobets: warning: no Rerun recording for this run ({type(e).__name__}: {e})", file=sys.stderr)
+        log.get().warning(f"no Rerun recording for this run ({type(e).__name__}: {e})")
         return None
     telemetry = made["telemetry"]
     if telemetry.viewer_error:
-        print(f"mobets: warning: no live view ({telemetry.viewer_error}); recording to {telemetry.rrd}",
-              file=sys.stderr)
+        log.get().warning(f"no live view ({telemetry.viewer_error}); recording to {telemetry.rrd}")
     elif telemetry.viewer_url and viewer.mode == "serve":
         where = telemetry.web_viewer_url or telemetry.viewer_url
-        print(f"mobets: live view at {where} (rerun --connect {telemetry.viewer_url})", file=sys.stderr)
+        log.get().info(f"live view at {where} (rerun --connect {telemetry.viewer_url})")
         if viewer.open_to_the_network:
-            print(f"mobets: warning: --viewer serve={viewer.bind}: the live view listens on {viewer.bind}, so "
-                  "anyone who can reach this machine can watch the robot's stream, or send to it; "
-                  "plain --viewer serve keeps it to this machine", file=sys.stderr)
+            log.get().warning(f"--viewer serve={viewer.bind}: the live view listens on {viewer.bind}, so "
+                              "anyone who can reach this machine can watch the robot's stream, or send to it; "
+                              "plain --viewer serve keeps it to this machine")
     return telemetry
 
 
@@ -69,10 +68,10 @@ def close_telemetry(telemetry) -> dict | None:
     known = telemetry.viewer_error  # said when it was opened: once is enough
     result = telemetry.close()
     if result.get("dropped_chunks"):
-        print(f"mobets: warning: the live view fell behind and dropped {result['dropped_rows']} rows "
-              f"(run.rrd lacks them too; timeseries.csv has every row)", file=sys.stderr)
+        log.get().warning(f"the live view fell behind and dropped {result['dropped_rows']} rows "
+                          f"(run.rrd lacks them too; timeseries.csv has every row)")
     if result.get("viewer_error") and result["viewer_error"] != known:
-        print(f"mobets: warning: live view: {result['viewer_error']}", file=sys.stderr)
+        log.get().warning(f"live view: {result['viewer_error']}")
     return result
 
 
@@ -94,7 +93,7 @@ def hold_serving(telemetry) -> None:
     if telemetry is None or telemetry.viewer.mode != "serve" or telemetry.viewer_error:
         return
     where = telemetry.web_viewer_url or telemetry.viewer_url
-    print(f"mobets: the run is done; still serving it at {where} (Ctrl-C to stop)", file=sys.stderr)
+    log.get().info(f"the run is done; still serving it at {where} (Ctrl-C to stop)")
     try:
         with sigterm_as_interrupt():
             while True:
