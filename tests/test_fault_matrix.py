@@ -4,7 +4,7 @@ Each row is a lock-step run of the control loop on the real drivers and bytes wi
 fault attached as `mobets run --emulate --lockstep --fault ...` attaches it (fault_rig:
 in this process, over null modems, so that twenty cases cost twenty runs and not sixty
 processes). Every row ends with every motor off, seen from the devices' side. The kills
-and the hung host are real-time cases in test_run_e2e.py. docs/reliability.md names, for
+and the hung host are real-time cases in test_run_kills.py. docs/reliability.md names, for
 each of its rows, the test here (or there) that holds it; test_every_row_of_the_doc_is_held
 checks that those exist.
 """

@@ -11,14 +11,10 @@ run again (see TIMING_TROUBLE). No timing value is asserted: the VM stalls.
 from __future__ import annotations
 
 import json
-import os
-import pty
 import re
 import select
-import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -29,14 +25,23 @@ from mobets.drivers.wheels.can_io import open_can_bus
 from mobets.drivers.wheels.frames import Fault
 
 from mobets.core.config import load_config
-from mobets.firmware_mock.truth import read_truth
 from mobets.timeseries import read_csv
+from run_rig import (
+    MOBETS,
+    MOTORS,
+    _start,
+    _run,
+    _rrd_ticks,
+    _metrics,
+    _assert_no_traceback,
+    _retrying,
+    _realtime_run,
+    _interrupt_mid_run,
+)
 
-MOBETS = Path(sys.executable).parent / "mobets"
 CONTROLLERS = ("nftsm", "eso-nftsm")
 RATE = 250.0
 LOCKSTEP = ("--duration", "1.5", "--rate", "250")
-MOTORS = {"servo_1", "servo_2", "servo_3", "wheel_1", "wheel_2"}
 PARALLEL = 4  # lock-step and simulate runs at once (2 cores; each lock-step run is 3 processes)
 
 # Tolerances of `run --emulate --lockstep` against `simulate` on the same scenario (1.5 s at
@@ -57,81 +62,6 @@ PARALLEL = 4  # lock-step and simulate runs at once (2 cores; each lock-step run
 EE_RMS_REL = 0.02
 CONVERGENCE_PERIODS = 2
 AFTER_CONVERGENCE_REL = 0.25
-
-
-def _default_sigint() -> None:
-    # A child of a background job inherits SIGINT ignored; a user's terminal gives the default.
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
-
-
-def _start(args, cwd: Path, **kw) -> subprocess.Popen:
-    return subprocess.Popen([str(MOBETS), *map(str, args)], cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, preexec_fn=_default_sigint, **kw)
-
-
-def _run(args, cwd: Path, timeout: float = 180) -> subprocess.CompletedProcess:
-    return subprocess.run([str(MOBETS), *map(str, args)], cwd=cwd, capture_output=True, text=True,
-                          timeout=timeout, preexec_fn=_default_sigint)
-
-
-def _rrd_ticks(path: Path) -> dict[str, int]:
-    """entity -> rows on the tick timeline, read with Rerun's own reader."""
-    import rerun as rr
-
-    rows: dict[str, int] = {}
-    for chunk in rr.chunk.RrdReader(path).stream():
-        if not chunk.is_static and not chunk.is_empty and "tick" in chunk.timeline_names:
-            entity = chunk.entity_path.lstrip("/")
-            rows[entity] = rows.get(entity, 0) + chunk.to_record_batch().num_rows
-    return rows
-
-
-def _metrics(out: Path) -> dict:
-    return json.loads((out / "metrics.json").read_text())
-
-
-def _assert_no_traceback(stderr: str) -> None:
-    assert "Traceback" not in stderr, stderr
-
-
-# Real time on this VM: the emulator is Python, and at 500 Hz it keeps a core busy on its
-# own (measured: ~100 % of one core during the loop, 30 % of it physics) while sharing two
-# cores with the loop and its parent; now and then it answers 20-100 ms late. The loop
-# then does what it must on a robot: the failed reads run out their budget (10 in a row,
-# 100 ms) or the wheel boards' 50 ms watchdog trips, and it stops safely (exit 3; or 4
-# when a reply came too late, or a late reply was taken for the next one, while
-# configuring). Measured here: 1 run in 4 to 8 ends so. A real-time run that stopped for
-# such a reason is run again, twice at most, and the retries are printed (pytest -rA);
-# the last attempt must pass. Any other outcome fails at once.
-TIMING_TROUBLE = ("did not answer", "no good read for", "WATCHDOG", "Could not write to serial device",
-                  "no reply after", "the setting was refused", "the servo refused torque")
-ATTEMPTS = 3
-
-
-def _timing_trouble(returncode: int, stderr: str) -> bool:
-    return (returncode in (3, 4) and any(p in stderr for p in TIMING_TROUBLE)
-            or returncode == 5 and "behind the wall clock" in stderr)
-
-
-def _retrying(attempt, out: Path, off_time=lambda result: None):
-    """attempt() -> (result, returncode, stderr); again while the host's timing stopped it,
-    or while off_time(result) says why the attempt was no real-time test though it completed."""
-    for n in range(1, ATTEMPTS + 1):
-        shutil.rmtree(out, ignore_errors=True)
-        result, returncode, stderr = attempt()
-        why = f"stopped on the host's timing: {stderr.strip().splitlines()[-1]}" \
-            if _timing_trouble(returncode, stderr) else off_time(result) if returncode == 0 else None
-        if n == ATTEMPTS or why is None:
-            return result
-        print(f"attempt {n} {why}; run again")
-
-
-def _realtime_run(args, out: Path, cwd: Path) -> subprocess.CompletedProcess:
-    def attempt():
-        r = _run([*args, "--out", out], cwd=cwd)
-        return r, r.returncode, r.stderr
-
-    return _retrying(attempt, out)
 
 
 @pytest.fixture(scope="module")
@@ -359,92 +289,6 @@ def test_an_emulator_that_falls_behind_the_wall_clock_ends_the_run_with_its_own_
     assert 0.4 < ts.time[-1] - ts.time[0] < 1.5
 
 
-def _drain(fd: int, sink: bytearray, timeout: float) -> bool:
-    """Read what the pty has within timeout; False once the other side has closed."""
-    ready, _, _ = select.select([fd], [], [], timeout)
-    if not ready:
-        return True
-    try:
-        chunk = os.read(fd, 4096)
-    except OSError:  # EIO: the slave side closed
-        return False
-    sink.extend(chunk)
-    return bool(chunk)
-
-
-def _interrupt_mid_run(args: list, out: Path, cwd: Path, sig: int, to_group: bool, signalled_at: list | None = None):
-    """Run with stdout on a pty (so that the progress line shows the ticks arriving), wait
-    until it shows the loop running, then signal the parent (or, as a terminal's Ctrl-C
-    does, its whole process group). Returns (signalled, returncode, terminal output,
-    stderr); signalled is False if the run ended before the signal could be sent."""
-
-    def act(proc):
-        if to_group:
-            os.killpg(proc.pid, sig)
-        else:
-            proc.send_signal(sig)
-
-    return _act_mid_run(args, out, cwd, act, signalled_at)
-
-
-def _children(pid: int) -> list[tuple[int, str]]:
-    """(pid, command line) of a process's children."""
-    out = []
-    for child in Path(f"/proc/{pid}/task/{pid}/children").read_text().split():
-        try:
-            out.append((int(child), Path(f"/proc/{child}/cmdline").read_bytes().replace(b"\0", b" ").decode()))
-        except OSError:
-            pass
-    return out
-
-
-def _loop_process(proc) -> int:
-    """The loop's process among `mobets run`'s children (multiprocessing's spawned ones, less
-    its resource tracker; with --emulate, less the emulator)."""
-    found = [pid for pid, cmd in _children(proc.pid)
-             if "spawn_main" in cmd and "resource_tracker" not in cmd and "emulate" not in cmd]
-    assert len(found) == 1, _children(proc.pid)
-    return found[0]
-
-
-def _act_mid_run(args: list, out: Path, cwd: Path, act, signalled_at: list | None = None):
-    """As _interrupt_mid_run, with act(proc) in the place of the signal."""
-    master, slave = pty.openpty()
-    proc = subprocess.Popen([str(MOBETS), *map(str, args), "--out", str(out)], cwd=cwd, stdin=subprocess.DEVNULL,
-                            stdout=slave, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            preexec_fn=_default_sigint)
-    os.close(slave)
-    screen = bytearray()
-    signalled = False
-    try:
-        deadline = time.monotonic() + 120
-        while screen.count(b" tick ") < 2:  # two progress lines: rows are being drained
-            if proc.poll() is not None:
-                while _drain(master, screen, 0.2):
-                    pass
-                return False, proc.returncode, screen.decode(errors="replace"), proc.stderr.read()
-            assert time.monotonic() < deadline, f"the loop never showed progress: {bytes(screen)!r}"
-            _drain(master, screen, 0.2)
-        assert not (out / "metrics.json").exists()  # mid-run: nothing written yet
-        signalled = True
-        if signalled_at is not None:
-            signalled_at.append(time.monotonic())
-        act(proc)
-        deadline = time.monotonic() + 60
-        while proc.poll() is None and time.monotonic() < deadline:
-            _drain(master, screen, 0.2)
-        while _drain(master, screen, 0.2):
-            pass
-        stderr = proc.stderr.read()
-        proc.wait(timeout=5)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-        os.close(master)
-    return signalled, proc.returncode, screen.decode(errors="replace"), stderr
-
-
 @pytest.mark.parametrize("sig, to_group, mode", [
     (signal.SIGINT, False, "realtime"),
     (signal.SIGTERM, False, "realtime"),
@@ -563,228 +407,3 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
     assert set(status["torque_on"]) == MOTORS and not any(status["torque_on"].values())
     # and it watched its own lag over the run's control (from its first cycle to torque off)
     assert status["lag_over_control_max_ms"] is not None and status["max_lag_ms"] == 5.0
-
-
-def test_a_host_killed_with_sigkill_leaves_every_motor_stopped_by_the_devices_own_watchdogs(work):
-    """`mobets run --port` on a standalone emulator, its whole process group SIGKILLed mid-run:
-    nothing of the host can switch a motor off. From the emulator's ground truth, every
-    motor's torque is zero within its device's watchdog (the servos' Bus Watchdog, 100 ms;
-    the boards' own, 50 ms at 250 Hz) of the kill, where the servos were pulling before it."""
-    truth = work / "killed_truth.csv"
-    emu, ports = _standalone(work, truth)
-    killed_at: list[float] = []
-    try:
-        args = ["run", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--duration", "20",
-                "--rate", "250"]
-        signalled, _, _, stderr = _interrupt_mid_run(args, work / "killed", work, signal.SIGKILL, True, killed_at)
-        assert signalled, stderr
-        time.sleep(0.5)  # the devices' watchdogs have their time
-    finally:
-        _stop_standalone(emu)
-    _assert_stopped_within_the_watchdog(truth, killed_at[0])
-
-
-# A servo trips 100 ms after the last instruction it heard, seen at its next 5 ms tick, and
-# the physics takes the new torque at its next 1 ms frame; the emulator, on this loaded VM,
-# hears the host's last bytes up to ~40 ms after they were written (measured: the last
-# torque 54-125 ms after the kill).
-WATCHDOG_STOP_S = 0.100 + 0.010 + 0.040
-
-
-def _assert_stopped_within_the_watchdog(truth: Path, killed_at: float) -> None:
-    """The arm was pulling before the kill, and no motor's torque is left WATCHDOG_STOP_S after it."""
-    mono, tau = _torques(truth)
-    before = (mono > killed_at - 0.2) & (mono < killed_at)
-    assert np.abs(tau[before, 2:]).max() > 0.05  # the arm was pulling against gravity
-    after = mono > killed_at + WATCHDOG_STOP_S
-    assert after.sum() > 100, "the emulator ran on after the kill"
-    assert np.abs(tau[after]).max() == 0.0, np.abs(tau[after]).max(axis=0)
-
-
-def _standalone(work: Path, truth: Path) -> tuple[subprocess.Popen, dict]:
-    emu = subprocess.Popen([str(MOBETS), "emulate", "--print-ports", "--truth", str(truth)], cwd=work,
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    ready, _, _ = select.select([emu.stdout], [], [], 60)
-    assert ready, "the emulator printed no ports"
-    return emu, json.loads(emu.stdout.readline())
-
-
-def _stop_standalone(emu: subprocess.Popen) -> None:
-    emu.send_signal(signal.SIGINT)
-    try:
-        emu.communicate(timeout=30)
-    except subprocess.TimeoutExpired:
-        emu.kill()
-        emu.communicate()
-
-
-def _torques(truth: Path) -> tuple[np.ndarray, np.ndarray]:
-    t = read_truth(truth)
-    return t["mono"], np.column_stack([t[f"tau_{j}"] for j in ("R", "L", "1", "2", "3")])
-
-
-def _kill_loop(proc) -> None:
-    os.kill(_loop_process(proc), signal.SIGKILL)
-
-
-def _kill_parent(proc) -> None:
-    proc.send_signal(signal.SIGKILL)
-
-
-@pytest.mark.parametrize("act", [_kill_loop, _kill_parent], ids=["loop-process", "parent"])
-def test_either_process_of_the_host_killed_leaves_every_motor_stopped(work, act):
-    """The loop's process SIGKILLed (the parent lives), or the parent SIGKILLed (the loop's
-    process lives, and gets a SIGTERM from the kernel): within the servos' watchdog time,
-    every motor's torque is zero in the emulator's ground truth."""
-    truth = work / f"killed-{act.__name__}.csv"
-    emu, ports = _standalone(work, truth)
-    killed_at: list[float] = []
-
-    def on_the_path(proc):  # the approach to the path's start first (4.7 s from where the emulator starts)
-        time.sleep(6.0)
-        killed_at.append(time.monotonic())
-        act(proc)
-
-    try:
-        args = ["run", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--duration", "20",
-                "--rate", "250"]
-        signalled, _, _, stderr = _act_mid_run(args, work / f"killed-{act.__name__}", work, on_the_path)
-        assert signalled, stderr
-        time.sleep(0.5)
-    finally:
-        _stop_standalone(emu)
-    mono, tau = _torques(truth)
-    driving = np.abs(tau).max(axis=1) > 0
-    print("the last torque", mono[driving][-1] - killed_at[0] if driving.any() else None, "s after the kill")
-    _assert_stopped_within_the_watchdog(truth, killed_at[0])
-    # What the run did up to the kill is on disk, and a report reads it as truncated.
-    out = work / f"killed-{act.__name__}"
-    r = _run(["report", out, "--out", work / f"report-{act.__name__}"], cwd=work)
-    assert r.returncode == 0, r.stderr
-    assert "truncated: the run's process ended at t = " in r.stderr, r.stderr
-
-
-def test_a_host_hung_for_a_second_is_stopped_by_the_devices_and_stops_safely_when_it_wakes(work):
-    """SIGSTOP to the whole host for 1 s, then SIGCONT: meanwhile the devices' watchdogs stop
-    every motor; woken, the loop finds the boards' latched watchdog fault and stops safely."""
-    truth = work / "hung.csv"
-    emu, ports = _standalone(work, truth)
-    stopped_at: list[float] = []
-
-    def hang(proc):
-        os.killpg(proc.pid, signal.SIGSTOP)
-        time.sleep(1.0)
-        os.killpg(proc.pid, signal.SIGCONT)
-
-    out = work / "hung"
-    try:
-        args = ["run", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--duration", "20",
-                "--rate", "250"]
-        signalled, rc, _, stderr = _act_mid_run(args, out, work, hang, stopped_at)
-        assert signalled, stderr
-    finally:
-        _stop_standalone(emu)
-    assert rc == 3, stderr
-    _assert_no_traceback(stderr)
-    m = _metrics(out)
-    assert m["exit"] == "safe_stop" and "WATCHDOG" in m["exit_reason"], m["exit_reason"]
-    mono, tau = _torques(truth)
-    hung = (mono > stopped_at[0] + 0.110) & (mono < stopped_at[0] + 0.9)
-    assert hung.sum() > 100 and np.abs(tau[hung]).max() == 0.0, np.abs(tau[hung]).max(axis=0)
-
-
-def test_the_emulator_killed_mid_run_is_a_safe_stop_with_the_run_written(work):
-    """`mobets run --emulate` whose emulator is SIGKILLed mid-run (the robot gone at once):
-    the loop's reads fail, it stops safely (exit 3) and names why; timeseries and metrics
-    are written. (No device is left to switch off, or to ask.)"""
-    out = work / "emulator-killed"
-
-    def kill_emulator(proc):
-        (pid,) = [pid for pid, cmd in _children(proc.pid) if " emulate " in cmd]
-        os.kill(pid, signal.SIGKILL)
-
-    args = ["run", "--emulate", "--duration", "20", "--rate", "250"]
-    signalled, rc, _, stderr = _act_mid_run(args, out, work, kill_emulator)
-    assert signalled, stderr
-    assert rc == 3, (rc, stderr)
-    _assert_no_traceback(stderr)
-    m = _metrics(out)
-    assert m["exit"] == "safe_stop" and m["exit_code"] == 3, m["exit_reason"]
-    assert read_csv(out / "timeseries.csv").rows > 0
-    # and the run says why its links failed: the emulator had gone
-    assert "mobets: error: the emulator had exited (code -9) before the run ended" in stderr, stderr
-    assert m["emulator"]["ended_by_itself"]["exit_code"] == -9
-
-
-# -- bad input --------------------------------------------------------------------------------
-
-def _one_clear_line(r: subprocess.CompletedProcess, prefix: str) -> str:
-    assert r.returncode == 2, (r.returncode, r.stderr)
-    _assert_no_traceback(r.stderr)
-    lines = [x for x in r.stderr.splitlines() if x.startswith(prefix)]
-    assert len(lines) == 1, r.stderr
-    return lines[0]
-
-
-def test_a_port_that_is_not_there_is_bad_input_with_its_reason_kept(work):
-    out = work / "no-port"
-    r = _run(["run", "--port", "/dev/ttyMOBETS-NOPE", "--can", "slcan:/dev/ttyMOBETS-NOPE2", "--duration", "1",
-              "--out", out], cwd=work)
-    line = _one_clear_line(r, "mobets: error: ")
-    assert line.startswith("mobets: error: PortNotFound: ") and "/dev/ttyMOBETS-NOPE" in line
-    m = json.loads((out / "metrics.json").read_text())
-    assert (m["exit"], m["exit_code"], m["loop"]["ticks"]) == ("bad_input", 2, 0)
-
-
-def test_a_port_with_no_servo_behind_it_is_a_loop_that_could_not_start(work):
-    """A pty nobody answers on: the port opens, configure hears no servo. Exit 4, chosen by
-    the error's type in the loop's process (the driver's ConfigurationError, not a
-    ConfigError of ours), with metrics.json saying so."""
-    master, slave = os.openpty()
-    try:
-        out = work / "no-servo"
-        r = _run(["run", "--port", f"pty://{os.ttyname(slave)}", "--can", "slcan:/dev/ttyMOBETS-NOPE",
-                  "--duration", "1", "--out", out], cwd=work)
-        assert r.returncode == 4, (r.returncode, r.stderr)
-        _assert_no_traceback(r.stderr)
-        (line,) = [x for x in r.stderr.splitlines() if x.startswith("mobets: error: ")]
-        assert line.startswith("mobets: error: ConfigurationError: ") and "did not answer" in line
-        m = json.loads((out / "metrics.json").read_text())
-        assert (m["exit"], m["exit_code"]) == ("start_failed", 4)
-    finally:
-        os.close(master)
-        os.close(slave)
-
-
-@pytest.mark.parametrize("args", [[], ["--emulate", "--port", "/dev/ttyUSB0", "--can", "slcan:/dev/ttyACM0"]],
-                         ids=["neither", "both"])
-def test_run_needs_exactly_one_of_emulate_and_port(work, args):
-    r = _run(["run", *args, "--duration", "1", "--out", work / "never"], cwd=work)
-    # click's usage error: the usage, a hint, and the one line that says what is wrong
-    line = _one_clear_line(r, "Error: ")
-    assert "--emulate" in line and "--port" in line
-    assert not (work / "never").exists()
-
-
-def test_run_on_a_port_that_does_not_exist(work):
-    r = _run(["run", "--port", "/dev/nonexistent", "--can", "slcan:/dev/nonexistent", "--duration", "1",
-              "--out", work / "noport"], cwd=work)
-    assert r.stderr.strip().count("\n") == 0, r.stderr  # one line, nothing else
-    line = _one_clear_line(r, "mobets: error: ")
-    assert "/dev/nonexistent" in line
-
-
-def test_run_with_a_bad_rate(work):
-    r = _run(["run", "--emulate", "--set", "loop.rate_hz=-1", "--duration", "1", "--out", work / "badrate"],
-             cwd=work)
-    assert r.stderr.strip().count("\n") == 0, r.stderr
-    line = _one_clear_line(r, "mobets: error: ")
-    assert "loop.rate_hz = -1" in line
-    assert not (work / "badrate").exists()
-
-
-def test_run_with_a_bad_fault_spec_says_so_once(work):
-    r = _run(["run", "--emulate", "--fault", "silent:id=9", "--duration", "1", "--out", work / "badfault"], cwd=work)
-    assert r.stderr.strip().count("\n") == 0, r.stderr
-    line = _one_clear_line(r, "mobets: error: ")
-    assert line == "mobets: error: --fault 'silent:id=9': no servo has id 9; the bus has 1, 2, 3"
