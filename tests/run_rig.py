@@ -112,7 +112,7 @@ def _drain(fd: int, sink: bytearray, timeout: float) -> bool:
 
 
 def _interrupt_mid_run(args: list, out: Path, cwd: Path, sig: int, to_group: bool, signalled_at: list | None = None):
-    """Run with stdout on a pty (so that the progress line shows the ticks arriving), wait
+    """Run with stderr on a pty (so that the progress line shows the ticks arriving), wait
     until it shows the loop running, then signal the parent (or, as a terminal's Ctrl-C
     does, its whole process group). Returns (signalled, returncode, terminal output,
     stderr); signalled is False if the run ended before the signal could be sent."""
@@ -147,21 +147,30 @@ def _loop_process(proc) -> int:
 
 
 def _act_mid_run(args: list, out: Path, cwd: Path, act, signalled_at: list | None = None):
-    """As _interrupt_mid_run, with act(proc) in the place of the signal."""
+    """As _interrupt_mid_run, with act(proc) in the place of the signal. stderr is a pty
+    (the progress line is drawn there, on a terminal); returns (signalled, returncode,
+    stdout, stderr)."""
     master, slave = pty.openpty()
     proc = subprocess.Popen([str(MOBETS), *map(str, args), "--out", str(out)], cwd=cwd, stdin=subprocess.DEVNULL,
-                            stdout=slave, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=slave, text=True, start_new_session=True,
                             preexec_fn=_default_sigint)
     os.close(slave)
     screen = bytearray()
     signalled = False
+
+    def said() -> str:
+        """stderr as a log would hold it: the pty's "\r\n" a newline, and of a line that the
+        progress line redrew ("\r", "\x1b[K"), what was written last."""
+        text = screen.decode(errors="replace").replace("\r\n", "\n").replace("\x1b[K", "")
+        return "\n".join(line.rsplit("\r", 1)[-1] for line in text.split("\n"))
+
     try:
         deadline = time.monotonic() + 120
         while screen.count(b" tick ") < 2:  # two progress lines: rows are being drained
             if proc.poll() is not None:
                 while _drain(master, screen, 0.2):
                     pass
-                return False, proc.returncode, screen.decode(errors="replace"), proc.stderr.read()
+                return False, proc.returncode, proc.stdout.read(), said()
             assert time.monotonic() < deadline, f"the loop never showed progress: {bytes(screen)!r}"
             _drain(master, screen, 0.2)
         assert not (out / "metrics.json").exists()  # mid-run: nothing written yet
@@ -174,14 +183,14 @@ def _act_mid_run(args: list, out: Path, cwd: Path, act, signalled_at: list | Non
             _drain(master, screen, 0.2)
         while _drain(master, screen, 0.2):
             pass
-        stderr = proc.stderr.read()
+        stdout = proc.stdout.read()
         proc.wait(timeout=5)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
         os.close(master)
-    return signalled, proc.returncode, screen.decode(errors="replace"), stderr
+    return signalled, proc.returncode, stdout, said()
 
 
 WATCHDOG_STOP_S = 0.100 + 0.010 + 0.040

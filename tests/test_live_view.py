@@ -120,7 +120,7 @@ def test_simulate_writes_its_run_before_the_viewer_can_lose_it(tmp_path, cfg, fr
     m = json.loads((out / "metrics.json").read_text())  # whole, wherever the Ctrl-C landed
     assert m["exit"] == "completed" and m["tracking"]["ee_rms_mm"] > 0
     ticks = round(0.2 * cfg.loop.rate_hz) + 1  # 0 to 0.2 s, both ends
-    assert len((out / "timeseries.csv").read_text().splitlines()) == 1 + ticks
+    assert len((out / "timeseries.csv").read_text().splitlines()) == 2 + ticks  # the units line, the header
 
 
 def test_an_out_directory_that_cannot_be_made_is_bad_input_before_the_run(tmp_path):
@@ -215,8 +215,8 @@ def test_a_report_refuses_a_time_that_is_not_a_number(short_run, tmp_path):
 
 def test_a_report_refuses_a_header_without_ticks(short_run, tmp_path):
     d = _copy(short_run, tmp_path / "header")
-    header = (d / "timeseries.csv").read_text().splitlines()[0]
-    (d / "timeseries.csv").write_text(header + "\n")
+    units_and_header = (d / "timeseries.csv").read_text().splitlines()[:2]
+    (d / "timeseries.csv").write_text("\n".join(units_and_header) + "\n")
     with pytest.raises(ReportError, match="no ticks"):
         run_report([d], tmp_path / "out")
     (d / "timeseries.csv").write_text("")

@@ -183,7 +183,9 @@ def test_csv_round_trip(tmp_path):
     ts.write_csv(path)
     back = read_csv(path)
     assert back.rows == n
-    assert path.read_text().splitlines()[0].split(",") == ts.header()
+    units, header = path.read_text().splitlines()[:2]
+    assert header.split(",") == ts.header()
+    assert units.removeprefix("# units: ").split(",") == ts.units() and len(ts.units()) == len(ts.header())
     # written with 9 significant digits
     np.testing.assert_allclose(back.time, ts.time, rtol=1e-8, atol=1e-15)
     assert set(back.columns) == set(FIELDS)
@@ -207,7 +209,8 @@ def test_csv_single_row(tmp_path):
 
 def _drop_column(path, name: str) -> None:
     lines = path.read_text().splitlines()
-    at = lines[0].split(",").index(name)
+    header = next(line for line in lines if not line.startswith("#"))  # after the units line
+    at = header.split(",").index(name)
     path.write_text("\n".join(",".join(c for i, c in enumerate(line.split(",")) if i != at) for line in lines) + "\n")
 
 

@@ -398,7 +398,12 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
     ts = read_csv(out / "timeseries.csv")
     late = ts.time >= ts.time[-1] - 0.5
     error = np.abs(ts["theta_meas"][late] - ts["theta_d"][late])
-    assert error[:, 2:].max() < 0.02, error[:, 2:].max(axis=0)
+    rms = np.sqrt(np.mean(error**2, axis=0))
+    print("last 0.5 s: RMS", rms, "max", error.max(axis=0))
+    # RMS, not the largest: on a machine that stalls, one late cycle is a spike (CI saw
+    # 58 mrad for a tick with the RMS of the rest a few mrad); the largest only bounds it.
+    assert rms[2:].max() < 0.01, rms
+    assert error[:, 2:].max() < 0.1, error[:, 2:].max(axis=0)
     assert error[:, :2].max() < 0.1, error[:, :2].max(axis=0)
     # The emulator saw every motor switched off when the run ended.
     assert emu_rc == 130, emu_err  # stopped by its SIGINT

@@ -59,8 +59,8 @@ def _read_metrics(path: Path) -> dict:
 
 def _read_timeseries(path: Path) -> Timeseries:
     try:
-        with path.open() as f:
-            lines = sum(1 for line, _ in zip(f, range(2)) if line.strip())
+        with path.open() as f:  # the lines that count: the header and a first tick (not the units line)
+            lines = sum(1 for line, _ in zip((x for x in f if x.strip() and not x.startswith("#")), range(2)))
     except (OSError, UnicodeDecodeError) as e:
         raise ReportError(f"{path}: cannot be read ({e}); rerun the run that wrote it") from None
     if lines == 0:
