@@ -93,15 +93,12 @@ def test_bad_latency_is_one_line_and_exit_2(tmp_path, args, says):
     assert says in r.stderr and "Traceback" not in r.stderr
 
 
-def _realtime(tmp_path: Path, name: str) -> dict:
+def _realtime(tmp_path: Path, name: str) -> tuple[dict, str]:
     out = tmp_path / name
     r = subprocess.run([str(MOBETS), "run", "--emulate", "--viewer", "none", "--rate", "250", "--duration", "4",
                         "--out", str(out)], capture_output=True, text=True, timeout=300)
     assert r.returncode in (0, 5), r.stderr  # 5: the machine fell behind the wall clock
-    m = json.loads((out / "metrics.json").read_text())
-    if r.returncode == 0:
-        assert "to replay them: --lockstep --rate 250 --latency-ms" in r.stdout
-    return m
+    return json.loads((out / "metrics.json").read_text()), r.stdout
 
 
 def _kept_the_rate(metrics: dict) -> bool:
@@ -114,7 +111,7 @@ def test_lockstep_playing_the_delays_a_realtime_run_measured_tracks_as_that_run(
     """A real-time run measures its delays (loop.delays_ms); lock-step playing them gives
     its tracking, deterministically, within 30 %: CI's stand-in for a real-time run."""
     for attempt in range(3):
-        realtime = _realtime(tmp_path, f"realtime{attempt}")
+        realtime, said = _realtime(tmp_path, f"realtime{attempt}")
         if realtime["exit"] == "completed" and _kept_the_rate(realtime):
             break
         assert realtime["exit"] in ("completed", "emulator_lag"), realtime["exit_reason"]
@@ -125,6 +122,8 @@ def test_lockstep_playing_the_delays_a_realtime_run_measured_tracks_as_that_run(
                     "the deadlines missed)")
     d = realtime["loop"]["delays_ms"]
     assert 0.0 < d["write"] < 4.0  # a sample is taken after the deadline, its torque acts within the period
+    if max(d["write"], d["wheels"]) < 4.0:  # delays lock-step can play: the run says how
+        assert "to replay them: --lockstep --rate 250 --latency-ms" in said
     replay = _lockstep(tmp_path, "replay", "--latency-ms", f"{d['read']},{d['write']},{d['wheels']}")["tracking"]
     rt = realtime["tracking"]
     assert rt["converged"] and replay["converged"]
