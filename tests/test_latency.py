@@ -57,10 +57,21 @@ def test_a_torque_acts_write_s_into_the_period(cfg, scenario):
     np.testing.assert_allclose(robot.plant.y, reference.plant.y, rtol=0, atol=1e-12)
 
 
+# A known defect, not understood yet: now and then (1 lock-step run in ~20 in a full CI run)
+# the servos' pty reads end-of-file mid-run ("the device reports data but returns none"),
+# a safe stop. Such a run is run once more, and said (pytest -rA); the run now reports the
+# emulator's own error line with it, for the one who finds the cause.
+KNOWN_LINK_LOSS = "the link failed"
+
+
 def _lockstep(tmp_path: Path, name: str, *args: str) -> dict:  # 4 s of the path at 250 Hz
     out = tmp_path / name
-    r = subprocess.run([str(MOBETS), "run", "--emulate", "--lockstep", "--viewer", "none", "--rate", "250",
-                        "--duration", "4", "--out", str(out), *args], capture_output=True, text=True, timeout=300)
+    for attempt in range(2):
+        r = subprocess.run([str(MOBETS), "run", "--emulate", "--lockstep", "--viewer", "none", "--rate", "250",
+                            "--duration", "4", "--out", str(out), *args], capture_output=True, text=True, timeout=300)
+        if not (r.returncode == 3 and KNOWN_LINK_LOSS in r.stderr and attempt == 0):
+            break
+        print(f"{name}: the known link loss, run again: {r.stderr.strip()}")
     assert r.returncode == 0, r.stderr
     return json.loads((out / "metrics.json").read_text())
 

@@ -6,6 +6,7 @@ survive."""
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import time
 from pathlib import Path
@@ -14,6 +15,8 @@ import numpy as np
 import pytest
 
 from run_rig import (
+    ATTEMPTS,
+    _timing_trouble,
     _run,
     _metrics,
     _assert_no_traceback,
@@ -140,7 +143,13 @@ def test_the_emulator_killed_mid_run_is_a_safe_stop_with_the_run_written(work):
         os.kill(pid, signal.SIGKILL)
 
     args = ["run", "--emulate", "--duration", "20", "--rate", "250"]
-    signalled, rc, _, stderr = _act_mid_run(args, out, work, kill_emulator)
+
+    for _ in range(ATTEMPTS):  # a run the host's timing stopped before the kill (emulator lag) runs again
+        shutil.rmtree(out, ignore_errors=True)
+        signalled, rc, _, stderr = _act_mid_run(args, out, work, kill_emulator)
+        if signalled or not _timing_trouble(rc, stderr):
+            break
+        print(f"stopped on the host's timing before the kill: {stderr.strip().splitlines()[-1]}; run again")
     assert signalled, stderr
     assert rc == 3, (rc, stderr)
     _assert_no_traceback(stderr)

@@ -52,9 +52,11 @@ class EmulatorProcess:
             self.proc.kill()
             _, err = self.proc.communicate()
         status = json.loads(self.status.read_text()) if self.status.exists() else {}
+        lines = [line for line in (err or "").splitlines() if line.strip()]
         if ended is not None:
-            lines = [line for line in (err or "").splitlines() if line.strip()]
             status["ended_by_itself"] = {"exit_code": ended, "last_line": lines[-1] if lines else None}
+        # what went wrong on its side (a link's exception), even when it had not exited yet
+        status["errors"] = [line for line in lines if line.startswith("mobets emulate: error: ")]
         return status
 
 

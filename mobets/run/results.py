@@ -111,7 +111,7 @@ def metrics(cfg: MobetsConfig, req: RunRequest, result: dict, ts: Timeseries | N
                          "robot_time_s": status.get("robot_time_s"), "cycles": status.get("cycles"),
                          "realtime_lag_ms": status.get("realtime_lag_ms"),
                          "max_lag_ms": cfg.emulator.max_lag_ms if not req.lockstep else None,
-                         "ended_by_itself": status.get("ended_by_itself")}
+                         "ended_by_itself": status.get("ended_by_itself"), "errors": status.get("errors", [])}
     return m
 
 

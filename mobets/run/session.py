@@ -102,6 +102,8 @@ class RunSession:
         finally:
             self.ring.close()
             self.status = self.emulator.stop() if self.emulator is not None else {}
+            for line in self.status.get("errors", []):
+                log.get().error(line.removeprefix("mobets emulate: error: "), extra={"label": "the emulator's error"})
             ended = self.status.get("ended_by_itself")
             if ended is not None:
                 log.get().error(f"the emulator had exited (code {ended['exit_code']}) before the run ended: "
