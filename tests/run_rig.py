@@ -21,6 +21,11 @@ from mobets.firmware_mock.truth import read_truth
 
 MOBETS = Path(sys.executable).parent / "mobets"
 MOTORS = {"servo_1", "servo_2", "servo_3", "wheel_1", "wheel_2"}
+# A known defect, not understood yet: now and then (1 lock-step run in ~20 in a full CI run)
+# the servos' pty reads end-of-file mid-run ("the device reports data but returns none"),
+# a safe stop, while the emulator lives and reports no error. Such a run is run once more,
+# and said (pytest -rA).
+KNOWN_LINK_LOSS = "the link failed"
 
 
 def _default_sigint() -> None:

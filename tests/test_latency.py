@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mobets.firmware_mock.lockstep import Delays, lockstep
+from run_rig import KNOWN_LINK_LOSS  # the known lock-step link loss: such a run goes once more, said
 from mobets.firmware_mock.robot import EmulatedRobot
 
 MOBETS = Path(sys.executable).parent / "mobets"
@@ -57,11 +58,6 @@ def test_a_torque_acts_write_s_into_the_period(cfg, scenario):
     np.testing.assert_allclose(robot.plant.y, reference.plant.y, rtol=0, atol=1e-12)
 
 
-# A known defect, not understood yet: now and then (1 lock-step run in ~20 in a full CI run)
-# the servos' pty reads end-of-file mid-run ("the device reports data but returns none"),
-# a safe stop. Such a run is run once more, and said (pytest -rA); the run now reports the
-# emulator's own error line with it, for the one who finds the cause.
-KNOWN_LINK_LOSS = "the link failed"
 
 
 def _lockstep(tmp_path: Path, name: str, *args: str) -> dict:  # 4 s of the path at 250 Hz

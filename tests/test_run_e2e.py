@@ -27,6 +27,7 @@ from mobets.drivers.wheels.frames import Fault
 from mobets.core.config import load_config
 from mobets.timeseries import read_csv
 from run_rig import (
+    KNOWN_LINK_LOSS,
     MOBETS,
     MOTORS,
     _start,
@@ -78,7 +79,7 @@ def batch(work):
         specs[f"lockstep-{c}"] = ["run", "--emulate", "--lockstep", *LOCKSTEP, "--controller", c]
     specs["lockstep-eso-nftsm-again"] = ["run", "--emulate", "--lockstep", *LOCKSTEP, "--controller", "eso-nftsm"]
     specs["silent"] = ["run", "--emulate", "--lockstep", *LOCKSTEP, "--fault", "silent:id=2,from=0.5"]
-    results, pending, running = {}, list(specs.items()), {}
+    results, pending, running, retried = {}, list(specs.items()), {}, set()
     deadline = time.monotonic() + 400
     try:
         while pending or running:
@@ -89,8 +90,13 @@ def batch(work):
             for name, (proc, out) in list(running.items()):
                 if proc.poll() is not None:
                     stdout, stderr = proc.communicate()
-                    results[name] = (proc.returncode, stdout, stderr, out)
                     del running[name]
+                    if proc.returncode == 3 and KNOWN_LINK_LOSS in stderr and name not in retried:
+                        retried.add(name)  # the known lock-step link loss (test_latency.py): once more, said
+                        print(f"{name}: the known link loss, run again: {stderr.strip()}")
+                        pending.insert(0, (name, specs[name]))
+                        continue
+                    results[name] = (proc.returncode, stdout, stderr, out)
             assert time.monotonic() < deadline, f"still running: {sorted(running)}"
             time.sleep(0.1)
     finally:
