@@ -76,6 +76,14 @@ def _robot_or_emulator(config_path, overrides, port, can_spec, emulate: bool, se
             emulator.stop()
 
 
+def _need_robot_or_emulator(emulate: bool, port, can_spec) -> None:
+    """bench and jog drive both buses: the emulator, or the robot's two ports."""
+    if emulate == (port is not None):
+        raise click.UsageError("give exactly one of --emulate or --port DEV (with --can)")
+    if port is not None and can_spec is None:
+        raise click.UsageError("--port needs --can IFACE:CHANNEL for the wheel boards, e.g. --can slcan:/dev/ttyACM0")
+
+
 def _parsed(parse, value):
     try:
         return parse(value)
@@ -156,10 +164,7 @@ def bench(config_path, port, can_spec, emulate, cycles, as_json, overrides) -> N
     limit at the configured baud, the failed cycles, retries and timeouts."""
     from mobets.lab.bench import bench_bus, describe
 
-    if emulate == (port is not None):
-        raise click.UsageError("give exactly one of --emulate or --port DEV (with --can)")
-    if port is not None and can_spec is None:
-        raise click.UsageError("--port needs --can IFACE:CHANNEL for the wheel boards, e.g. --can slcan:/dev/ttyACM0")
+    _need_robot_or_emulator(emulate, port, can_spec)
     cfg = load_config(config_path, overrides)
     progress = Progress()
     with _robot_or_emulator(config_path, overrides, port, can_spec, emulate, lockstep=False) as (port, can_spec):
@@ -265,10 +270,7 @@ def jog(joint, config_path, to_rad, by_rad, speed_rad_s, torque_fraction, port, 
         raise click.UsageError("give exactly one of --to RAD or --by RAD")
     if joint in ("R", "L") and to_rad is not None:
         raise click.UsageError("a wheel turns without end: give it --by RAD")
-    if emulate == (port is not None):
-        raise click.UsageError("give exactly one of --emulate or --port DEV (with --can)")
-    if port is not None and can_spec is None:
-        raise click.UsageError("--port needs --can IFACE:CHANNEL for the wheel boards, e.g. --can slcan:/dev/ttyACM0")
+    _need_robot_or_emulator(emulate, port, can_spec)
     cfg = load_config(config_path, overrides)
     request = JogRequest(joint, to_rad, by_rad, speed_rad_s, torque_fraction)
     progress = Progress()
