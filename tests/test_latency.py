@@ -108,25 +108,42 @@ def _realtime(tmp_path: Path, name: str) -> tuple[dict, str]:
     return json.loads((out / "metrics.json").read_text()), r.stdout
 
 
-def _kept_the_rate(metrics: dict) -> bool:
-    """Whether a real-time run kept its rate: at most 1 % of its deadlines missed."""
-    loop = metrics["loop"]
-    return loop["missed"] <= 0.01 * loop["ticks"]
+def _replayable(metrics: dict) -> str | None:
+    """Why a real-time run is not one lock-step's constant delays can stand for, or None.
+
+    Lock-step plays one READ, WRITE, WHEELS for every tick. A run that missed deadlines
+    (a torque held over two periods), whose sample-to-torque interval spread over more than
+    a quarter of a period (p99 against p50), or whose emulator lagged a quarter of a period
+    behind the wall clock had timing no constant delay reproduces: under CI's load one
+    such run tracked 0.265 mm against its replay's 0.175 with only 0.9 % of its ticks missed."""
+    loop, lag = metrics["loop"], (metrics.get("emulator") or {}).get("realtime_lag_ms") or {}
+    arm, quarter_us = loop["sample_to_torque_us"]["arm"], 0.25 * PERIOD * 1e6
+    if metrics["exit"] != "completed":
+        return f"exit {metrics['exit']}"
+    if loop["missed"] > 0.01 * loop["ticks"]:
+        return f"{loop['missed']} of {loop['ticks']} deadlines missed"
+    if arm["p99"] - arm["p50"] > quarter_us:
+        return f"sample to torque p50 {arm['p50'] / 1e3:.2f} ms, p99 {arm['p99'] / 1e3:.2f} ms"
+    if (lag.get("max") or 0.0) > quarter_us / 1e3:
+        return f"emulator lag max {lag['max']:.2f} ms"
+    return None
 
 
 def test_lockstep_playing_the_delays_a_realtime_run_measured_tracks_as_that_run(tmp_path):
     """A real-time run measures its delays (loop.delays_ms); lock-step playing them gives
     its tracking, deterministically, within 30 %: CI's stand-in for a real-time run."""
-    for attempt in range(3):
+    why_not = []
+    for attempt in range(2):
         realtime, said = _realtime(tmp_path, f"realtime{attempt}")
-        if realtime["exit"] == "completed" and _kept_the_rate(realtime):
-            break
         assert realtime["exit"] in ("completed", "emulator_lag"), realtime["exit_reason"]
+        why = _replayable(realtime)
+        if why is None:
+            break
+        why_not.append(why)
     else:
         # A shared machine under load (CI beside other jobs) misses deadlines by the dozen;
         # such a run is not the real-time run this replays.
-        pytest.skip("this machine did not keep real time in three runs (emulator lag, or over 1 % of "
-                    "the deadlines missed)")
+        pytest.skip(f"this machine did not keep steady real time in two runs: {'; '.join(why_not)}")
     d = realtime["loop"]["delays_ms"]
     assert 0.0 < d["write"] < 4.0  # a sample is taken after the deadline, its torque acts within the period
     if max(d["write"], d["wheels"]) < 4.0:  # delays lock-step can play: the run says how
@@ -139,7 +156,7 @@ def test_lockstep_playing_the_delays_a_realtime_run_measured_tracks_as_that_run(
     # nor the max after the convergence time (the last time the error exceeds 1 mm), which
     # for either is often just under that threshold, whatever the tracking.
     after = "ee_rms_mm_after_convergence"
-    assert abs(replay[after] - rt[after]) <= 0.3 * rt[after], (replay[after], rt[after])
+    assert abs(replay[after] - rt[after]) <= 0.3 * rt[after], (replay[after], rt[after], realtime["loop"], d)
 
 
 def test_a_law_whose_model_misses_the_disturbances_is_still_predicted_without_bias(tmp_path):
