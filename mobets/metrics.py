@@ -8,6 +8,10 @@ Definitions (docs/metrics.md says the same):
 - ee_max_mm_after_convergence, ee_rms_mm_after_convergence, mp_max_mm (platform x_v, y_v
   error): maximum, RMS and maximum from the convergence time on (the whole run if it never
   converged);
+- steady: {from_s, rms_mm, max_mm}, from STEADY_AFTER_S after the convergence time to the
+  end: the error once the approach to the threshold is over (the max after convergence is
+  close to the threshold by construction); nulls when the run never converged or ended
+  before that;
 - joint_rms_rad: RMS of theta - theta_d per joint, over the whole run;
 - torque_rms: RMS of the torque per joint; chattering: RMS of the torque's first difference,
   in N m per control period, per joint;
@@ -35,6 +39,20 @@ def convergence_time(t: np.ndarray, error: np.ndarray, threshold: float) -> floa
     return None if last == len(t) - 1 else float(t[last + 1])
 
 
+STEADY_AFTER_S = 1.0  # the steady window starts this long after convergence
+
+
+def steady_metrics(t: np.ndarray, ee_mm: np.ndarray, convergence_time_s: float | None) -> dict:
+    """The error from STEADY_AFTER_S after convergence to the end (nulls if there is none)."""
+    if convergence_time_s is None:
+        return {"from_s": None, "rms_mm": None, "max_mm": None}
+    start = convergence_time_s + STEADY_AFTER_S
+    window = t >= start - 1e-9
+    if not window.any():
+        return {"from_s": start, "rms_mm": None, "max_mm": None}
+    return {"from_s": float(start), "rms_mm": float(_rms(ee_mm[window])), "max_mm": float(ee_mm[window].max())}
+
+
 def tracking_metrics(ts: Timeseries, threshold_mm: float) -> dict:
     t = ts.time
     ee = 1e3 * np.linalg.norm(ts["P_e"][:, :3] - ts["P_d"][:, :3], axis=1)
@@ -49,6 +67,7 @@ def tracking_metrics(ts: Timeseries, threshold_mm: float) -> dict:
         "converged": tc is not None,
         "joint_rms_rad": _rms(ts["theta"] - ts["theta_d"], axis=0).tolist(),
         "mp_max_mm": float(mp[after].max()),
+        "steady": steady_metrics(t, ee, tc),
     }
 
 

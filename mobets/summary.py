@@ -11,6 +11,12 @@ def _per_joint(values, fmt: str) -> str:
     return "  ".join(f"{n} {format(v, fmt)}" for n, v in zip(JOINT_NAMES, values))
 
 
+def _steady(steady: dict) -> str:
+    if steady["rms_mm"] is None:
+        return "n/a (not converged)" if steady["from_s"] is None else f"n/a (the run ends before {steady['from_s']:.2f} s)"
+    return f"RMS {steady['rms_mm']:.3f} mm, max {steady['max_mm']:.3f} mm (from {steady['from_s']:.2f} s)"
+
+
 def summary_table(m: dict, out_dir: Path) -> str:
     t, c, e = m["tracking"], m["control"], m["eso"]
     tc = t["convergence_time_s"]
@@ -19,6 +25,7 @@ def summary_table(m: dict, out_dir: Path) -> str:
         ("end-effector RMS error", f"{t['ee_rms_mm']:.3f} mm"),
         ("convergence time", "never" if tc is None else f"{tc:.3f} s"),
         ("error after convergence", f"RMS {t['ee_rms_mm_after_convergence']:.3f} mm, max {t['ee_max_mm_after_convergence']:.3f} mm"),
+        ("steady error", _steady(t["steady"])),
         ("platform max error", f"{t['mp_max_mm']:.3f} mm"),
         ("joint RMS error [rad]", _per_joint(t["joint_rms_rad"], ".2e")),
         ("torque RMS [N m]", _per_joint(c["torque_rms"], ".3f")),

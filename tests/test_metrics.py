@@ -83,6 +83,26 @@ def test_tracking_metrics():
     assert m["joint_rms_rad"] == [0.0] * 5
 
 
+def test_steady_error_starts_a_second_after_convergence():
+    # dt 0.25 s: converged at 0.5 s (0.9 mm, just under the threshold), steady from 1.5 s
+    ee = [4.0, 2.0, 0.9, 0.7, 0.5, 0.4, 0.3, 0.1, 0.2, 0.3]
+    m = tracking(synthetic(ee, dt=0.25))
+    assert m["convergence_time_s"] == pytest.approx(0.5)
+    steady = m["steady"]
+    assert steady["from_s"] == pytest.approx(1.5)
+    window = [0.3, 0.1, 0.2, 0.3]  # t = 1.5, 1.75, 2.0, 2.25
+    assert steady["rms_mm"] == pytest.approx(np.sqrt(np.mean(np.square(window))))
+    assert steady["max_mm"] == pytest.approx(0.3)
+    assert m["ee_max_mm_after_convergence"] == pytest.approx(0.9)  # the old key, kept, near the threshold
+
+
+def test_steady_error_is_null_without_convergence_or_without_the_window():
+    never = tracking(synthetic([0.5, 0.2, 3.0, 2.0]))["steady"]
+    assert never == {"from_s": None, "rms_mm": None, "max_mm": None}
+    short = tracking(synthetic([3.0, 0.5, 0.4, 0.3], dt=0.25))["steady"]  # converged at 0.25, ends at 0.75
+    assert short["from_s"] == pytest.approx(1.25) and short["rms_mm"] is None and short["max_mm"] is None
+
+
 def test_tracking_uses_the_3d_distance_and_ignores_phi():
     ts = synthetic([0.0] * 4)
     ts.columns["P_e"][:, 1] += 3e-3  # 3 mm in Y

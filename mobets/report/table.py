@@ -60,6 +60,8 @@ SECTIONS: tuple[Section, ...] = (
         Row("end-effector RMS error", "mm", ("tracking", "ee_rms_mm")),
         Row("RMS error after convergence", "mm", ("tracking", "ee_rms_mm_after_convergence")),
         Row("max error after convergence", "mm", ("tracking", "ee_max_mm_after_convergence")),
+        Row("steady RMS error (1 s after convergence on)", "mm", ("tracking", "steady", "rms_mm"), null="n/a"),
+        Row("steady max error", "mm", ("tracking", "steady", "max_mm"), null="n/a"),
         Row("convergence time", "s", ("tracking", "convergence_time_s"), null="never"),
         Row("converged", "", ("tracking", "converged"), "s"),
         Row("platform max error after convergence", "mm", ("tracking", "mp_max_mm")),
