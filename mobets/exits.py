@@ -13,6 +13,7 @@ class Exit(IntEnum):
     LOOP_ERROR = 4  # the control loop could not start (a device missing or misconfigured)
     EMULATOR_LAG = 5  # the emulated robot fell behind the wall clock: no real-time test
     NOT_READY = 6  # a lab command found the robot not ready: no servo found, a check failed, a write not read back
+    INCOMPLETE = 7  # mobets sweep: some runs did not finish (their rows say why); the same command again runs them
     INTERRUPTED = 130  # Ctrl-C, as a shell reports SIGINT
 
 

@@ -8,6 +8,7 @@ import sys
 import click
 
 from mobets.cli.commands import emulate, report, run, simulate, urdf
+from mobets.cli.campaign import sweep, tune
 from mobets.cli.lab import bench, check, jog, ports, scan, setup
 from mobets.core.config import ConfigError
 from mobets.drivers.dynamixel.errors import DynamixelError
@@ -45,7 +46,7 @@ VERBOSITY = (  # defined once, on every command: what is said on stderr besides 
                  help="Only warnings and errors on stderr: no notes, no progress line."),
 )
 
-for _command in (simulate, run, emulate, report, urdf, ports, scan, setup, check, jog, bench):
+for _command in (simulate, run, emulate, report, urdf, ports, scan, setup, check, jog, bench, sweep, tune):
     _command.params.extend(VERBOSITY)
     cli.add_command(_command)
 
