@@ -112,7 +112,8 @@ def emulate(config_path, scenario_file, protocol, link, faults, servos, lockstep
 def report(run_dirs, out_dir) -> None:
     """The paper's figures for runs, overlaid, and their metrics side by side.
 
-    Each DIR is a run's output directory (the --out of mobets simulate or mobets run)."""
+    Each DIR is a run's output directory (the --out of mobets simulate or mobets run), or
+    one campaign's (mobets sweep's --out): its metrics against each axis, and heat maps."""
     from mobets.report import ReportError, run_report
 
     try:

@@ -54,9 +54,19 @@ def run_report(dirs: list[Path], out: Path, say=lambda line: None) -> list[Path]
     file, or an output directory that cannot be written.
     """
     # matplotlib only here, so that importing mobets.report (and the CLI) stays light.
+    from mobets.report.campaign import is_campaign, write_campaign_report
     from mobets.report.figures import figure_order, write_figures
 
     out = Path(out)
+    campaigns = [d for d in dirs if is_campaign(d)]
+    if campaigns:
+        if len(dirs) > 1:
+            raise ReportError(f"{campaigns[0]}: a campaign is reported alone; give one campaign folder, or run folders")
+        _prepare_out(out)
+        try:
+            return write_campaign_report(Path(campaigns[0]), out)
+        except OSError as e:
+            raise ReportError(f"{e.filename or out}: cannot write it ({e.strerror}); choose another --out") from None
     runs = load_runs([Path(d) for d in dirs])
     for r in runs:
         if r.truncated:
