@@ -33,6 +33,14 @@ METRICS = (
     Metric("eso_error", "ESO disturbance error", "ratio"),
 )
 HEAT_METRIC = METRICS[0]
+
+
+def _viridis_with_grey():
+    from matplotlib import colormaps
+
+    cmap = colormaps["viridis"].copy()
+    cmap.set_bad("0.85")  # a run with no value: grey, not the colour of a value
+    return cmap
 MAX_HEAT_PANELS = 6
 
 
@@ -111,26 +119,33 @@ def axis_figure(table: CampaignTable, axis: str):
 
 def heat_figure(table: CampaignTable, rows_axis: str, cols_axis: str):
     """HEAT_METRIC over two axes, one panel per combination of the others (or None: too many)."""
+    import numpy as np
     from matplotlib.figure import Figure
 
     others = tuple(a for a in table.axes if a not in (rows_axis, cols_axis) and len(table.points[a]) > 1)
     groups = _groups(table, others)
     if len(groups) > MAX_HEAT_PANELS:
         return None
+    cmap = _viridis_with_grey()
     fig = Figure(figsize=(5.5 * len(groups), 0.45 * len(table.points[rows_axis]) + 2.2), dpi=110, layout="constrained")
     for ax, group in zip(fig.subplots(1, len(groups), squeeze=False)[0], groups):
         rows = _matching(table, group)
         grid = [[_mean([table.value(r, HEAT_METRIC.column) for r in rows if r[rows_axis] == a and r[cols_axis] == b])
                  for b in table.points[cols_axis]] for a in table.points[rows_axis]]
-        image = ax.imshow(grid, cmap="viridis", aspect="auto")
+        image = ax.imshow(np.ma.masked_invalid(np.array(grid)), cmap=cmap, aspect="auto")
+        norm = image.norm
         for (i, j), v in ((ij, grid[ij[0]][ij[1]]) for ij in itertools.product(range(len(grid)), range(len(grid[0])))):
-            ax.text(j, i, "n/a" if math.isnan(v) else f"{v:.3g}", ha="center", va="center", fontsize=7, color="w")
+            light = math.isnan(v) or norm(v) > 0.6  # viridis turns yellow: dark text there, and on the grey of n/a
+            ax.text(j, i, "n/a" if math.isnan(v) else f"{v:.3g}", ha="center", va="center", fontsize=7,
+                    color="black" if light else "white")
         ax.set_xticks(range(len(table.points[cols_axis])), table.points[cols_axis], rotation=30, ha="right", fontsize=8)
         ax.set_yticks(range(len(table.points[rows_axis])), table.points[rows_axis], fontsize=8)
         ax.set_xlabel(cols_axis)
         ax.set_ylabel(rows_axis)
         ax.set_title(", ".join(v for _, v in group) or "all runs", fontsize=9)
-        fig.colorbar(image, ax=ax, label=f"{HEAT_METRIC.title} [{HEAT_METRIC.unit}] (n/a: not converged)")
+        fig.colorbar(image, ax=ax, label=f"{HEAT_METRIC.title} [{HEAT_METRIC.unit}]")
+    fig.suptitle(f"{table.path.parent.name}: {HEAT_METRIC.title} (n/a: never converged, or too late for a steady "
+                 "window)", fontsize=10)
     return fig
 
 
