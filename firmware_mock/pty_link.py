@@ -107,8 +107,10 @@ class PtyLink:
         `within_s` still to be written (those due later, a delay fault's, are not waited
         for). For another thread: lock-step orders one bus's replies after the other's to
         what the host sent it before."""
-        pending = self._pending
-        due_soon = bool(pending) and pending[0][0] <= time.monotonic() + within_s
+        try:  # not `if pending: pending[0]`: the serving thread may pop the last one in between
+            due_soon = self._pending[0][0] <= time.monotonic() + within_s
+        except IndexError:
+            due_soon = False
         return self._handling or due_soon or bool(select.select([self.master], [], [], 0)[0])
 
     def _enter_fifo(self, priority: int) -> None:

@@ -25,9 +25,6 @@ MOTORS = {"servo_1", "servo_2", "servo_3", "wheel_1", "wheel_2"}
 # the servos' pty reads end-of-file mid-run ("the device reports data but returns none"),
 # a safe stop, while the emulator lives and reports no error. Such a run is run once more,
 # and said (pytest -rA).
-KNOWN_LINK_LOSS = "the link failed"
-
-
 def _default_sigint() -> None:
     # A child of a background job inherits SIGINT ignored; a user's terminal gives the default.
     signal.signal(signal.SIGINT, signal.SIG_DFL)

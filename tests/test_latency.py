@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mobets.firmware_mock.lockstep import Delays, lockstep
-from run_rig import KNOWN_LINK_LOSS  # the known lock-step link loss: such a run goes once more, said
 from mobets.firmware_mock.robot import EmulatedRobot
 
 MOBETS = Path(sys.executable).parent / "mobets"
@@ -62,12 +61,8 @@ def test_a_torque_acts_write_s_into_the_period(cfg, scenario):
 
 def _lockstep(tmp_path: Path, name: str, *args: str) -> dict:  # 4 s of the path at 250 Hz
     out = tmp_path / name
-    for attempt in range(2):
-        r = subprocess.run([str(MOBETS), "run", "--emulate", "--lockstep", "--viewer", "none", "--rate", "250",
-                            "--duration", "4", "--out", str(out), *args], capture_output=True, text=True, timeout=300)
-        if not (r.returncode == 3 and KNOWN_LINK_LOSS in r.stderr and attempt == 0):
-            break
-        print(f"{name}: the known link loss, run again: {r.stderr.strip()}")
+    r = subprocess.run([str(MOBETS), "run", "--emulate", "--lockstep", "--viewer", "none", "--rate", "250",
+                        "--duration", "4", "--out", str(out), *args], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     return json.loads((out / "metrics.json").read_text())
 

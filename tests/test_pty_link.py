@@ -96,3 +96,31 @@ def test_a_link_without_a_priority_leaves_its_thread_alone():
     finally:
         os.close(fd)
         link.stop()
+
+
+class EmptiedAfterTheCheck(list):
+    """The interleaving, made certain: the serving thread pops the last reply just after
+    the asking thread saw the queue non-empty."""
+
+    def __bool__(self) -> bool:
+        was = len(self) > 0
+        self.clear()
+        return was
+
+
+def test_another_thread_asks_for_pending_input_while_the_link_empties_its_queue():
+    """Lock-step asks the wheel boards' link, from the servos' thread, whether replies are
+    still due, while that link's own thread pops its queue. Asked between the emptiness
+    check and the first item's read, the queue raised IndexError in the asking thread: the
+    servos' link died mid-run and its host read an ended pty (the 'known lock-step link
+    loss', 2 of 8 runs with two of a campaign's lock-step runs at once)."""
+    link = PtyLink(GatedDevice())
+    try:
+        link._pending = [(time.monotonic(), 0, b"x")]
+        assert link.input_pending(0.01)  # a reply due now is pending
+        link._pending = [(time.monotonic() + 60.0, 0, b"x")]
+        assert not link.input_pending(0.01)  # one due in a minute (a delay fault's) is not waited for
+        link._pending = EmptiedAfterTheCheck([(time.monotonic(), 0, b"x")])
+        link.input_pending(0.01)  # emptied between a check and a read: whatever it says, it does not raise
+    finally:
+        os.close(link.master)

@@ -27,7 +27,6 @@ from mobets.drivers.wheels.frames import Fault
 from mobets.core.config import load_config
 from mobets.timeseries import read_csv
 from run_rig import (
-    KNOWN_LINK_LOSS,
     MOBETS,
     MOTORS,
     _start,
@@ -79,7 +78,7 @@ def batch(work):
         specs[f"lockstep-{c}"] = ["run", "--emulate", "--lockstep", *LOCKSTEP, "--controller", c]
     specs["lockstep-eso-nftsm-again"] = ["run", "--emulate", "--lockstep", *LOCKSTEP, "--controller", "eso-nftsm"]
     specs["silent"] = ["run", "--emulate", "--lockstep", *LOCKSTEP, "--fault", "silent:id=2,from=0.5"]
-    results, pending, running, retried = {}, list(specs.items()), {}, set()
+    results, pending, running = {}, list(specs.items()), {}
     deadline = time.monotonic() + 400
     try:
         while pending or running:
@@ -91,11 +90,6 @@ def batch(work):
                 if proc.poll() is not None:
                     stdout, stderr = proc.communicate()
                     del running[name]
-                    if proc.returncode == 3 and KNOWN_LINK_LOSS in stderr and name not in retried:
-                        retried.add(name)  # the known lock-step link loss (test_latency.py): once more, said
-                        print(f"{name}: the known link loss, run again: {stderr.strip()}")
-                        pending.insert(0, (name, specs[name]))
-                        continue
                     results[name] = (proc.returncode, stdout, stderr, out)
             assert time.monotonic() < deadline, f"still running: {sorted(running)}"
             time.sleep(0.1)
