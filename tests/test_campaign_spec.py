@@ -88,6 +88,19 @@ def test_scenarios_by_name_or_by_path_from_the_campaign_file(tmp_path):
     assert [Path(r.scenario) for r in c.runs] == [DEFAULT_CONFIG.parent / "scenarios" / "default.toml", mine]
 
 
+def test_a_config_axis_runs_each_file_and_scales_stay_the_campaigns(tmp_path):
+    other = tmp_path / "other.toml"
+    other.write_text(DEFAULT_CONFIG.read_text().replace("w0 = 5.0", "w0 = 9.0").replace(
+        'scenario = "scenarios/default.toml"', f'scenario = "{DEFAULT_CONFIG.parent / "scenarios" / "heavy.toml"}"'))
+    c = load_campaign(write(tmp_path, f'[axes]\nconfig = ["{DEFAULT_CONFIG}", "other.toml"]\n'))
+    assert [dict(r.labels)["config"] for r in c.runs] == ["mobets", "other"]
+    assert [Path(r.config) for r in c.runs] == [DEFAULT_CONFIG, other]
+    assert load_config(c.runs[1].config).eso.w0 == 9.0
+    assert [Path(r.scenario).stem for r in c.runs] == ["default", "heavy"]  # each file's own scenario
+    with pytest.raises(ConfigError, match="no configuration file 'gone.toml'"):
+        load_campaign(write(tmp_path, '[axes]\nconfig = ["gone.toml"]\n'))
+
+
 @pytest.mark.parametrize("text, says", [
     ('[axes]\ncontroller = ["pid"]\n', "'pid' is no controller; give one of"),
     ('[axes]\nscenario = ["nowhere"]\n', "no scenario 'nowhere'; the shipped ones are"),

@@ -7,6 +7,8 @@ varies. Each axis is a list of points; the runs are the axes' product (or, with
 - a run setting: `controller`, `scenario` (a name in configs/scenarios/ or a path from
   the campaign file), `rate_hz`, `link` (lock-step only), `fault` (a --fault spec, or a
   list of them, lock-step only), `latency_ms` (READ,WRITE[,WHEELS], lock-step only);
+- `config`: configuration files (paths from the campaign file), e.g. the shipped gains
+  beside tuned ones; a scale still multiplies the campaign's own `config`;
 - a configuration key, dotted as --set takes it: `"eso.w0" = [5.0, 10.0, 20.0]`;
 - a table of labelled points, each a set of configuration changes: `set` gives values,
   `scale` multiplies the base configuration's; or the shorthand `scale = [0.7, 1.3]`
@@ -32,6 +34,7 @@ MODES = ("simulate", "lockstep")
 RUN_SETTINGS = ("controller", "scenario", "rate_hz", "link", "fault", "latency_ms")
 LOCKSTEP_ONLY = ("link", "fault", "latency_ms")
 CAMPAIGN_KEYS = ("name", "mode", "duration_s", "config", "combine", "recordings", "set", *RUN_SETTINGS)
+CONFIG_AXIS = "config"  # an axis of configuration files: the shipped gains beside tuned ones
 LINKS = ("serial", "xbee")
 
 
@@ -159,6 +162,8 @@ def _axis(name: str, value, path: Path, base: dict) -> Axis:
         raise ConfigError(f"{path}: {where}: give a non-empty list of values, or a table of labelled points")
     if name in RUN_SETTINGS:
         return Axis(name, tuple(Point(_label(v), _setting(name, v, path, where)) for v in value))
+    if name == CONFIG_AXIS:
+        return Axis(name, tuple(Point(Path(str(v)).stem, str(_config_file(str(v), path, where))) for v in value))
     if "." in name:  # a configuration key
         return Axis(name, tuple(Point(_label(v), None, (f"{name}={_toml_value(v)}",)) for v in value))
     raise ConfigError(f"{path}: {where}: not an axis; give a run setting ({', '.join(RUN_SETTINGS)}), a dotted "
@@ -188,6 +193,13 @@ def _setting(name: str, v, path: Path, where: str):
     if name == "latency_ms" and not re.fullmatch(r"\d+(\.\d*)?(,\d+(\.\d*)?){1,2}", str(v)):
         raise ConfigError(f"{path}: {where}: {v!r}: give \"READ,WRITE[,WHEELS]\" in ms, e.g. \"0,3.6,0.2\"")
     return float(v) if name == "rate_hz" else v
+
+
+def _config_file(value: str, campaign_path: Path, where: str) -> Path:
+    candidate = (campaign_path.parent / value).resolve()
+    if not candidate.is_file():
+        raise ConfigError(f"{campaign_path}: {where}: no configuration file {value!r} (a path from the campaign file)")
+    return candidate
 
 
 def _scenario_path(value: str, campaign_path: Path, where: str) -> Path:
@@ -287,16 +299,17 @@ def _expand(head: dict, axes: tuple[Axis, ...], path: Path, config: Path, base):
         settings = dict(defaults)
         settings.update({a.name: p.setting for a, p in zip(axes, points) if p.setting is not None})
         overrides = fixed + tuple(o for p in points for o in p.overrides)
+        run_config = Path(settings.pop(CONFIG_AXIS, config))
         if mode == "simulate" and any(k in settings for k in LOCKSTEP_ONLY):
             raise ConfigError(f"{path}: {', '.join(k for k in LOCKSTEP_ONLY if k in settings)} need mode = \"lockstep\"")
-        cfg = load_config(config, overrides)  # a bad key or value: said now, before any run
+        cfg = load_config(run_config, overrides)  # a bad key or value: said now, before any run
         labels = tuple((a.name, p.label) for a, p in zip(axes, points))
         yield RunSpec(
             index=index, run_id=_unique(_slug(labels) or "run", index, seen), labels=labels, mode=mode,
             controller=settings.get("controller", "eso-nftsm"),
-            scenario=settings.get("scenario") or str((config.parent / cfg.simulation.scenario).resolve()),
+            scenario=settings.get("scenario") or str((run_config.parent / cfg.simulation.scenario).resolve()),
             rate_hz=float(settings.get("rate_hz", cfg.loop.rate_hz)),
-            duration_s=float(head.get("duration_s", base.trajectory.duration_s)), config=str(config),
+            duration_s=float(head.get("duration_s", base.trajectory.duration_s)), config=str(run_config),
             link=settings.get("link", "serial"), faults=tuple(settings.get("fault", ())),
             latency_ms=settings.get("latency_ms"), overrides=overrides, recording=bool(head.get("recordings", False)))
 

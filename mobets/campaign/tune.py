@@ -180,7 +180,7 @@ def write_tuned(campaign: Campaign, params: dict[str, float], path: Path, value:
     cfg = cfg.model_copy(update={"simulation": cfg.simulation.model_copy(update={"scenario": scenario})})
     head = (f"# mobets tune {campaign.path.name}: the best of {trials} trials, objective {value:.4g}\n"
             + "".join(f"#   {k} = {float(f'{v:.6g}')!r}\n" for k, v in params.items())
-            + f"# Run with: mobets run --emulate --config {path.name}\n\n")
+            + f"# Run with: mobets run --emulate --config {path}\n\n")
     path.write_text(head + resolved_toml(cfg))
     return path
 

@@ -53,7 +53,7 @@ def _listing(campaign) -> list[str]:
     lines = [f"{campaign.name}: {len(campaign.runs)} runs ({', '.join(a.name for a in campaign.axes)})"]
     for spec in campaign.runs:
         lines.append(f"  {spec.run_id}: {spec.mode} {spec.controller} at {spec.rate_hz:g} Hz, {spec.duration_s:g} s, "
-                     f"scenario {Path(spec.scenario).stem}" + (f", link {spec.link}" if spec.mode == "lockstep" else "")
+                     f"scenario {Path(spec.scenario).stem}, config {Path(spec.config).name}" + (f", link {spec.link}" if spec.mode == "lockstep" else "")
                      + "".join(f", --fault {f}" for f in spec.faults)
                      + (f", --latency-ms {spec.latency_ms}" if spec.latency_ms else "")
                      + "".join(f", --set {o}" for o in spec.overrides))
