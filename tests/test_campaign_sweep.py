@@ -150,3 +150,48 @@ def test_a_campaign_is_reported_alone(swept, tmp_path):
     _, _, out = swept
     with pytest.raises(ReportError, match="a campaign is reported alone"):
         run_report([out, out / "runs" / "x"], tmp_path / "r")
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split(") ", 1)[1][0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("signum", ["SIGTERM", "SIGKILL"])
+def test_a_sweep_stopped_mid_campaign_leaves_no_worker_and_its_table(tmp_path, signum):
+    """SIGTERM is Ctrl-C (exit 130, the table of what finished); after a SIGKILL the
+    workers die with it (before: idle pool workers stayed for ever, parented to init)."""
+    import signal
+    import time
+
+    path = tmp_path / "long.toml"
+    path.write_text('[campaign]\nduration_s = 4.0\n[axes]\n"eso.w0" = [4.0, 5.0, 6.0, 7.0, 8.0, 9.0]\n')
+    out = tmp_path / "out"
+    proc = subprocess.Popen([str(MOBETS), "sweep", str(path), "--out", str(out), "--workers", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 240
+    while not (out / "campaign.csv").is_file() and time.monotonic() < deadline:
+        time.sleep(0.2)  # the first run done: the pool is up and busy with the next
+    assert (out / "campaign.csv").is_file(), proc.communicate(timeout=60)
+    workers = _children(proc.pid)
+    assert workers
+    proc.send_signal(getattr(signal, signum))
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == (130 if signum == "SIGTERM" else -signal.SIGKILL), stderr
+    if signum == "SIGTERM":
+        assert "interrupted" in stderr and "Traceback" not in stderr
+    gone_by = time.monotonic() + 30
+    while any(_alive(w) for w in workers) and time.monotonic() < gone_by:
+        time.sleep(0.2)
+    assert not [w for w in workers if _alive(w)], "a pool worker outlived its sweep"
+    rows = read_table(out / "campaign.csv")
+    assert 1 <= len(rows) < 6 and all(r["status"] == "done" for r in rows)

@@ -17,6 +17,7 @@ from pathlib import Path
 from mobets.campaign.runs import row, run_one
 from mobets.campaign.spec import RunSpec
 from mobets.core.errors import ConfigError
+from mobets.firmware_mock.physics_process import die_with_parent
 
 ENGINES = ("local", "ray")
 
@@ -56,8 +57,11 @@ class LocalEngine(Engine):
         return self._workers
 
     def _rows(self, specs: list[RunSpec], out_root: str) -> Iterator[dict]:
-        # spawn, not fork: a worker starts clean, as a Ray worker does, whatever the parent holds
-        pool = ProcessPoolExecutor(min(self._workers, len(specs)), mp_context=multiprocessing.get_context("spawn"))
+        # spawn, not fork: a worker starts clean, as a Ray worker does, whatever the parent holds.
+        # A worker dies with the sweep: a sweep killed outright left its idle workers for ever
+        # (holding its stdout: whoever waited for the sweep's output waited for ever too).
+        pool = ProcessPoolExecutor(min(self._workers, len(specs)), mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=die_with_parent)
         try:
             spec_of = {pool.submit(run_one, spec, out_root): spec for spec in specs}
             pending = set(spec_of)

@@ -9,6 +9,7 @@ import click
 
 from mobets import log
 from mobets.exits import Exit
+from mobets.signals import sigterm_as_interrupt
 
 
 @click.command(short_help="Run a campaign's runs (a sweep) on this machine or a Ray cluster.")
@@ -39,7 +40,8 @@ def sweep(campaign_file, out_dir, engine, address, workers, dry_run) -> None:
     chosen = make_engine(engine, address, workers)
     say = log.get()
     say.info(f"{campaign.name}: {len(campaign.runs)} runs on the {chosen.name} engine, {chosen.workers} at once")
-    result = run_sweep(campaign, out_dir, chosen, progress=not log.quiet() and sys.stderr.isatty())
+    with sigterm_as_interrupt():  # SIGTERM as Ctrl-C: the pool stopped, the table written, exit 130
+        result = run_sweep(campaign, out_dir, chosen, progress=not log.quiet() and sys.stderr.isatty())
     click.echo(f"mobets sweep: {campaign.name}: {result.ran} run, {result.resumed} already there, "
                f"{len(result.not_done)} not done, in {result.wall_s:.1f} s; the table: {result.table}")
     for line in result.not_done:
@@ -86,7 +88,8 @@ def tune(campaign_file, out_dir, trials, engine, address, workers) -> None:
     say = log.get()
     say.info(f"{campaign.name}: {len(campaign.runs)} runs per trial on the {chosen.name} engine, "
              f"{chosen.workers} at once")
-    result = tune_campaign(campaign, spec, out_dir, chosen, trials, say=say.info)
+    with sigterm_as_interrupt():
+        result = tune_campaign(campaign, spec, out_dir, chosen, trials, say=say.info)
     best = ", ".join(f"{k} = {v:.4g}" for k, v in result.best_params.items())
     click.echo(f"mobets tune: {campaign.name}: {result.trials_run} trials run ({result.trials_total} in the study) in "
                f"{result.wall_s:.1f} s; best objective {result.best_value:.4g} with {best}; written to "
