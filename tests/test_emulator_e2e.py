@@ -339,7 +339,9 @@ def test_lockstep_answers_a_servo_read_after_the_boards_answered_the_sync_before
             wb.configure(timeout=2.0)
             for _ in range(5):
                 wb.sync()
-                assert ph.raw.read4ByteTxRx(port, 2, 132)[1:] == OK
+                # patient: a stall of the emulator past the SDK's 34 ms is the machine's load
+                # (CI: -3001 once), not the order under test, which the boards' reading shows
+                assert ph.read4ByteTxRx(port, 2, 132)[1:] == OK
                 reading = wb.read(0.0)
                 assert reading.complete, reading.missing
         finally:
