@@ -38,9 +38,7 @@ HEAT_METRIC = METRICS[0]
 def _viridis_with_grey():
     from matplotlib import colormaps
 
-    cmap = colormaps["viridis"].copy()
-    cmap.set_bad("0.85")  # a run with no value: grey, not the colour of a value
-    return cmap
+    return colormaps["viridis"].with_extremes(bad="0.85")  # a run with no value: grey, not a value's colour
 MAX_HEAT_PANELS = 6
 
 
