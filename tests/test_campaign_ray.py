@@ -1,17 +1,21 @@
 """The same campaign on a local Ray instance gives the local engine's table: the same
-runs, the same metrics (simulate and lock-step are deterministic)."""
+runs, the same metrics (simulate and lock-step are deterministic). Each sweep is the
+command, in a process of its own: Ray leaves its signal handlers and threads behind in
+whatever process called ray.init."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 
-ray = pytest.importorskip("ray", reason="the cluster extra is not installed: pip install 'mobets[cluster]'")
+pytest.importorskip("ray", reason="the cluster extra is not installed: pip install 'mobets[cluster]'")
 
-from mobets.campaign.engines import LocalEngine, RayEngine  # noqa: E402
-from mobets.campaign.spec import load_campaign  # noqa: E402
-from mobets.campaign.sweep import sweep  # noqa: E402
 from mobets.campaign.table import read_table  # noqa: E402
 
+MOBETS = Path(sys.executable).parent / "mobets"
 CAMPAIGN = """
 [campaign]
 name = "on-ray"
@@ -21,19 +25,19 @@ controller = ["eso-nftsm", "nftsm"]
 """
 
 
-@pytest.fixture
-def local_ray():
-    engine = RayEngine(None, workers=2)
-    yield engine
-    ray.shutdown()
+def _sweep(path: Path, out: Path, *engine: str) -> list[dict]:
+    r = subprocess.run([str(MOBETS), "sweep", str(path), "--out", str(out), "--workers", "2", *engine],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "2 run, 0 already there, 0 not done" in r.stdout
+    return read_table(out / "campaign.csv")
 
 
-def test_a_campaign_on_ray_is_the_local_one(tmp_path, local_ray):
+def test_a_campaign_on_ray_is_the_local_one(tmp_path):
     path = tmp_path / "c.toml"
     path.write_text(CAMPAIGN)
-    campaign = load_campaign(path)
-    here = read_table(sweep(campaign, tmp_path / "local", LocalEngine(2), progress=False).table)
-    there = read_table(sweep(campaign, tmp_path / "ray", local_ray, progress=False).table)
+    here = _sweep(path, tmp_path / "local")
+    there = _sweep(path, tmp_path / "ray", "--engine", "ray")
     assert [r["run"] for r in there] == [r["run"] for r in here] and all(r["status"] == "done" for r in there)
     strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]  # noqa: E731
     assert strip(there) == strip(here)

@@ -106,6 +106,9 @@ def test_the_cli_sweeps_and_says_what_it_did(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "1 run, 0 already there, 0 not done" in r.stdout and (tmp_path / "out" / "campaign.csv").is_file()
     assert (tmp_path / "out" / "campaign.toml").read_text() == path.read_text()
+    again = subprocess.run([str(MOBETS), "sweep", str(tmp_path / "out" / "campaign.toml"), "--out", str(tmp_path / "out")],
+                           capture_output=True, text=True, timeout=300)  # resumed from the copy it keeps
+    assert again.returncode == 0 and "0 run, 1 already there" in again.stdout, again.stderr
 
 
 @pytest.mark.parametrize("args, says", [

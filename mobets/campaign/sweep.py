@@ -33,7 +33,9 @@ class SweepResult:
 
 def sweep(campaign: Campaign, out_root: Path, engine: Engine, progress: bool = True) -> SweepResult:
     prepare_out_dir(out_root)
-    shutil.copyfile(campaign.path, out_root / "campaign.toml")
+    kept = out_root / "campaign.toml"
+    if not (kept.exists() and kept.samefile(campaign.path)):  # resumed from its own copy: nothing to copy
+        shutil.copyfile(campaign.path, kept)
     start = time.monotonic()
     rows: dict[str, dict] = {}
     todo = []
