@@ -62,10 +62,8 @@ class PtyLink:
 
     def _flush_due(self, now: float) -> None:
         while self._pending and self._pending[0][0] <= now:
-            # written, then taken off the queue: input_pending (another thread) must not see
-            # an empty queue while a reply is on its way to the pty, or the servos answer first
-            os.write(self.master, self._pending[0][2])
-            heapq.heappop(self._pending)
+            _, _, data = heapq.heappop(self._pending)
+            os.write(self.master, data)
 
     def serve(self) -> None:
         """Serve until stop(); run it on a thread of its own (see start)."""

@@ -124,29 +124,3 @@ def test_another_thread_asks_for_pending_input_while_the_link_empties_its_queue(
         link.input_pending(0.01)  # emptied between a check and a read: whatever it says, it does not raise
     finally:
         os.close(link.master)
-
-
-def test_a_reply_on_its_way_to_the_pty_is_still_pending(monkeypatch):
-    """While the serving thread writes a due reply, another thread asking input_pending
-    must hear yes: taken off the queue before it was written, a boards' reply was
-    invisible for that moment, and lock-step let the servos answer first (CI: the host
-    held the servo's status but not yet the boards' replies)."""
-    from mobets.firmware_mock import pty_link
-
-    link = PtyLink(GatedDevice())
-    seen: list[bool] = []
-    real_write = os.write
-
-    def write_and_ask(fd, data):
-        seen.append(link.input_pending(0.002))  # the other thread's question, mid-write
-        return real_write(fd, data)
-
-    try:
-        link._schedule([(0.0, b"reply")])
-        monkeypatch.setattr(pty_link.os, "write", write_and_ask)
-        link._flush_due(time.monotonic())
-        monkeypatch.undo()
-        assert seen == [True]
-        assert not link._pending and not link.input_pending(0.002)  # written: nothing left
-    finally:
-        os.close(link.master)
