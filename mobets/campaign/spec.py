@@ -90,7 +90,7 @@ class Campaign:
 
 def load_campaign(path: Path) -> Campaign:
     """The campaign at path, every run expanded and its configuration checked."""
-    data = _read(path)
+    data = read_campaign_file(path)
     head = data.get("campaign", {})
     _check_keys(head, CAMPAIGN_KEYS, path, "[campaign]")
     unknown = set(data) - {"campaign", "axes", "tune"}
@@ -107,7 +107,7 @@ def load_campaign(path: Path) -> Campaign:
     return Campaign(head.get("name", path.stem), path, axes, runs, _fixed_overrides(head, path))
 
 
-def _read(path: Path) -> dict:
+def read_campaign_file(path: Path) -> dict:
     try:
         return tomllib.loads(path.read_text())
     except FileNotFoundError:
@@ -130,7 +130,7 @@ def _fixed_overrides(head: dict, path: Path) -> tuple[str, ...]:
     fixed = head.get("set", {})
     if not isinstance(fixed, dict):
         raise ConfigError(f"{path}: [campaign] set: give a table of KEY = VALUE")
-    return tuple(f"{k}={_toml_value(v)}" for k, v in _flatten(fixed))
+    return tuple(f"{k}={toml_value(v)}" for k, v in _flatten(fixed))
 
 
 def _flatten(table: dict, prefix: str = ""):
@@ -142,13 +142,13 @@ def _flatten(table: dict, prefix: str = ""):
             yield f"{prefix}{k}", v
 
 
-def _toml_value(v) -> str:
+def toml_value(v) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
     return repr(v)
 
 
@@ -165,7 +165,7 @@ def _axis(name: str, value, path: Path, base: dict) -> Axis:
     if name == CONFIG_AXIS:
         return Axis(name, tuple(Point(Path(str(v)).stem, str(_config_file(str(v), path, where))) for v in value))
     if "." in name:  # a configuration key
-        return Axis(name, tuple(Point(_label(v), None, (f"{name}={_toml_value(v)}",)) for v in value))
+        return Axis(name, tuple(Point(_label(v), None, (f"{name}={toml_value(v)}",)) for v in value))
     raise ConfigError(f"{path}: {where}: not an axis; give a run setting ({', '.join(RUN_SETTINGS)}), a dotted "
                       "configuration key (e.g. \"eso.w0\"), or a table of labelled points")
 
@@ -224,7 +224,7 @@ def _labelled_points(table: dict, path: Path, base: dict, where: str) -> tuple[P
     for label, change in points.items():
         if not isinstance(change, dict) or set(change) - {"set", "scale"}:
             raise ConfigError(f"{path}: {where}: point {label!r}: give a table with set and/or scale")
-        sets = [f"{k}={_toml_value(v)}" for k, v in _flatten(change.get("set", {}))]
+        sets = [f"{k}={toml_value(v)}" for k, v in _flatten(change.get("set", {}))]
         scales = [_scaled(k, s, base, path, where) for k, s in _flatten(change.get("scale", {}))]
         out.append(Point(str(label), None, tuple(sets + scales)))
     return tuple(out)
@@ -259,7 +259,7 @@ def _scaled(key: str, scale, base: dict, path: Path, where: str) -> str:
     if isinstance(node, (list, tuple)) and node and all(_number(x) for x in node):
         values = [_round(float(x) * scale) for x in node]
         # a per-joint value given as one number stays one: the file's own form, and a short line
-        return f"{key}={values[0]!r}" if len(set(values)) == 1 else f"{key}={_toml_value(values)}"
+        return f"{key}={values[0]!r}" if len(set(values)) == 1 else f"{key}={toml_value(values)}"
     if not _number(node):
         raise ConfigError(f"{path}: {where}: {key} is {node!r}, which cannot be scaled")
     return f"{key}={_round(float(node) * scale)!r}"

@@ -22,7 +22,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from mobets.campaign.engines import Engine, EngineError
-from mobets.campaign.spec import Campaign, RunSpec, _read, _toml_value
+from mobets.campaign.spec import Campaign, RunSpec, read_campaign_file, toml_value
 from mobets.core.config import ConfigError, load_config
 
 TUNE_KEYS = ("trials", "chattering_weight_mm", "eso_weight_mm", "not_converged_mm", "seed", "space")
@@ -59,7 +59,7 @@ class TuneResult:
 
 
 def load_tune(campaign: Campaign) -> TuneSpec:
-    table = _read(campaign.path).get("tune")
+    table = read_campaign_file(campaign.path).get("tune")
     where = f"{campaign.path}: [tune]"
     if not isinstance(table, dict):
         raise ConfigError(f"{where}: the campaign has no [tune] table; give [tune.space] with the keys to search")
@@ -159,7 +159,7 @@ def _optuna():
 
 def _trial_runs(campaign: Campaign, trial, tune: TuneSpec) -> list[RunSpec]:
     values = {d.key: trial.suggest_float(d.key, d.low, d.high, log=d.log) for d in tune.space}
-    extra = tuple(f"{k}={_toml_value(float(f'{v:.6g}'))}" for k, v in values.items())
+    extra = tuple(f"{k}={toml_value(float(f'{v:.6g}'))}" for k, v in values.items())
     return [replace(s, run_id=f"trial{trial.number:04d}-{s.run_id}", overrides=s.overrides + extra)
             for s in campaign.runs]
 
@@ -173,7 +173,7 @@ def write_tuned(campaign: Campaign, params: dict[str, float], path: Path, value:
     from mobets.provenance import resolved_toml
 
     first = campaign.runs[0]
-    best = tuple(f"{k}={_toml_value(float(f'{v:.6g}'))}" for k, v in params.items())
+    best = tuple(f"{k}={toml_value(float(f'{v:.6g}'))}" for k, v in params.items())
     cfg = load_config(first.config, campaign.fixed_overrides + best)
     base_dir = Path(first.config).parent
     scenario = os.path.relpath((base_dir / cfg.simulation.scenario).resolve(), path.parent.resolve())
