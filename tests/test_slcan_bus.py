@@ -7,6 +7,7 @@ bytes are chunked.
 
 from __future__ import annotations
 
+import os
 import time
 
 import can
@@ -211,3 +212,42 @@ def test_bytes_garbled_anywhere_never_stop_the_reader_and_the_lines_untouched_co
         assert all(frame in it for frame in intact), (intact, got)  # a subsequence, in order
     finally:
         bus.shutdown()
+
+
+class SleepsAsked:
+    """Stands in for time.sleep inside python-can's slcan module: records, never waits."""
+
+    def __init__(self):
+        self.asked: list[float] = []
+
+    def __call__(self, seconds: float) -> None:
+        self.asked.append(seconds)
+
+
+def test_a_bus_on_a_pseudo_terminal_does_not_wait_for_an_adapter_to_reset(monkeypatch):
+    """python-can sleeps 2 s after opening, for adapters that reset on open; behind a
+    pseudo-terminal (the emulator's) there is none, and the wait was most of a short
+    run's start-up. Asked for explicitly, the wait is still the caller's."""
+    import can.interfaces.slcan as stock
+
+    sleeps = SleepsAsked()
+    monkeypatch.setattr(stock.time, "sleep", sleeps)
+    controller, device = os.openpty()
+    try:
+        FastSlcanBus(channel=os.ttyname(device), bitrate=1_000_000).shutdown()
+        assert not [s for s in sleeps.asked if s > 0], sleeps.asked
+        FastSlcanBus(channel=os.ttyname(device), bitrate=1_000_000, sleep_after_open=0.5).shutdown()
+        assert 0.5 in sleeps.asked
+    finally:
+        os.close(controller)
+        os.close(device)
+
+
+@pytest.mark.parametrize("channel, adapterless", [
+    ("/dev/pts/7", True), ("pty:///dev/pts/3", True), ("null://wheels", True), ("loop://", True),
+    ("/dev/ttyACM0", False), ("/dev/ttyUSB1", False), ("xbee:///dev/ttyUSB0", False), ("socket://10.0.0.2:7000", False),
+])
+def test_only_links_without_an_adapter_skip_python_cans_wait(channel, adapterless):
+    from mobets.drivers.wheels.slcan_bus import has_no_adapter
+
+    assert has_no_adapter(channel) is adapterless

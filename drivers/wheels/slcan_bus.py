@@ -24,6 +24,7 @@ Register name: `interface="mobets-slcan"`
 
 from __future__ import annotations
 
+import os
 import time
 
 import serial
@@ -36,6 +37,20 @@ from mobets.drivers.transport.urlhandler import register_url_handlers
 BACKLOG_LIMIT_S = 0.1
 # What an adapter answers to a transmit ('t'/'T'): no frame, nothing for recv to return.
 TRANSMIT_ACKS = frozenset({"z\r", "Z\r"})
+# python-can sleeps 2 s after opening an slcan port, for adapters (Arduino-based ones) that
+# reset when their port opens. A pseudo-terminal or an in-process link has no adapter to
+# wait for: over the emulator that sleep was most of a short run's start-up.
+ADAPTERLESS_SCHEMES = ("pty://", "null://", "loop://")
+
+
+def has_no_adapter(channel: str) -> bool:
+    """Whether `channel` is a link with no adapter behind it: a pseudo-terminal (a path under
+    /dev/pts, or our pty:// URL of one) or an in-process link (null://, loop://)."""
+    if channel.startswith(ADAPTERLESS_SCHEMES):
+        return True
+    if "://" in channel:
+        return False  # a radio, a socket: something real is at the other end
+    return os.path.realpath(channel).startswith("/dev/pts/")
 
 
 class FastSlcanBus(slcanBus):
@@ -52,6 +67,8 @@ class FastSlcanBus(slcanBus):
         self.writes_deferred = 0
         self._backlog = b""
         self._backlog_since: float | None = None
+        if "sleep_after_open" not in kwargs and has_no_adapter(channel):
+            kwargs["sleep_after_open"] = 0.0
         super().__init__(channel, *args, **kwargs)
 
     def _recv_internal(self, timeout: float | None):
