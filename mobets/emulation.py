@@ -11,9 +11,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from mobets.firmware_mock.emulator import EmulatorOptions
-from mobets.firmware_mock.lockstep import Delays
+if TYPE_CHECKING:  # the device side's types: the host's `run` asks for an emulator without importing one
+    from mobets.firmware_mock.emulator import EmulatorOptions
+    from mobets.firmware_mock.lockstep import Delays
 
 SERVER_FIFO_PRIORITY = 40  # below the control loop's 50: the host's deadline comes first
 PHYSICS_FIFO_PRIORITY = 45  # above the servers: a frame costs ~25 µs, a server's packet ~0.5 ms
@@ -61,19 +63,23 @@ class EmulationRequest:
     @property
     def delays(self) -> Delays:
         """Lock-step's played delays (none unless --latency-ms gave them)."""
-        if not self.latency_ms:
-            return Delays()
-        return Delays(*(ms / 1000.0 for ms in self.latency_ms))
+        from mobets.firmware_mock.lockstep import Delays
+
+        return Delays(*(ms / 1000.0 for ms in self.latency_ms)) if self.latency_ms else Delays()
 
     @property
     def delays_s(self) -> tuple[float, float, float]:
         """(servos' read, write, wheels' read) in s, for the host's loop to stamp its rows."""
-        d = self.delays
-        return d.read_s, d.write_s, d.wheels_s
+        if not self.latency_ms:
+            return 0.0, 0.0, 0.0
+        read, write, *wheels = (ms / 1000.0 for ms in self.latency_ms)
+        return read, write, wheels[0] if wheels else read  # as Delays.wheels_s
 
     def options(self, truth_path: Path | None = None) -> EmulatorOptions:
         """The device side's settings. In real time the servers and the physics ask for
         SCHED_FIFO; lock-step waits for the loop anyway."""
+        from mobets.firmware_mock.emulator import EmulatorOptions
+
         realtime = not self.lockstep
         return EmulatorOptions(protocol=self.protocol, link=self.link, faults=self.faults, lockstep=self.lockstep,
                                rate_hz=self.rate_hz, truth_path=truth_path, wire_time=self.wire_time,

@@ -23,7 +23,8 @@ from mobets.firmware_mock.robot import EmulatedRobot
 from mobets.firmware_mock.truth import TruthFile, read_truth
 from mobets.hardware import RobotHardware
 from mobets.loop.failure import LoopFailure
-from mobets.loop.process import LoopSpec, loop_parts, make_loop
+from mobets.loop.child import loop_parts, make_loop
+from mobets.loop.spec import Links, LoopSpec
 from mobets.loop.rows import WIDTH
 from mobets.metrics import run_metrics
 from mobets.run.results import timeseries
@@ -68,9 +69,8 @@ def run_with_faults(tmp: Path, faults: tuple[str, ...], *, duration_s: float = 0
     ring = TelemetryRing.create(int(duration_s * rate_hz * 2) + 1024, WIDTH)
     try:
         with NullModem(endpoints["dynamixel"]) as arm, NullModem(endpoints["can"]) as wheels:
-            spec = LoopSpec(cfg, "eso-nftsm", duration_s, rate_hz, arm.url, "slcan", wheels.url, True,
-                            ring.name, ring.capacity)
-            result = _run(spec, cfg, rate_hz, ring)
+            spec = LoopSpec(cfg, "eso-nftsm", duration_s, rate_hz, True, ring.name, ring.capacity)
+            result = _run(spec, Links(arm.url, "slcan", wheels.url), cfg, rate_hz, ring)
         rows = ring.pop()
     finally:
         ring.close()
@@ -78,8 +78,9 @@ def run_with_faults(tmp: Path, faults: tuple[str, ...], *, duration_s: float = 0
     return _outcome(cfg, result, rows, read_truth(truth_path) if len(rows) else None, robot)
 
 
-def _run(spec: LoopSpec, cfg: MobetsConfig, rate_hz: float, ring: TelemetryRing) -> dict:
-    hardware = RobotHardware(cfg, spec.dynamixel_url, "slcan", spec.can_channel, rate_hz=rate_hz, lockstep=True)
+def _run(spec: LoopSpec, links: Links, cfg: MobetsConfig, rate_hz: float, ring: TelemetryRing) -> dict:
+    hardware = RobotHardware(cfg, links.dynamixel_url, links.can_interface, links.can_channel, rate_hz=rate_hz,
+                             lockstep=True)
     try:
         try:
             hardware.configure()

@@ -16,7 +16,8 @@ from mobets.drivers.transport.null_modem import NullModem
 from mobets.firmware_mock.lockstep import lockstep
 from mobets.firmware_mock.robot import EmulatedRobot
 from mobets.hardware import RobotHardware
-from mobets.loop.process import LoopSpec, loop_parts, make_loop
+from mobets.loop.child import loop_parts, make_loop
+from mobets.loop.spec import LoopSpec
 from mobets.loop.rows import WIDTH, columns
 from mobets.telemetry.ring import TelemetryRing
 from mobets.timeseries import read_csv
@@ -34,7 +35,7 @@ def run_in_process() -> tuple[object, dict[str, np.ndarray]]:
     robot = EmulatedRobot(cfg, load_scenario(scenario_path(cfg)), lockstep(1.0 / RATE))
     ring = TelemetryRing.create(4096, WIDTH)
     with NullModem(robot.dynamixel_endpoint()) as arm, NullModem(robot.can_endpoint()) as wheels:
-        spec = LoopSpec(cfg, "eso-nftsm", DURATION, RATE, arm.url, "slcan", wheels.url, True, ring.name, ring.capacity)
+        spec = LoopSpec(cfg, "eso-nftsm", DURATION, RATE, True, ring.name, ring.capacity)
         parts = loop_parts(spec)
         hardware = RobotHardware(cfg, arm.url, "slcan", wheels.url, rate_hz=RATE, lockstep=True)
         try:

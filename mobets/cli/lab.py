@@ -71,7 +71,8 @@ def _robot_or_emulator(config_path, overrides, port, can_spec, emulate: bool, se
     with tempfile.TemporaryDirectory(prefix="mobets-emulate-") as folder:
         emulator = EmulatorProcess(request, 0.0, Path(folder))
         try:
-            yield emulator.ports["dynamixel"], f"slcan:{emulator.ports['can']}"
+            ports = emulator.wait_ready()
+            yield ports["dynamixel"], f"slcan:{ports['can']}"
         finally:
             emulator.stop()
 

@@ -12,6 +12,7 @@ from mobets.core.config import ConfigError
 from mobets.emulation import EmulationRequest
 from mobets.firmware_mock.links import XbeeLinkConfig
 from mobets.firmware_mock.truth import read_truth
+from mobets.loop.spec import Links
 from mobets.run.request import RunRequest
 
 class EmulatorProcess:
@@ -28,15 +29,26 @@ class EmulatorProcess:
         # emulator only when the loop has turned every motor off.
         self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                      start_new_session=True)
+        self.ports: dict = {}
+        self.clock: str | None = None  # real time: its physics' ClockBlock
+        self.physics_pid: int | None = None
+        self.wheels_pid: int | None = None  # real time: the wheel boards' process
+
+    def wait_ready(self) -> dict:
+        """Its ports, once it has said them (its start-up runs beside the caller's until
+        then). :raises ConfigError: it ended without them, with its last line."""
+        if self.ports:
+            return self.ports
         line = self.proc.stdout.readline()
         if not line:
             err = self.proc.stderr.read().strip().splitlines()
             # its own line already says "mobets: error: "; main() says it once more
             raise ConfigError(err[-1].removeprefix("mobets: error: ") if err else "the emulator did not start")
         self.ports = json.loads(line)
-        self.clock: str | None = self.ports.get("clock")  # real time: its physics' ClockBlock
-        self.physics_pid: int | None = self.ports.get("physics_pid")
-        self.wheels_pid: int | None = self.ports.get("wheels_pid")  # real time: the wheel boards' process
+        self.clock = self.ports.get("clock")
+        self.physics_pid = self.ports.get("physics_pid")
+        self.wheels_pid = self.ports.get("wheels_pid")
+        return self.ports
 
     def stop(self) -> dict:
         """Stop it; its status (torque states, lag), with `ended_by_itself` (its exit code and
@@ -65,21 +77,22 @@ class EmulatorProcess:
 XBEE_CYCLE_PACKET_BYTES = 3 * (11 + 10)
 
 
-def links(req: RunRequest, emulator: EmulatorProcess | None) -> tuple[str, str, str]:
-    """(the servos' port, the CAN interface, its channel)."""
+def links(req: RunRequest, emulator: EmulatorProcess | None) -> Links:
+    """Where the loop finds the robot; an emulator's once it has said its ports."""
     if emulator is not None:
-        dxl = emulator.ports["dynamixel"]
+        ports = emulator.wait_ready()
+        dxl = ports["dynamixel"]
         if req.emulation.link == "xbee":
             # The host opens the emulated radio as it would a real one in transparent mode,
             # with the emulated link's own latency for its timeouts: over a radio a reply
             # takes ~20 ms, where the plain pty's timing would give up after ~4.
             one_way_ms = 1e3 * XbeeLinkConfig().one_way_s(XBEE_CYCLE_PACKET_BYTES)
             dxl = f"xbee://{dxl}?mode=transparent&latency_ms={one_way_ms:.1f}"
-        return dxl, "slcan", emulator.ports["can"]
+        return Links(dxl, "slcan", ports["can"])
     can_if, _, can_ch = (req.can or "").partition(":")
     if not can_ch:
         raise ConfigError(f"--can {req.can!r}: give INTERFACE:CHANNEL, for example slcan:/dev/ttyACM0 or socketcan:can0")
-    return req.port, can_if, can_ch
+    return Links(req.port, can_if, can_ch)
 
 
 

@@ -3,15 +3,19 @@ the metrics, and the lines the terminal shows."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from mobets.core.config import MobetsConfig
-from mobets.core.model.kinematics import Kinematics
 from mobets.exits import Exit, exit_for
 from mobets.loop.rows import columns, loop_health
 from mobets.metrics import run_metrics
 from mobets.run.request import RunRequest
 from mobets.timeseries import Timeseries
+
+if TYPE_CHECKING:
+    from mobets.core.model.kinematics import Kinematics
 
 def _truth_rows(truth: dict[str, np.ndarray], rows: dict[str, np.ndarray]) -> np.ndarray:
     """Index of the truth row that holds the true state at each tick: the last physics step

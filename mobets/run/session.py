@@ -18,14 +18,13 @@ import sys
 import numpy as np
 
 from mobets.core.config import MobetsConfig
-from mobets.core.model import nominal_robot
-from mobets.core.model.kinematics import Kinematics
 from mobets.emulator_watch import EmulatorWatch, lag_over_control
 from mobets.exits import Exit, exit_for
 from mobets.loop.cpu import CpuWindow
 from mobets.loop.failure import LoopFailure
 from mobets.loop.monitor import LoopMonitor
-from mobets.loop.process import LoopSpec, start_loop
+from mobets.loop.process import LoopHandle, start_loop
+from mobets.loop.spec import LoopSpec
 from mobets.loop.rows import WIDTH
 from mobets import log
 from mobets.outputs import prepare_out_dir, write_metrics, write_run
@@ -37,7 +36,7 @@ from mobets.run.request import RunRequest
 from mobets.run.results import delays_line, header, loop_line, metrics, timeseries
 from mobets.signals import forwarded_to, sigterm_as_interrupt
 from mobets.summary import summary_table
-from mobets.telemetry.live import close_into, close_telemetry, hold_serving, open_telemetry
+from mobets.telemetry.live import OpeningTelemetry, close_into, close_telemetry, hold_serving, open_telemetry
 from mobets.telemetry.ring import TelemetryRing
 from mobets.timeseries import Timeseries
 
@@ -56,6 +55,10 @@ class RunSession:
         self.watch: EmulatorWatch | None = None
         self.status: dict = {}  # the emulator's last word: torque states, robot time, lag
         self.dropped = 0
+        self.ring: TelemetryRing | None = None
+        self.loop: LoopHandle | None = None
+        self.opening: OpeningTelemetry | None = None  # the recording, until the drain has ended
+        self.telemetry = None  # the recording, opened
 
     def run(self) -> int:
         self.start()
@@ -64,22 +67,51 @@ class RunSession:
 
     # -- start -------------------------------------------------------------------------------
     def start(self) -> None:
+        """The emulator, the loop's process and the recording start side by side (each is
+        seconds of imports and set-up, and there are two cores); the loop opens its links
+        once the emulator has said its ports."""
         cfg, req = self.cfg, self.req
         prepare_out_dir(req.out_dir)
         if req.emulation is not None:
             self.emulator = EmulatorProcess(req.emulation, req.duration_s, req.out_dir)
-        dxl_url, can_if, can_ch = links(req, self.emulator)
-        write_provenance(req.out_dir, cfg, req.scenario, {"dynamixel": dxl_url, "can": f"{can_if}:{can_ch}"})
-        self.ring = TelemetryRing.create(max(256, int(RING_SECONDS * req.rate_hz)), WIDTH)
-        spec = LoopSpec(cfg, req.controller, req.duration_s, req.rate_hz, dxl_url, can_if, can_ch, req.lockstep,
-                        self.ring.name, self.ring.capacity, delays_s=req.delays_s)
-        # Before the loop, so that opening a viewer (seconds, for a spawn) never holds up the
-        # ring's drain. Its threads step back (nice): they feed a recording, while the loop
-        # waits on the emulator's replies, and on a small machine they share the cores.
-        self.telemetry = open_telemetry(req.out_dir, req.viewer, run_name=f"{'emulate' if req.emulate else 'robot'} "
-                                        f"{req.controller}", cfg=cfg, rate_hz=req.rate_hz, nice=TELEMETRY_NICE)
-        self.loop = start_loop(spec)
-        emulator = self.emulator
+        try:
+            robot_links = links(req, None) if self.emulator is None else None  # a bad --can says so at once
+            self.ring = TelemetryRing.create(max(256, int(RING_SECONDS * req.rate_hz)), WIDTH)
+            spec = LoopSpec(cfg, req.controller, req.duration_s, req.rate_hz, req.lockstep,
+                            self.ring.name, self.ring.capacity, delays_s=req.delays_s)
+            self.loop = start_loop(spec)
+            # Its threads step back (nice): they feed a recording, while the loop waits on
+            # the emulator's replies, and on a small machine they share the cores.
+            run_name = f"{'emulate' if req.emulate else 'robot'} {req.controller}"
+            self.opening = OpeningTelemetry(lambda: open_telemetry(req.out_dir, req.viewer, run_name=run_name, cfg=cfg,
+                                                                   rate_hz=req.rate_hz, nice=TELEMETRY_NICE))
+            robot_links = robot_links or links(req, self.emulator)
+        except BaseException:
+            self._abandon_start()
+            raise
+        self.loop.connect(robot_links)
+        write_provenance(req.out_dir, cfg, req.scenario, {"dynamixel": robot_links.dynamixel_url,
+                                                          "can": f"{robot_links.can_interface}:{robot_links.can_channel}"})
+        self._prepare_drain()
+
+    def _abandon_start(self) -> None:
+        """Undo a start that failed half-way: the loop told there is nothing to connect
+        to, the emulator stopped, the ring and recording closed."""
+        loop = self.loop
+        if loop is not None:
+            loop.connect(None)
+            loop.proc.join(5.0)
+            if loop.proc.is_alive():
+                loop.proc.kill()
+        if self.emulator is not None:
+            self.emulator.stop()
+        if self.ring is not None:
+            self.ring.close()
+        if self.opening is not None:
+            close_telemetry(self.opening.result())
+
+    def _prepare_drain(self) -> None:
+        cfg, req, emulator = self.cfg, self.req, self.emulator
         if emulator is not None and emulator.clock is not None:
             self.watch = EmulatorWatch(emulator.clock, cfg.emulator.max_lag_ms)
         self.cpu = CpuWindow({"loop": self.loop.proc.pid, "emulator": emulator.proc.pid if emulator else None,
@@ -88,7 +120,7 @@ class RunSession:
         self.tty = sys.stderr.isatty()  # the progress line's terminal
         n = int(math.floor(req.duration_s * req.rate_hz + 1e-9)) + 1
         self.partial = PartialRun(req.out_dir, header(req, "running", "the run has not ended", Exit.FAILURE), cfg)
-        self._drain = Drain(self.ring, self.loop, self.telemetry, LoopMonitor(req.rate_hz, n), self.watch,
+        self._drain = Drain(self.ring, self.loop, self.opening, LoopMonitor(req.rate_hz, n), self.watch,
                             self.cpu, self.tty, self.partial)
 
     # -- drain -------------------------------------------------------------------------------
@@ -102,6 +134,7 @@ class RunSession:
         finally:
             self.ring.close()
             self.status = self.emulator.stop() if self.emulator is not None else {}
+            self.telemetry = self.opening.result()
             for line in self.status.get("errors", []):
                 log.get().error(line.removeprefix("mobets emulate: error: "), extra={"label": "the emulator's error"})
             ended = self.status.get("ended_by_itself")
@@ -160,6 +193,9 @@ class RunSession:
 
     def _write(self, result: dict, rows: np.ndarray, truth: dict | None) -> int:
         """The run's files, its summary at the terminal, the recording closed; the exit code."""
+        from mobets.core.model import nominal_robot  # pinocchio: not before the emulator and the loop are started
+        from mobets.core.model.kinematics import Kinematics
+
         cfg, req = self.cfg, self.req
         kin = Kinematics(nominal_robot(cfg))
         ts = timeseries(rows, truth, req.lockstep, kin) if len(rows) else None

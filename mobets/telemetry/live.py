@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from mobets import log
@@ -100,3 +101,43 @@ def hold_serving(telemetry) -> None:
                 time.sleep(1.0)
     except KeyboardInterrupt:
         pass
+
+
+class OpeningTelemetry:
+    """A run's telemetry opened on a thread of its own, so that the loop need not wait
+    for it (Rerun's import and set-up are a second of a short run's start-up, more for a
+    viewer): rows submitted before it is open are kept and go first, in order, so the
+    recording still has every row. submit_rows is the drain's; result() the end's."""
+
+    def __init__(self, open_it: Callable[[], object]):
+        self._telemetry = None
+        self._open = False
+        self._backlog: list = []
+        self._opener = threading.Thread(target=self._run, args=(open_it,), name="mobets-telemetry-opening")
+        self._opener.start()
+
+    def _run(self, open_it: Callable[[], object]) -> None:
+        try:
+            self._telemetry = open_it()
+        finally:
+            self._open = True
+
+    def submit_rows(self, rows) -> None:
+        if not self._open:
+            self._backlog.append(rows)
+            return
+        self._send_backlog()
+        if self._telemetry is not None:
+            self._telemetry.submit_rows(rows)
+
+    def _send_backlog(self) -> None:
+        backlog, self._backlog = self._backlog, []
+        if self._telemetry is not None:
+            for rows in backlog:
+                self._telemetry.submit_rows(rows)
+
+    def result(self):
+        """The RerunTelemetry (or None), once open, with every row submitted so far."""
+        self._opener.join()
+        self._send_backlog()
+        return self._telemetry
