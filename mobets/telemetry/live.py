@@ -122,6 +122,11 @@ class OpeningTelemetry:
         finally:
             self._open = True
 
+    @property
+    def is_open(self) -> bool:
+        """Whether the opening has ended (with a recording or without one)."""
+        return self._open
+
     def submit_rows(self, rows) -> None:
         if not self._open:
             self._backlog.append(rows)
