@@ -65,6 +65,8 @@ class LockstepClock:
         self.robot, self.period_s, self.delays = robot, period_s, delays
         self._cycle_done = threading.Condition(robot.lock)
         self._cycle_marks = self._setpoint_marks()
+        self._completion_key: tuple | None = None
+        self._completion_value: dict[str, bool] = {}
         self._gave_up: set[str] = set()  # buses that waited LOCKSTEP_WAIT_S this cycle
         # The boards' link: whether bytes the host wrote to it are still to be handled
         # (PtyLink.input_pending); None when nothing else serves it (one thread, null modems).
@@ -100,13 +102,23 @@ class LockstepClock:
     # -- the cycle -----------------------------------------------------------------------------
     def _setpoint_marks(self) -> tuple[int, ...]:
         r = self.robot
-        return tuple(d.goal_writes for d in r.servos) + tuple(b.setpoints_sent for b in r.boards)
+        return tuple([d.goal_writes for d in r.servos] + [b.setpoints_sent for b in r.boards])
 
-    def _complete(self, bus: str) -> bool:
+    def _completion(self) -> dict[str, bool]:
+        """Whether each bus has every setpoint of the current cycle. Asked after every byte
+        (several times), it is worked out again only when a setpoint came or a servo left
+        or rejoined the bus: building it each time was most of lock-step's cost per byte."""
+        key = (self._setpoint_marks(), len(self.robot.dynamixel.devices))
+        if key != self._completion_key:
+            self._completion_key = key
+            self._completion_value = {bus: self._complete(bus, key[0]) for bus in ("dynamixel", "can")}
+        return self._completion_value
+
+    def _complete(self, bus: str, marks: tuple[int, ...]) -> bool:
         """Whether every device of `bus` has its setpoint for the current cycle. A servo
         that is off the bus (a `silent` fault) cannot get one, so it is not waited for; a
         board's counts once the host sent it, heard or not."""
-        marks, r = self._setpoint_marks(), self.robot
+        r = self.robot
         n = len(r.servos)
         if bus == "dynamixel":
             on_bus = [d in r.dynamixel.devices for d in r.servos]
@@ -117,16 +129,20 @@ class LockstepClock:
         """Hold `bus`'s next traffic until the other bus completes the cycle. Returns
         whether it waited. A bus waits out LOCKSTEP_WAIT_S once per cycle at most."""
         other = "can" if bus == "dynamixel" else "dynamixel"
-        if bus in self._gave_up or not (self._complete(bus) and not self._complete(other)):
+        if bus in self._gave_up or not self._held(bus, other):
             return False
         deadline = time.monotonic() + LOCKSTEP_WAIT_S
-        while self._complete(bus) and not self._complete(other):
+        while self._held(bus, other):
             left = deadline - time.monotonic()
             if left <= 0:
                 self._gave_up.add(bus)
                 break
             self._cycle_done.wait(left)
         return True
+
+    def _held(self, bus: str, other: str) -> bool:
+        done = self._completion()
+        return done[bus] and not done[other]
 
     def _await_boards(self, now: float) -> None:
         """A read of the servos runs once the boards' side has handled what the host wrote
@@ -145,8 +161,10 @@ class LockstepClock:
 
     def after_traffic(self) -> None:
         """One period per cycle, once every device has its setpoint."""
-        if self._complete("dynamixel") and self._complete("can"):
+        done = self._completion()
+        if done["dynamixel"] and done["can"]:
             self._cycle_marks = self._setpoint_marks()
+            self._completion_key = None  # a new cycle: nothing is complete
             self._gave_up.clear()
             self.step(self.period_s)
             self.cycles += 1
