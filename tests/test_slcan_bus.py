@@ -120,6 +120,24 @@ def test_a_poll_takes_the_frame_behind_a_transmit_acknowledgement():
     assert polled[FastSlcanBus] == CYCLE[0]
 
 
+def test_a_poll_of_an_idle_port_does_not_wait_on_it():
+    """recv(timeout=0) with nothing arrived: the loop polls the boards between the servos'
+    statuses, and a poll that blocked for the port's 1 ms read timeout each time held it
+    from the statuses that had come meanwhile. Nothing there, nothing read."""
+    bus = open_loop(FastSlcanBus)
+    try:
+        port = bus.serialPortOrig
+        port.reads = 0
+        assert bus.recv(timeout=0) is None
+        assert port.reads == 0
+        port.write(line(*CYCLE[1]))
+        time.sleep(0.01)
+        msg = bus.recv(timeout=0)  # what has come is still taken
+        assert (msg.arbitration_id, bytes(msg.data)) == CYCLE[1]
+    finally:
+        bus.shutdown()
+
+
 frames = st.lists(st.tuples(st.integers(0, 0x7FF), st.binary(min_size=0, max_size=8)), min_size=1, max_size=12)
 
 

@@ -97,8 +97,15 @@ class FastSlcanBus(slcanBus):
             while True:
                 waiting = port.in_waiting
                 # Whatever is there now, in one read; else wait (up to the port's own short
-                # timeout) for the first byte of the next line.
-                chunk = port.read(waiting) if waiting else port.read(1)
+                # timeout) for the first byte of the next line, unless the time is up: a poll
+                # (timeout 0) that waited the port's 1 ms each time held the loop from the
+                # servos' replies that had come meanwhile, up to 3 ms of every cycle.
+                if waiting:
+                    chunk = port.read(waiting)
+                elif timeout is not None and expiry.expired():
+                    return None
+                else:
+                    chunk = port.read(1)
                 if chunk:
                     self._buffer.extend(chunk)
                     line = self._take_line()
