@@ -23,6 +23,7 @@ from mobets.core.config import MobetsConfig
 from mobets.core.control import compiled as kernel
 from mobets.core.control.eso import EsoParams, eso_step
 from mobets.core.control.names import CONTROLLER_NAMES
+from mobets.core.control.position import PositionEstimate
 from mobets.core.control.nftsm import (
     NftsmGains,
     equivalent_acceleration,
@@ -55,8 +56,11 @@ class Controller(ABC):
     _needs_bias: ClassVar[bool] = False  # whether f needs the nominal C theta_dot + G
 
     def __init__(self, gains: NftsmGains, dynamics: ReducedDynamics, torque_limits: np.ndarray | None,
-                 implicit: bool = True, compiled: bool = True):
+                 implicit: bool = True, compiled: bool = True, count_weight: float = 1.0):
         self.gains = gains
+        # 1: the law servos the raw count; below 1, a position finer than a count
+        # (control/position.py) enters the error e1
+        self.position = PositionEstimate(count_weight, N) if count_weight < 1.0 else None
         self.implicit = implicit
         self.dynamics = dynamics
         self.torque_limits = torque_limits
@@ -71,7 +75,7 @@ class Controller(ABC):
 
     def _state(self) -> list[np.ndarray]:
         """The arrays a step changes (the outputs, an observer's state)."""
-        return [self._out_block]
+        return [self._out_block, *(self.position.state if self.position is not None else [])]
 
     def _warm_up(self) -> None:
         """Load the compiled step (from numba's cache, or compile it) when the controller
@@ -88,11 +92,23 @@ class Controller(ABC):
 
     def reset(self, theta: np.ndarray, theta_dot: np.ndarray) -> None:
         """Start from a measured state (before the first step, and after a hold)."""
+        if self.position is not None:
+            self.position.reset(theta, theta_dot)
+        self._reset(theta, theta_dot)
+
+    def _reset(self, theta: np.ndarray, theta_dot: np.ndarray) -> None:
+        """A law's own state, started from a measured state."""
 
     def step(self, theta: np.ndarray, theta_dot: np.ndarray, theta_d: np.ndarray, theta_d_dot: np.ndarray,
              theta_d_ddot: np.ndarray, dt: float, fresh: bool = True) -> ControlOutput:
         """fresh=False: theta, theta_dot are the last good measurement, held after a failed
         read; an observer then predicts instead of correcting on stale data."""
+        if self.position is not None:
+            # e1 = p_hat - theta_d, where the steps compute theta - theta_d: the reference
+            # they are given moves by the estimate's offset from the count. Everything else
+            # (the model's terms, the observer's input) keeps the count.
+            p_hat = self.position.update(theta, theta_dot, dt, fresh)
+            theta_d = theta_d + (theta - p_hat)
         if self.compiled:
             # float and bool: a numpy scalar or an int would compile another signature.
             self._compiled_step(theta, theta_dot, theta_d, theta_d_dot, theta_d_ddot, float(dt), bool(fresh))
@@ -152,18 +168,19 @@ class EsoNftsmController(Controller):
     name = "eso-nftsm"
 
     def __init__(self, gains: NftsmGains, dynamics: ReducedDynamics, torque_limits: np.ndarray | None,
-                 implicit: bool = True, eso: EsoParams | None = None, compiled: bool = True):
+                 implicit: bool = True, eso: EsoParams | None = None, compiled: bool = True,
+                 count_weight: float = 1.0):
         if eso is None:
             raise ValueError("eso-nftsm needs the observer's parameters")
         self.eso = eso
         self._observer = kernel.observer_table(eso)
         self.z = np.zeros((3, N))  # [z1, z2, z3], stepped in place
-        super().__init__(gains, dynamics, torque_limits, implicit, compiled)
+        super().__init__(gains, dynamics, torque_limits, implicit, compiled, count_weight)
 
     def _state(self):
         return [*super()._state(), self.z]
 
-    def reset(self, theta, theta_dot):
+    def _reset(self, theta, theta_dot):
         # The paper leaves the observer's initial state open. Starting x3_hat at the
         # nominal model's f (rather than 0) spares the first second the whole of gravity.
         self.z[0], self.z[1] = theta, theta_dot
@@ -210,8 +227,9 @@ def make_controller(name: str, cfg: MobetsConfig, dynamics: ReducedDynamics, com
     limits = np.array(cfg.joint_torque_limits) if cfg.controller.saturate else None
     gains = gains_from_config(cfg)
     implicit = cfg.controller.discretization == "implicit"
+    weight = cfg.controller.count_weight
     if cls is EsoNftsmController:
         e = cfg.eso
         return cls(gains, dynamics, limits, implicit, EsoParams.from_bandwidth(e.w0, e.alpha1, e.alpha2, e.delta),
-                   compiled=compiled)
-    return cls(gains, dynamics, limits, implicit, compiled=compiled)
+                   compiled=compiled, count_weight=weight)
+    return cls(gains, dynamics, limits, implicit, compiled=compiled, count_weight=weight)
