@@ -20,7 +20,7 @@ from mobets.simulate import Simulation
 N = 5
 finite = st.floats(-10.0, 10.0)
 vec = hnp.arrays(np.float64, N, elements=finite)
-# configs/tuned.toml's law without its count_weight: softer switching, where the count's
+# the first tuning study's law (no count_weight yet): softer switching, where the count's
 # half-count wander is what is left of the steady error
 TUNED = ("controller.k3=17.8384", "controller.k4=61.5481", "controller.boundary_layer=0.00297586",
          "eso.w0=22.8271", "eso.delta=0.0189547")
