@@ -126,7 +126,9 @@ def test_fast_slcan_sends_a_frame_the_kernel_took_even_when_preempted(pty_pair, 
     master, path = pty_pair
     bus = FastSlcanBus(channel=path, sleep_after_open=0, bitrate=1_000_000)
     try:
-        os.read(master, 4096)  # the open's own commands
+        # the open's own commands, all of them: a pty hands the master what the slave wrote
+        # a little later, and one read can leave the last "O\r" for the frame's read (CI saw it)
+        _drain(master)
         monkeypatch.setattr(serial.serialutil.Timeout, "TIME", staticmethod(preempted_clock()))
         monkeypatch.setattr(fd_write, "_clock", preempted_clock())
         bus.send(can.Message(arbitration_id=0x080, data=b"\x01", is_extended_id=False), timeout=0.01)
