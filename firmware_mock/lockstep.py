@@ -20,11 +20,11 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
 from mobets.core.plant import N
+from mobets.firmware_mock.delays import Delays
 from mobets.firmware_mock.pty_link import Output
 from mobets.firmware_mock.robot import Coupled, EmulatedRobot
 
@@ -32,29 +32,6 @@ LOCKSTEP_WAIT_S = 1.0  # past this a bus stops waiting for the other (a host usi
 BOARDS_POLL_S = 0.0002  # a servos' read waiting for the boards' side looks this often
 # ... for their replies due this soon: the wire time of a cycle's frames, not a delay fault's
 BOARDS_DUE_S = 0.002
-
-
-@dataclass(frozen=True)
-class Delays:
-    """A real-time loop's delays, for lock-step to play them: each within one period."""
-
-    read_s: float = 0.0  # the servos' state is this old at the tick
-    write_s: float = 0.0  # the tick's torque acts from this long after it
-    wheel_read_s: float | None = None  # the boards' state this old (None: read_s)
-
-    @property
-    def wheels_s(self) -> float:
-        return self.read_s if self.wheel_read_s is None else self.wheel_read_s
-
-    @property
-    def none(self) -> bool:
-        return self.read_s == self.write_s == self.wheels_s == 0.0
-
-    def check(self, period_s: float) -> None:
-        for name, value in (("read", self.read_s), ("write", self.write_s), ("wheels' read", self.wheels_s)):
-            if not 0.0 <= value < period_s:
-                raise ValueError(f"the {name} delay {1e3 * value:g} ms must lie in [0, {1e3 * period_s:g}) ms, "
-                                 "within one period of the rate")
 
 
 class LockstepClock:

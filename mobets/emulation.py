@@ -13,9 +13,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:  # the device side's types: the host's `run` asks for an emulator without importing one
+from mobets.firmware_mock.delays import Delays
+
+if TYPE_CHECKING:  # the device side: the host's `run` asks for an emulator without importing one
     from mobets.firmware_mock.emulator import EmulatorOptions
-    from mobets.firmware_mock.lockstep import Delays
 
 SERVER_FIFO_PRIORITY = 40  # below the control loop's 50: the host's deadline comes first
 PHYSICS_FIFO_PRIORITY = 45  # above the servers: a frame costs ~25 µs, a server's packet ~0.5 ms
@@ -63,17 +64,13 @@ class EmulationRequest:
     @property
     def delays(self) -> Delays:
         """Lock-step's played delays (none unless --latency-ms gave them)."""
-        from mobets.firmware_mock.lockstep import Delays
-
         return Delays(*(ms / 1000.0 for ms in self.latency_ms)) if self.latency_ms else Delays()
 
     @property
     def delays_s(self) -> tuple[float, float, float]:
         """(servos' read, write, wheels' read) in s, for the host's loop to stamp its rows."""
-        if not self.latency_ms:
-            return 0.0, 0.0, 0.0
-        read, write, *wheels = (ms / 1000.0 for ms in self.latency_ms)
-        return read, write, wheels[0] if wheels else read  # as Delays.wheels_s
+        d = self.delays
+        return d.read_s, d.write_s, d.wheels_s
 
     def options(self, truth_path: Path | None = None) -> EmulatorOptions:
         """The device side's settings. In real time the servers and the physics ask for
