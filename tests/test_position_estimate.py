@@ -32,6 +32,17 @@ def test_a_count_weight_of_one_is_the_raw_count(p_hat, v_prev, count, velocity, 
     np.testing.assert_array_equal(blend_position(p_hat, v_prev, count, velocity, dt, 1.0), count)
 
 
+@settings(max_examples=200, deadline=None)
+@given(p_hat=vec, v_prev=vec, count=vec, velocity=vec, dt=st.floats(1e-4, 0.05), weight=st.floats(0.01, 1.0))
+def test_the_loops_in_place_update_is_the_definition_to_the_bit(p_hat, v_prev, count, velocity, dt, weight):
+    estimate = PositionEstimate(weight, N)
+    estimate.p_hat[:], estimate.v_prev[:] = p_hat, v_prev
+    got = estimate.update(count, velocity, dt)
+    np.testing.assert_array_equal(got, blend_position(p_hat, v_prev, count, velocity, dt, weight))
+    np.testing.assert_array_equal(estimate.v_prev, velocity)
+    np.testing.assert_array_equal(estimate.offset, count - got)
+
+
 def quantized_swing(amplitude: float, frequency_hz: float, n: int, dt: float, sensors: SensorModel):
     """The arm's first joint swinging as a path moves it: its true positions, and the count
     and velocity the MX-64 reports of them."""

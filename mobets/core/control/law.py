@@ -61,6 +61,7 @@ class Controller(ABC):
         # 1: the law servos the raw count; below 1, a position finer than a count
         # (control/position.py) enters the error e1
         self.position = PositionEstimate(count_weight, N) if count_weight < 1.0 else None
+        self._shifted_reference = np.zeros(N)
         self.implicit = implicit
         self.dynamics = dynamics
         self.torque_limits = torque_limits
@@ -107,8 +108,8 @@ class Controller(ABC):
             # e1 = p_hat - theta_d, where the steps compute theta - theta_d: the reference
             # they are given moves by the estimate's offset from the count. Everything else
             # (the model's terms, the observer's input) keeps the count.
-            p_hat = self.position.update(theta, theta_dot, dt, fresh)
-            theta_d = theta_d + (theta - p_hat)
+            self.position.update(theta, theta_dot, dt, fresh)
+            theta_d = np.add(theta_d, self.position.offset, out=self._shifted_reference)
         if self.compiled:
             # float and bool: a numpy scalar or an int would compile another signature.
             self._compiled_step(theta, theta_dot, theta_d, theta_d_dot, theta_d_ddot, float(dt), bool(fresh))

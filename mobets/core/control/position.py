@@ -35,6 +35,7 @@ class PositionEstimate:
         self.count_weight = count_weight
         self.p_hat = np.zeros(n)
         self.v_prev = np.zeros(n)
+        self.offset = np.zeros(n)  # count - p_hat, what the reference moves by (law.py)
 
     @property
     def state(self) -> list[np.ndarray]:
@@ -44,9 +45,18 @@ class PositionEstimate:
         self.p_hat[:], self.v_prev[:] = count, velocity
 
     def update(self, count: np.ndarray, velocity: np.ndarray, dt: float, fresh: bool = True) -> np.ndarray:
-        """The position for this step. A held (stale) measurement is not blended in: the
-        estimate runs on at the last velocity until fresh data returns."""
+        """The position for this step, in place (the loop calls it every tick). A held
+        (stale) measurement is not blended in: the estimate runs on at the last velocity
+        until fresh data returns."""
         weight = self.count_weight if fresh else 0.0
-        self.p_hat[:] = blend_position(self.p_hat, self.v_prev, count, velocity, dt, weight)
-        self.v_prev[:] = velocity
-        return self.p_hat
+        p, v = self.p_hat, self.v_prev
+        # blend_position, without its temporaries: p + dt (v_prev + v) / 2, then weighed
+        v += velocity
+        v *= 0.5 * dt
+        p += v
+        p *= 1.0 - weight
+        np.multiply(count, weight, out=v)
+        p += v
+        v[:] = velocity
+        np.subtract(count, p, out=self.offset)
+        return p
