@@ -89,6 +89,10 @@ class RunSession:
         except BaseException:
             self._abandon_start()
             raise
+        if not req.lockstep:
+            # Real time: Rerun's import and set-up (a second of CPU) must not share the cores
+            # with the first periods of control, where the emulator's lag is judged.
+            self.opening.wait()
         self.loop.connect(robot_links)
         write_provenance(req.out_dir, cfg, req.scenario, {"dynamixel": robot_links.dynamixel_url,
                                                           "can": f"{robot_links.can_interface}:{robot_links.can_channel}"})

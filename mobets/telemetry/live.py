@@ -141,6 +141,10 @@ class OpeningTelemetry:
             for rows in backlog:
                 self._telemetry.submit_rows(rows)
 
+    def wait(self) -> None:
+        """Until the opening has ended (rows submitted meanwhile still wait for result())."""
+        self._opener.join()
+
     def result(self):
         """The RerunTelemetry (or None), once open, with every row submitted so far."""
         self._opener.join()
