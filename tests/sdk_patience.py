@@ -42,3 +42,15 @@ class Patient:
                 drain(port)
 
         return call
+
+    def exchange(self, port, transaction):
+        """Repeat `transaction(raw_handler)` (a request and its replies, as a list of
+        results) while any of its replies timed out: a split transaction such as a
+        Protocol 1.0 bulk read cannot repeat one late reply alone, since the port's
+        timeout started with the request."""
+        for attempt in range(TRIES):
+            replies = transaction(self.raw)
+            late = any(r[1] == COMM_RX_TIMEOUT for r in replies)
+            if not late or attempt == TRIES - 1:
+                return replies
+            drain(port)

@@ -363,7 +363,8 @@ def test_lockstep_read_in_the_same_chunk_as_the_last_setpoint_waits_for_the_step
         packets = dxl2.encode(dxl2.BROADCAST_ID, dxl2.Instruction.SYNC_WRITE, params) \
             + dxl2.encode(2, dxl2.Instruction.READ, bytes([126, 0, 2, 0]))
         port.writePort(list(packets))
-        port.setPacketTimeout(2 + 11)
+        # One request, one step: not repeated, so the reply may take a stalled host's time.
+        port.setPacketTimeoutMillis(2000)
         data, result, error = ph.raw.readRx(port, 2, 2)
         assert (result, error) == OK
         assert robot.clock.cycles == 1

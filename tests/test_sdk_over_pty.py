@@ -206,8 +206,12 @@ def test_p1_bulk_read_and_sync_write(p1):
     for i, d in devices.items():
         d.set_present(100 * i, 0, 0, 120, 30 + i)
     param = [2, 1, 36, 1, 2, 43, 2, 3, 36]  # (length, id, address) per device
-    assert ph.bulkReadTx(port, param, len(param)) == COMM_SUCCESS
-    replies = [ph.readRx(port, dxl_id, length) for length, dxl_id in ((2, 1), (1, 2), (2, 3))]
+
+    def bulk_read(raw):
+        assert raw.bulkReadTx(port, param, len(param)) == COMM_SUCCESS
+        return [raw.readRx(port, dxl_id, length) for length, dxl_id in ((2, 1), (1, 2), (2, 3))]
+
+    replies = ph.exchange(port, bulk_read)
     assert replies == [([100, 0], *OK), ([32], *OK), ([44, 1], *OK)]
 
     sync_write = GroupSyncWrite(port, ph.raw, 32, 2)  # Moving Speed
