@@ -157,7 +157,7 @@ def test_p2_error_statuses(p2):
     corrupted[-1] ^= 0xA5
     port.clearPort()
     assert port.writePort(list(corrupted)) == len(corrupted)
-    port.setPacketTimeout(11)
+    port.setPacketTimeoutMillis(2000)  # a reply must come: a stalled host may be slow with it
     status, result = ph.rxPacket(port, False)
     assert result == COMM_SUCCESS and (status[4], status[8]) == (2, 3)  # ID 2, CRC Error
     assert ph.read1ByteTxRx(port, 2, 65) == (0, *OK)  # not executed
@@ -229,7 +229,7 @@ def test_p1_error_statuses_and_shutdown(p1):
     corrupted[-1] ^= 0x0F
     port.clearPort()
     assert port.writePort(list(corrupted)) == len(corrupted)
-    port.setPacketTimeout(6)
+    port.setPacketTimeoutMillis(2000)  # a reply must come: a stalled host may be slow with it
     status, result = ph.rxPacket(port)
     assert result == COMM_SUCCESS and (status[2], status[4]) == (1, 0x10)  # Checksum bit
 
