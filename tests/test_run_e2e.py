@@ -268,11 +268,14 @@ def test_realtime_run_reports_the_loop_and_the_bus(batch, work):
 
 
 def test_an_emulator_that_falls_behind_the_wall_clock_ends_the_run_with_its_own_exit(work):
-    """The physics stops for 40 ms half a second into control (a starved emulator, on
+    """The physics stops for 80 ms half a second into control (a starved emulator, on
     purpose): the run stops at once with exit 5, one line that gives the lag and what to
-    do, every motor off, and its files written."""
+    do, every motor off, and its files written. The bound is raised to 20 ms so that only
+    the stall passes it: a CI run on this loaded 2-core VM once passed the default 5 ms of
+    its own before the stall came."""
     out = work / "stalled"
-    r = _run(["run", "--emulate", "--duration", "3", "--fault", "stall:at=0.5,ms=40", "--out", out], cwd=work)
+    r = _run(["run", "--emulate", "--duration", "3", "--fault", "stall:at=0.5,ms=80", "--set", "emulator.max_lag_ms=20",
+              "--out", out], cwd=work)
     assert r.returncode == 5, r.stderr
     _assert_no_traceback(r.stderr)
     lines = [x for x in r.stderr.splitlines() if x.startswith("mobets: emulator lag:")]
@@ -282,7 +285,8 @@ def test_an_emulator_that_falls_behind_the_wall_clock_ends_the_run_with_its_own_
     m = _metrics(out)
     assert m["exit"] == "emulator_lag" and m["exit_reason"] == lines[0].removeprefix("mobets: emulator lag: ")
     assert m["emulator"]["torque_on_at_exit"] == []
-    assert m["emulator"]["realtime_lag_ms"]["max"] >= 30.0
+    assert m["emulator"]["realtime_lag_ms"]["max"] >= 60.0
+    assert m["emulator"]["max_lag_ms"] == 20.0
     ts = read_csv(out / "timeseries.csv")
     # fault time counts from the first control cycle (the approach to the start included):
     # the run stopped soon after the stall, not at its end
