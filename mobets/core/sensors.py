@@ -33,7 +33,9 @@ class SensorModel:
         )
 
     def measure(self, theta: np.ndarray, theta_dot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # rint is np.round at 0 decimals (half to even), without its Python wrappers: this
+        # runs every tick of a simulation
         return (
-            np.round(theta / self.position_quantum) * self.position_quantum,
-            np.round(theta_dot / self.velocity_quantum) * self.velocity_quantum,
+            np.rint(theta / self.position_quantum) * self.position_quantum,
+            np.rint(theta_dot / self.velocity_quantum) * self.velocity_quantum,
         )

@@ -58,12 +58,14 @@ class MobileManipulator:
         q = out if out is not None else np.zeros(self.model.nq)
         x, y, phi = base
         q[0], q[1], q[2], q[3] = x, y, math.cos(phi), math.sin(phi)
-        for i in range(N):
-            k = self.q_index[i]
-            if self.q_width[i] == 2:  # continuous joint: (cos, sin)
-                q[k], q[k + 1] = math.cos(theta[i]), math.sin(theta[i])
+        # Python floats and plain ints: indexing numpy with numpy scalars costs several
+        # times as much, and this runs on the loop's hot path (the pose feedback) and in
+        # every simulated tick (the true end effector)
+        for k, width, angle in zip(self.q_index, self.q_width, theta.tolist() if isinstance(theta, np.ndarray) else theta):
+            if width == 2:  # continuous joint: (cos, sin)
+                q[k], q[k + 1] = math.cos(angle), math.sin(angle)
             else:
-                q[k] = theta[i]
+                q[k] = angle
         return q
 
     def velocity(self, theta_dot: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
