@@ -215,8 +215,10 @@ def test_phi_is_platform_heading_plus_joint_1(robot: MobileManipulator, kinemati
         theta[3:] = rng.uniform(-1.2, 1.2, 2) / 2  # keep the tool off the vertical
         P = kinematics.ee_pose(pose, theta)
         assert P[3] == pose[2] + theta[2]
-        # And it is the tool's real heading: its x axis projected on the floor.
-        R = kinematics.data.oMf[robot.tool_frame].rotation
+        # And it is the tool's real heading (pinocchio's placement): its x axis projected on the floor.
+        data = robot.model.createData()
+        pin.framesForwardKinematics(robot.model, data, robot.configuration(theta, tuple(pose)))
+        R = data.oMf[robot.tool_frame].rotation
         heading = math.atan2(R[1, 0], R[0, 0])
         assert math.remainder(heading - P[3], 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
 

@@ -28,10 +28,11 @@ import numpy as np
 from mobets.core.config import MobetsConfig
 from mobets.core.model.kinematics import Kinematics, wrap_angle
 from mobets.core.model.multibody import MobileManipulator, integrate_platform
+from mobets.core.model.tool_frame import weighted_pinv_times
 from mobets.core.reference import ARM_WEIGHT
 
 POSE_GAIN = 10.0  # 1/s: half the reference's own CLIK gain; a pose error halves in ~70 ms
-UPDATE_S = 0.01  # delta's rate is worked out anew at 100 Hz, ten times the gain: ~70 us of the loop's CPU each
+UPDATE_S = 0.01  # delta's rate is worked out anew at 100 Hz, ten times the gain
 
 
 class Odometry:
@@ -56,7 +57,9 @@ class PoseFeedback:
         self.kin = Kinematics(robot)
         self.gain, self.update_s = gain, update_s
         self._since_update = float("inf")
-        self.w_inv = np.diag([1.0, 1.0, 1 / ARM_WEIGHT, 1 / ARM_WEIGHT, 1 / ARM_WEIGHT])
+        self.w_inv = np.array([1.0, 1.0, 1 / ARM_WEIGHT, 1 / ARM_WEIGHT, 1 / ARM_WEIGHT])  # W^-1's diagonal
+        self._rate_in = np.zeros(4)  # K (P_d - FK), the pseudo-inverse's right-hand side
+        self._scratch = (np.zeros((5, 4)), np.zeros((4, 4)), np.zeros((4, 4)), np.zeros(4))
         self.delta = np.zeros(5)
         self.delta_dot = np.zeros(5)
         self.theta_d = np.zeros(5)
@@ -77,10 +80,11 @@ class PoseFeedback:
             self._since_update = 0.0
             ahead = integrate_platform(pose_hat, (d[0] - theta[0], d[1] - theta[1]), self.kin.robot)
             P, J = self.kin.ee_pose_and_jacobian(ahead, d)
-            err = P_d - P
-            err[3] = wrap_angle(err[3])
-            JW = self.w_inv @ J.T
-            self.delta_dot[:] = JW @ np.linalg.solve(J @ JW, self.gain * err)
+            rhs = np.subtract(P_d, P, out=self._rate_in)
+            rhs[3] = wrap_angle(rhs[3])
+            rhs *= self.gain
+            # compiled: numpy's solve and products were ~100 µs of the loop's hot path here
+            weighted_pinv_times(J, self.w_inv, rhs, *self._scratch, self.delta_dot)
         np.add(theta_ref_dot, self.delta_dot, out=self.theta_d_dot)
         self.delta += dt * self.delta_dot
         return self.theta_d, self.theta_d_dot

@@ -132,7 +132,7 @@ def scratch_for(table: np.ndarray) -> np.ndarray:
 # -- spatial algebra on 6-vectors [linear; angular] (pinocchio's order) --------------------
 
 @jit
-def _joint_frames(km, ws, theta) -> None:
+def joint_frames(km, ws, theta) -> None:
     """Each joint's frame in its parent's: its placement times its rotation."""
     for j in range(len(km)):
         rec, w = km[j], ws[j]
@@ -358,7 +358,7 @@ def reduced_terms(km, ws, theta, theta_dot, M_bar, bias, work, with_bias=True) -
         for d in range(rec.dofs):
             for k in range(n):
                 T[rec.idx_v + d, k] = rec.T[d, k]
-    _joint_frames(km, ws, theta)
+    joint_frames(km, ws, theta)
     _mass_matrix(km, ws, M, F, tmp)
     if with_bias:
         _bias_forces(km, ws, theta_dot, tmp)

@@ -11,50 +11,25 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pinocchio as pin
 
 from mobets.core.model.multibody import MobileManipulator
-
-_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+from mobets.core.model.tool_frame import ToolFrame
 
 
 class Kinematics:
+    """The tool frame of `robot` (compiled, held to pinocchio's by the tests); one per
+    thread, since its scratch is rewritten by every call."""
+
     def __init__(self, robot: MobileManipulator):
         self.robot = robot
-        self.model = robot.model
-        self.data = self.model.createData()
-        self._q = np.zeros(self.model.nq)
-        self._frame = robot.tool_frame
-        self._oMf = self.data.oMf  # the bound vector itself: looking it up again costs a wrapper each time
-
-    def _place(self, pose, theta) -> None:
-        """The joints' placements and the tool frame's alone: framesForwardKinematics would
-        place every frame of the description (its links and fixed joints), for the same
-        tool frame to the bit."""
-        self.robot.configuration(theta, (pose[0], pose[1], pose[2]), out=self._q)
-        pin.forwardKinematics(self.model, self.data, self._q)
-        pin.updateFramePlacement(self.model, self.data, self.robot.tool_frame)
+        self._tool = ToolFrame(robot)
 
     def ee_pose(self, pose: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        self._place(pose, theta)
-        return self._pose_of_tool(pose, theta)
+        return self._tool.pose(pose, theta)
 
     def ee_pose_and_jacobian(self, pose: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """P_e and J (4x5) with dP_e/dt = J theta_dot."""
-        self.robot.configuration(theta, (pose[0], pose[1], pose[2]), out=self._q)
-        J6 = pin.computeFrameJacobian(self.model, self.data, self._q, self._frame, _LWA)
-        pin.updateFramePlacement(self.model, self.data, self._frame)
-        J = np.empty((4, 5))
-        np.matmul(J6[:3], self.robot.T, out=J[:3])
-        np.matmul(J6[5], self.robot.T, out=J[3])
-        return self._pose_of_tool(pose, theta), J
-
-    def _pose_of_tool(self, pose: np.ndarray, theta: np.ndarray) -> np.ndarray:
-        """[X, Y, Z, phi] of the tool frame as last placed."""
-        out = np.empty(4)
-        out[:3] = self._oMf[self._frame].translation
-        out[3] = pose[2] + theta[2]
-        return out
+        return self._tool.pose_and_jacobian(pose, theta)
 
 
 def wrap_angle(a: float) -> float:
