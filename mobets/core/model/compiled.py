@@ -368,18 +368,22 @@ def reduced_terms(km, ws, theta, theta_dot, M_bar, bias, work, with_bias=True) -
                 for d in range(km[j].dofs):
                     s += km[j].T[d, r] * ws[j].tau[d]
             bias[r] = s
-    for i in range(nv):
-        for k in range(n):
+    matmul_into(M, T, MT)
+    matmul_into(T.T, MT, M_bar)
+
+
+@jit
+def matmul_into(A, B, out) -> None:
+    """out = A B, each entry summed in the order of A's columns (no BLAS: these are a few
+    entries, and a call to it costs more than the sums)."""
+    rows, inner = A.shape
+    cols = B.shape[1]
+    for i in range(rows):
+        for k in range(cols):
             s = 0.0
-            for l in range(nv):
-                s += M[i, l] * T[l, k]
-            MT[i, k] = s
-    for r in range(n):
-        for k in range(n):
-            s = 0.0
-            for i in range(nv):
-                s += T[i, r] * MT[i, k]
-            M_bar[r, k] = s
+            for l in range(inner):
+                s += A[i, l] * B[l, k]
+            out[i, k] = s
 
 
 @jit

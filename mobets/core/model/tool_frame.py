@@ -24,6 +24,7 @@ from mobets.core.model.compiled import (
     jit,
     joint_frames,
     kernel_model,
+    matmul_into,
     scratch_for,
 )
 from mobets.core.model.multibody import MobileManipulator, N
@@ -167,12 +168,7 @@ def weighted_pinv_times(J, w_inv, rhs, AW, A, L, x, out) -> None:
     for i in range(n):
         for r in range(m):
             AW[i, r] = w_inv[i] * J[r, i]
-    for r in range(m):
-        for c in range(m):
-            s = 0.0
-            for i in range(n):
-                s += J[r, i] * AW[i, c]
-            A[r, c] = s
+    matmul_into(J, AW, A)
     cholesky_solve(A, rhs, L, x)  # J W^-1 J^T is symmetric positive definite where J has full rank
     for i in range(n):
         s = 0.0
