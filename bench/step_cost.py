@@ -13,6 +13,7 @@ import gc
 import time
 
 import numpy as np
+import pinocchio as pin
 from mobets.core.plant import Plant
 
 from mobets.core.config import load_config, load_scenario, scenario_path
@@ -21,6 +22,7 @@ from mobets.core.control.law import make_controller
 from mobets.core.model import nominal_robot
 from mobets.core.model.dynamics import ReducedDynamics
 from mobets.core.model.kinematics import Kinematics
+from mobets.loop.pose_feedback import PoseFeedback
 
 
 def measure(fn, calls: int) -> tuple[float, float]:
@@ -39,6 +41,15 @@ def measure(fn, calls: int) -> tuple[float, float]:
     return float(np.percentile(samples, 50) / 1e3), float(np.percentile(samples, 99) / 1e3)
 
 
+def pinocchio_pose_and_jacobian(robot, data, q, pose, theta):
+    """P_e and J through pinocchio's own frame algorithms, as Kinematics did before."""
+    robot.configuration(theta, (pose[0], pose[1], pose[2]), out=q)
+    J6 = pin.computeFrameJacobian(robot.model, data, q, robot.tool_frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    pin.updateFramePlacement(robot.model, data, robot.tool_frame)
+    p = data.oMf[robot.tool_frame].translation
+    return np.array([p[0], p[1], p[2], pose[2] + theta[2]]), np.vstack([J6[:3] @ robot.T, J6[5] @ robot.T])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--calls", type=int, default=20000)
@@ -52,6 +63,9 @@ def main() -> None:
     pose = np.array([1.0, 0.1, 0.2])
     eso = EsoParams.from_bandwidth(cfg.eso.w0, cfg.eso.alpha1, cfg.eso.alpha2, cfg.eso.delta)
     z = np.zeros((3, 5))
+    data, q = robot.model.createData(), np.zeros(robot.model.nq)
+    feedback = PoseFeedback(robot, update_s=0.0)  # updates on every call
+    P_d = kin.ee_pose(pose, theta) + 0.001
     rows = [
         ("M_bar (crba, projected)", lambda: dyn.mass_matrix(theta)),
         ("C_bar theta_dot + G_bar (nle)", lambda: dyn.bias(theta, theta_dot)),
@@ -59,7 +73,11 @@ def main() -> None:
         ("C_bar (Coriolis matrix)", lambda: dyn.coriolis_matrix(theta, theta_dot)),
         ("G_bar", lambda: dyn.gravity(theta)),
         ("forward dynamics (theta_dd)", lambda: dyn.forward(theta, theta_dot, theta)),
-        ("FK P_e + Jacobian (4x5)", lambda: kin.ee_pose_and_jacobian(pose, theta)),
+        ("FK P_e alone (compiled)", lambda: kin.ee_pose(pose, theta)),
+        ("FK P_e + Jacobian (4x5, compiled)", lambda: kin.ee_pose_and_jacobian(pose, theta)),
+        ("FK P_e + Jacobian (4x5, pinocchio's bindings: what the compiled one replaced)",
+         lambda: pinocchio_pose_and_jacobian(robot, data, q, pose, theta)),
+        ("pose feedback, its 100 Hz update", lambda: feedback.step(pose, theta, P_d, *ref[:2], 0.002)),
         ("ESO step alone", lambda: eso_step(z, theta, theta_dot, 0.002, eso)),
     ]
     # The compiled step (what the loop runs) beside the numpy reference it replaced, in
