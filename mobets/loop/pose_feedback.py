@@ -47,8 +47,9 @@ class Odometry:
 
     def update(self, theta: np.ndarray) -> np.ndarray:
         """The pose after the wheels turned to theta[:2]."""
-        self.pose = integrate_platform(self.pose, (theta[0] - self.wheels[0], theta[1] - self.wheels[1]), self.robot)
-        self.wheels[:] = theta[:2]
+        right, left = theta[0], theta[1]
+        self.pose = integrate_platform(self.pose, (right - self.wheels[0], left - self.wheels[1]), self.robot)
+        self.wheels[0], self.wheels[1] = right, left
         return self.pose
 
 

@@ -90,7 +90,8 @@ def integrate_platform(pose: np.ndarray, d_left_right: tuple[float, float], mode
     dr, dl = d_left_right
     ds = model.wheel_radius * (dr + dl) / 2
     dphi = model.wheel_radius * (dr - dl) / (2 * model.half_track)
-    x, y, phi = pose
+    # Python floats: the same doubles, without numpy's per-scalar cost (odometry runs every tick)
+    x, y, phi = pose.tolist() if isinstance(pose, np.ndarray) else pose
     if abs(dphi) < 1e-9:  # straight: the chord formula's limit
         mid = phi + dphi / 2
         return np.array([x + ds * math.cos(mid), y + ds * math.sin(mid), phi + dphi])
