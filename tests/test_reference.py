@@ -243,3 +243,44 @@ def test_path_beyond_joint_limits_rejected(turning_cfg: MobetsConfig, turning_re
 ])
 def test_a_run_that_ran_its_course_says_where_it_ended(duration, says):
     assert end_of_run(duration, 4.0) == says
+
+
+def clik_law(robot: MobileManipulator, cfg: MobetsConfig, t: float, x: np.ndarray) -> np.ndarray:
+    """The field as the module's docstring writes it, with numpy: theta_dot =
+    J# (P_d_dot + K e) + (I - J# J) z, J# = W^-1 J^T (J W^-1 J^T)^-1, and the platform's
+    rates from its wheels."""
+    from mobets.core.reference import ARM_WEIGHT, IK_GAIN, POSTURE_GAIN, QUINTIC_PEAK_RATE, path_from_config
+
+    path = path_from_config(cfg)
+    P, J = Kinematics(robot).ee_pose_and_jacobian(x[:3], x[3:])
+    Pd, Pd_dot, _ = path.at(t)
+    e = Pd - P
+    e[3] = math.remainder(e[3], 2 * math.pi)
+    W_inv = np.diag([1.0, 1.0] + [1 / ARM_WEIGHT] * 3)
+    J_sharp = W_inv @ J.T @ np.linalg.inv(J @ W_inv @ J.T)
+    _, ds, _ = quintic(t / path.duration)
+    z = np.zeros(5)
+    z[2:] = -(POSTURE_GAIN * ds / QUINTIC_PEAK_RATE) * (x[5:] - np.array(cfg.robot.arm.nominal_posture_rad))
+    theta_dot = J_sharp @ (Pd_dot + IK_GAIN * e) + (np.eye(5) - J_sharp @ J) @ z
+    return np.concatenate([robot.platform_rates(x[2], theta_dot), theta_dot])
+
+
+@pytest.mark.parametrize("t", [-0.1, 0.0, 0.7, 3.3, 5.0, 9.9, 10.0, 12.0])
+def test_the_compiled_field_is_the_clik_law(cfg: MobetsConfig, robot: MobileManipulator, reference: Reference, t) -> None:
+    """_Clik (compiled) against the law written out with numpy, off the reference's own
+    states too (a pose error, an arm away from its posture), on and off the path's time."""
+    from mobets.core.reference import _Clik, path_from_config
+
+    field = _Clik(robot, path_from_config(cfg), np.array(cfg.robot.arm.nominal_posture_rad))
+    rng = np.random.default_rng(int(100 * t) + 17)
+    x = reference.x[min(len(reference.x) - 1, max(0, int(t / reference.step)))].copy()
+    for offset in (np.zeros(8), rng.normal(0, 0.02, 8)):
+        np.testing.assert_allclose(field(t, x + offset), clik_law(robot, cfg, t, x + offset), rtol=1e-9, atol=1e-10)
+
+
+def test_the_compiled_timing_is_quintics() -> None:
+    from mobets.core.reference import _timing_at
+
+    for s in np.linspace(-0.5, 1.5, 81):
+        q, dq, _ = quintic(s)
+        assert _timing_at(s) == pytest.approx((float(q), float(dq)), rel=1e-12, abs=1e-12)  # powers round apart

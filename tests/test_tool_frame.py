@@ -1,6 +1,6 @@
 """The compiled tool frame against pinocchio's own algorithms, on the nominal and the true
-robot, anywhere (the platform's pose included), and its weighted pseudo-inverse against
-numpy's."""
+robot, anywhere (the platform's pose included); and the weighted pseudo-inverse that the
+pose feedback and the reference apply with it, against numpy's."""
 
 from __future__ import annotations
 
@@ -12,7 +12,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mobets.core.model.tool_frame import ToolFrame, weighted_pinv_times
+from mobets.core.model.compiled import weighted_pinv_times
+from mobets.core.model.tool_frame import ToolFrame
 
 angles = st.floats(-math.pi, math.pi)
 wheel_angles = st.floats(-50.0, 50.0)

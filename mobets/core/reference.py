@@ -22,8 +22,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from mobets.core.config import ConfigError, MobetsConfig
-from mobets.core.model.kinematics import Kinematics, wrap_angle
+from mobets.core.model.compiled import invalidate_cache_of, jit, weighted_pinv_times
+from mobets.core.model.kinematics import Kinematics
 from mobets.core.model.multibody import MobileManipulator
+
+invalidate_cache_of(__file__, __name__)  # the pseudo-inverse is compiled into this module's cache
 
 IK_GAIN = 20.0  # 1/s: pulls numerical drift back onto the path
 POSTURE_GAIN = 2.0  # 1/s
@@ -133,31 +136,27 @@ class Reference:
 
 
 class _Clik:
-    """The closed-loop IK vector field on the state x = [x_v, y_v, phi_v, theta(5)]."""
+    """The closed-loop IK vector field on the state x = [x_v, y_v, phi_v, theta(5)].
+
+    Evaluated ~8 times per 2 ms node (RK4, the node's rate, its central difference):
+    40,000 times for a 10 s path, so the field's arithmetic is compiled (_clik_rate) and
+    only the tool frame's call is left in Python; numpy's inv and products took ~250 µs an
+    evaluation on the project's VM, ten seconds and more for one reference."""
 
     def __init__(self, robot: MobileManipulator, path: Path, nominal_arm: np.ndarray):
         self.robot, self.path = robot, path
         self.kin = Kinematics(robot)
-        self.nominal_arm = nominal_arm
-        self.w_inv = np.diag([1.0, 1.0, 1 / ARM_WEIGHT, 1 / ARM_WEIGHT, 1 / ARM_WEIGHT])
+        self.nominal_arm = np.asarray(nominal_arm, dtype=float)
+        self.w_inv = np.array([1.0, 1.0, 1 / ARM_WEIGHT, 1 / ARM_WEIGHT, 1 / ARM_WEIGHT])  # W^-1's diagonal
+        self._path = np.concatenate([path.start, path.end, [path.duration]]).astype(float)
+        self._wheels = np.array([robot.wheel_radius, robot.half_track], dtype=float)
+        self._work = (np.zeros(4), np.zeros(5), np.zeros((5, 4)), np.zeros((4, 4)), np.zeros((4, 4)), np.zeros(4))
 
     def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
-        pose, theta = x[:3], x[3:]
-        P, J = self.kin.ee_pose_and_jacobian(pose, theta)
-        Pd, Pd_dot, _ = self.path.at(t)
-        err = Pd - P
-        err[3] = wrap_angle(err[3])
-        JW = self.w_inv @ J.T
-        J_pinv = JW @ np.linalg.inv(J @ JW)
-        # The posture pull fades in and out with the path's own speed profile, so the
-        # reference starts and ends at rest instead of reconfiguring around a still tool.
-        _, ds, _ = quintic(t / self.path.duration)
-        z = np.zeros(5)
-        z[2:] = -(POSTURE_GAIN * ds / QUINTIC_PEAK_RATE) * (theta[2:] - self.nominal_arm)
-        theta_dot = J_pinv @ (Pd_dot + IK_GAIN * err) + z - J_pinv @ (J @ z)
+        x = np.ascontiguousarray(x, dtype=float)
+        P, J = self.kin.ee_pose_and_jacobian(x[:3], x[3:])
         xdot = np.empty(8)
-        xdot[:3] = self.robot.platform_rates(pose[2], theta_dot)
-        xdot[3:] = theta_dot
+        _clik_rate(P, J, x, float(t), self._path, self.nominal_arm, self.w_inv, self._wheels, *self._work, xdot)
         return xdot
 
     def rate_of_change(self, t: float, x: np.ndarray, eps: float = 1e-6) -> np.ndarray:
@@ -170,6 +169,47 @@ class _Clik:
             return np.zeros_like(x)
         f = self(t, x)
         return (self(t + eps, x + eps * f) - self(t - eps, x - eps * f)) / (2 * eps)
+
+
+@jit
+def _timing_at(s):
+    """quintic's s and ds at one s (clipped to [0, 1]): its twin for the compiled field."""
+    s = min(max(s, 0.0), 1.0)
+    return 10 * s**3 - 15 * s**4 + 6 * s**5, 30 * s**2 - 60 * s**3 + 30 * s**4
+
+
+@jit
+def _clik_rate(P, J, x, t, path, nominal_arm, w_inv, wheels, v, z, AW, A, L, y, out) -> None:
+    """out = the field at (t, x), given P_e and J there; path = [P_s, P_f, duration],
+    wheels = [radius, half track]; v, z, AW, A, L, y: scratch.
+
+      theta_dot = J# (P_d_dot + K (P_d - P_e)) + (I - J# J) z = z + J# (P_d_dot + K e - J z)
+
+    The posture pull z fades in and out with the path's own speed profile, so the
+    reference starts and ends at rest instead of reconfiguring around a still tool."""
+    duration = path[8]
+    s, ds = _timing_at(t / duration)
+    rate = ds / duration if 0.0 <= t <= duration else 0.0  # the path holds P_f after its end
+    pull = -(POSTURE_GAIN * ds / QUINTIC_PEAK_RATE)
+    z[0] = z[1] = 0.0
+    for j in range(3):
+        z[2 + j] = pull * (x[5 + j] - nominal_arm[j])
+    for i in range(4):
+        d = path[4 + i] - path[i]
+        err = path[i] + s * d - P[i]
+        if i == 3:
+            err = (err + math.pi) % (2 * math.pi) - math.pi
+        Jz = 0.0
+        for k in range(5):
+            Jz += J[i, k] * z[k]
+        v[i] = rate * d + IK_GAIN * err - Jz
+    theta_dot = out[3:]
+    weighted_pinv_times(J, w_inv, v, AW, A, L, y, theta_dot)
+    for k in range(5):
+        theta_dot[k] += z[k]
+    r, half_track = wheels[0], wheels[1]
+    speed, turn = r / 2 * (theta_dot[0] + theta_dot[1]), r / (2 * half_track) * (theta_dot[0] - theta_dot[1])
+    out[0], out[1], out[2] = speed * math.cos(x[2]), speed * math.sin(x[2]), turn
 
 
 def _initial_state(robot: MobileManipulator, path: Path, nominal_arm: np.ndarray) -> np.ndarray:

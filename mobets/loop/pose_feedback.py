@@ -28,7 +28,7 @@ import numpy as np
 from mobets.core.config import MobetsConfig
 from mobets.core.model.kinematics import Kinematics, wrap_angle
 from mobets.core.model.multibody import MobileManipulator, integrate_platform
-from mobets.core.model.tool_frame import weighted_pinv_times
+from mobets.core.model.compiled import weighted_pinv_times
 from mobets.core.reference import ARM_WEIGHT
 
 POSE_GAIN = 10.0  # 1/s: half the reference's own CLIK gain; a pose error halves in ~70 ms

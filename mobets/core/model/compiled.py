@@ -408,6 +408,24 @@ def cholesky_solve(A, b, L, out) -> None:
         out[i] = s / L[i, i]
 
 
+@jit
+def weighted_pinv_times(J, w_inv, rhs, AW, A, L, x, out) -> None:
+    """out = W^-1 J^T (J W^-1 J^T)^-1 rhs, W diagonal (w_inv its inverse's diagonal): the
+    smallest weighted theta_dot that moves P_e at rhs. AW, A, L, x: scratch (5x4, 4x4,
+    4x4, 4)."""
+    m, n = J.shape
+    for i in range(n):
+        for r in range(m):
+            AW[i, r] = w_inv[i] * J[r, i]
+    matmul_into(J, AW, A)
+    cholesky_solve(A, rhs, L, x)  # J W^-1 J^T is symmetric positive definite where J has full rank
+    for i in range(n):
+        s = 0.0
+        for r in range(m):
+            s += AW[i, r] * x[r]
+        out[i] = s
+
+
 class CompiledDynamics:
     """ReducedDynamics' terms, mass_matrix, bias and forward, compiled; one per thread."""
 

@@ -19,12 +19,10 @@ import math
 import numpy as np
 
 from mobets.core.model.compiled import (
-    cholesky_solve,
     invalidate_cache_of,
     jit,
     joint_frames,
     kernel_model,
-    matmul_into,
     scratch_for,
 )
 from mobets.core.model.multibody import MobileManipulator, N
@@ -157,21 +155,3 @@ def tool_pose_and_jacobian(km, ws, world, tool, state, J6, P, J) -> None:
                 for d in range(rec.dofs):
                     s += J6[row, rec.idx_v + d] * rec.T[d, k]
             J[r, k] = s
-
-
-@jit
-def weighted_pinv_times(J, w_inv, rhs, AW, A, L, x, out) -> None:
-    """out = W^-1 J^T (J W^-1 J^T)^-1 rhs, W diagonal (w_inv its inverse's diagonal): the
-    smallest weighted theta_dot that moves P_e at rhs. AW, A, L, x: scratch (5x4, 4x4,
-    4x4, 4)."""
-    m, n = J.shape
-    for i in range(n):
-        for r in range(m):
-            AW[i, r] = w_inv[i] * J[r, i]
-    matmul_into(J, AW, A)
-    cholesky_solve(A, rhs, L, x)  # J W^-1 J^T is symmetric positive definite where J has full rank
-    for i in range(n):
-        s = 0.0
-        for r in range(m):
-            s += AW[i, r] * x[r]
-        out[i] = s
