@@ -45,12 +45,16 @@ PROTOCOLS = pytest.mark.parametrize("protocol", [2, 1], ids=["P2", "P1"])
 
 class Dropper:
     """An endpoint wrapper that loses the next `drop_next` replies, or every `every`-th, as
-    a noisy wire would."""
+    a noisy wire would; or holds the next `late_next` back by `late_s`, as a stalled host would."""
+
+    STALLED_GAP_S = 0.002  # between the replies a stalled device sends once it runs again
 
     def __init__(self, inner):
         self.inner = inner
         self.drop_next = 0
         self.every = 0
+        self.late_next, self.late_s = 0, 0.0
+        self._held_until = 0.0
         self.replies = 0
         self.dropped = 0
 
@@ -62,6 +66,12 @@ class Dropper:
                 self.drop_next = max(0, self.drop_next - 1)
                 self.dropped += 1
                 continue
+            if self.late_next > 0:
+                self.late_next -= 1
+                when += self.late_s
+                self._held_until = when
+            elif when < self._held_until + self.STALLED_GAP_S:  # a stalled device answers in order
+                when = self._held_until = self._held_until + self.STALLED_GAP_S
             kept.append((when, reply))
         return kept
 
@@ -562,3 +572,18 @@ def test_configure_arms_the_bus_watchdog_and_clears_one_that_tripped(make_rig, p
         assert all(d.torque_enabled for d in devices)
     else:
         assert rig.arm.watchdog_cleared == ()  # Protocol 1.0 has no watchdog to arm
+
+
+@PROTOCOLS
+def test_a_reply_later_than_its_timeout_is_not_taken_for_the_next_read(make_rig, protocol):
+    """The late status of a timed-out read carries no register: the next reads must not
+    take it for theirs (a `mobets check` once read a voltage limit as a temperature)."""
+    rig = make_rig(protocol)
+    rig.arm.configure()
+    servo = rig.devices[1]
+    names = ("ID", "Return Delay Time", "Temperature Limit", "Model Number")
+    # later than the read's timeout (TIMING's 0.1 s margin), so the retry answers first
+    rig.dropper.late_next, rig.dropper.late_s = 1, 0.15
+    got = [rig.arm.tx.read(1, name, "test") for name in names]
+    assert got == [servo.value(name) for name in names]
+    assert rig.arm.tx.counters.timeouts >= 1  # the first read did time out and was retried

@@ -4,7 +4,8 @@ Each call is one logical transaction (a Read, a Write, a Ping, a group read, a S
 Write). A failure to get a usable reply (timeout, corrupt status, port busy, TX failure,
 or a servo saying it received a corrupted packet) is retried while fewer than `retries`
 retries were made and `retry_budget_s` has not run out since the first attempt
-(time.monotonic). Nothing here sleeps: a retry costs only the wait for its reply.
+(time.monotonic). A retry costs only the wait for its reply; one that follows a timeout
+also waits a packet margin once it succeeds, for the late reply (see _discard_late_replies).
 
 Group reads send with the SDK's GroupSyncRead (P2) and BulkRead (P1, which repairs the
 SDK's GroupBulkRead there) but receive here: the SDK's group rxPacket throws away each
@@ -275,7 +276,7 @@ class Transactions:
     def _retrying(self, operation: str, servo_id: int, attempt: Callable[[], tuple[T, int, int]],
                   retries: int | None) -> tuple[T, int]:
         retries = self.retries if retries is None else retries
-        began, n = self.clock(), 0
+        began, n, timed_out = self.clock(), 0, False
         while True:
             n += 1
             self.counters.transactions += 1
@@ -286,13 +287,25 @@ class Transactions:
                                          joint=self.joints.get(servo_id), operation=operation,
                                          attempts=n) from e
             if result == COMM_SUCCESS and not self._device_crc(error):
+                if timed_out:
+                    self._discard_late_replies()
                 return value, error
+            timed_out = timed_out or result == COMM_RX_TIMEOUT
             self._count(result, error)
             if n > retries or self.clock() - began >= self.retry_budget_s:
                 if result == COMM_SUCCESS:
                     return value, error  # the servo kept reporting a CRC error: let check() say so
                 raise self.comm_error(operation, servo_id, result, n)
             self.counters.retries += 1
+
+    def _discard_late_replies(self) -> None:
+        """After a timed-out attempt its reply may still be on its way, and the next request
+        would take it for its own: a READ's status names no register (P1 nor P2), so a read
+        of another register would return this one's value. Wait one more packet margin for
+        it, then drop what came. Only single-servo transactions that timed out and then
+        succeeded pay this (set-up, checks, jogs): the cycle's group reads never come here."""
+        time.sleep(self.port.timing.margin_s)
+        self.port.clearPort()
 
     def _send_group_read(self, operation: str, start: int, length: int, ids: Sequence[int]) -> int:
         key = (start, length, tuple(ids))
