@@ -303,7 +303,8 @@ class Transactions:
         would take it for its own: a READ's status names no register (P1 nor P2), so a read
         of another register would return this one's value. Wait one more packet margin for
         it, then drop what came. Only single-servo transactions that timed out and then
-        succeeded pay this (set-up, checks, jogs): the cycle's group reads never come here."""
+        succeeded pay this (set-up, checks, jogs): the cycle's group reads never come here.
+        docs/protocol-facts.md §4, hazard 8."""
         time.sleep(self.port.timing.margin_s)
         self.port.clearPort()
 
