@@ -61,6 +61,8 @@ class PoseFeedback:
         self.w_inv = np.array([1.0, 1.0, 1 / ARM_WEIGHT, 1 / ARM_WEIGHT, 1 / ARM_WEIGHT])  # W^-1's diagonal
         self._rate_in = np.zeros(4)  # K (P_d - FK), the pseudo-inverse's right-hand side
         self._scratch = (np.zeros((5, 4)), np.zeros((4, 4)), np.zeros((4, 4)), np.zeros(4))
+        # the compiled pseudo-inverse loads now, not in the loop's first update (see ToolFrame)
+        weighted_pinv_times(np.eye(4, 5), self.w_inv, np.zeros(4), *self._scratch, np.zeros(5))
         self.delta = np.zeros(5)
         self.delta_dot = np.zeros(5)
         self.theta_d = np.zeros(5)

@@ -53,6 +53,9 @@ class ToolFrame:
         self.tool = tool_record(robot)
         self.state = np.zeros(N + 3)  # [theta, x, y, phi]: one contiguous input for the kernels
         self.J6 = np.zeros((6, robot.model.nv))
+        # numba's code loads (or compiles) at the first call: here, never in a loop's tick,
+        # where it would stall the first pose-feedback update past the devices' watchdogs
+        self.pose_and_jacobian(np.zeros(3), np.zeros(N))
 
     def _load(self, pose, theta) -> np.ndarray:
         self.state[:N], self.state[N:] = theta, pose
