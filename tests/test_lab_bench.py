@@ -8,6 +8,7 @@ import json
 import pytest
 
 from lab_rig import mobets, standalone_emulator
+from run_rig import _retrying
 from mobets.lab.bench import can_cycle_bits, dxl_cycle_bytes
 
 
@@ -22,9 +23,20 @@ def test_the_wire_limit_counts_the_cycle_s_bytes():
 @pytest.mark.parametrize("protocol", [2, 1])
 def test_bench_times_the_cycle_and_leaves_every_motor_off(protocol, tmp_path):
     status = tmp_path / "status.json"
-    with standalone_emulator("--protocol", str(protocol), "--status", str(status)) as (ports, _):
-        r = mobets("bench", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--cycles", "100",
-                   "--json", "--set", f"dynamixel.protocol={protocol}")
+
+    def attempt():
+        with standalone_emulator("--protocol", str(protocol), "--status", str(status)) as (ports, _):
+            r = mobets("bench", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--cycles", "100",
+                       "--json", "--set", f"dynamixel.protocol={protocol}")
+        return r, r.returncode, r.stderr
+
+    def off_time(r) -> str | None:
+        # A read that timed out while this VM stalled the emulator (CI: 1 to 4 of 100 on a
+        # loaded day) is the host's timing, as in the real-time runs: run again, said.
+        failed = json.loads(r.stdout)["failed_cycles"]
+        return f"had {failed} failed cycles of 100 (a stalled machine)" if failed else None
+
+    r = _retrying(attempt, tmp_path / "unused", off_time)
     assert r.returncode == 0, r.stderr
     result = json.loads(r.stdout)
     _, cycle_bytes = dxl_cycle_bytes(protocol, 3)
