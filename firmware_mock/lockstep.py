@@ -53,15 +53,20 @@ class LockstepClock:
 
     # -- a bus's traffic ---------------------------------------------------------------------
     def receive(self, endpoint: Coupled, data: bytes, now: float) -> Output:
-        """Byte by byte, under the robot's lock: a packet that came in the same chunk as
-        this bus's last setpoint of a cycle waits for the cycle as a later one would."""
+        """Packet by packet, under the robot's lock: a packet that came in the same chunk as
+        this bus's last setpoint of a cycle waits for the cycle as a later one would. Only
+        a packet that runs can complete a bus's cycle, so this is the result of feeding a
+        byte at a time (as lock-step once did, at ~10 µs of Python a byte)."""
         robot = self.robot
         with robot.lock:
             out = []
-            for k in range(len(data)):
+            view, k = memoryview(data), 0
+            while k < len(data):
                 if self.wait_for_cycle(endpoint.bus):
                     now = max(now, time.monotonic())  # the wait took time: replies go out from now
-                out += endpoint.inner.receive(data[k:k + 1], now)
+                used, replies = endpoint.inner.receive_packet(bytes(view[k:]), now)
+                out += replies
+                k += used
                 robot.note_traffic()
                 self.after_traffic()
             return out

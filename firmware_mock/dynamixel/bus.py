@@ -135,9 +135,17 @@ class DynamixelBus:
     # -- Endpoint --------------------------------------------------------------------------
     def receive(self, data: bytes, now: float) -> Output:
         with self.lock:
-            return self._receive(data, now)
+            return self._receive(data, now)[1]
 
-    def _receive(self, data: bytes, now: float) -> Output:
+    def receive_packet(self, data: bytes, now: float) -> tuple[int, Output]:
+        """As receive, up to the end of the first packet it runs: (bytes of data used, the
+        replies). Lock-step feeds a chunk so, to hold what follows a cycle's last setpoint
+        until the other bus has its own; a packet only runs once whole, so this is a byte
+        at a time's result without a decode per byte."""
+        with self.lock:
+            return self._receive(data, now, first_packet=True)
+
+    def _receive(self, data: bytes, now: float, first_packet: bool = False) -> tuple[int, Output]:
         if self._buf and self.byte_gap_s is not None and now - self._last_rx > self.byte_gap_s:
             self.gap_drops += 1
             self._buf.clear()
@@ -164,7 +172,12 @@ class DynamixelBus:
                 self.sample(now)
             replies = self._execute2(frame) if self.protocol == 2 else self._execute1(frame)
             out += self._schedule(replies, start, used, now)
-        return out
+            if first_packet:
+                # what is left is all of data's (what came before could not make a packet)
+                rest = len(self._buf)
+                self._buf.clear()
+                return len(data) - rest, out
+        return len(data), out
 
     def tick(self, now: float) -> Output:
         with self.lock:  # the servos' clocks run on (the Bus Watchdog among them) ...

@@ -80,6 +80,14 @@ class SlcanAdapter:
             out += self._command(raw, now)
         return out + self._to_host(self.bus.run())
 
+    def receive_packet(self, data: bytes, now: float) -> tuple[int, Output]:
+        """As receive, up to the end of the first command (its "\\r") or the byte that makes
+        the line a runaway: (bytes of data used, the replies). Lock-step feeds a chunk so,
+        with the result of a byte at a time."""
+        end = data.find(b"\r")
+        used = min(len(data) if end < 0 else end + 1, _MAX_LINE + 1 - len(self._buffer))
+        return used, self.receive(data[:used], now)
+
     def tick(self, now: float) -> Output:
         return self._to_host(self.bus.tick(now))
 
