@@ -60,11 +60,11 @@ class LockstepClock:
         robot = self.robot
         with robot.lock:
             out = []
-            view, k = memoryview(data), 0
+            k = 0
             while k < len(data):
                 if self.wait_for_cycle(endpoint.bus):
                     now = max(now, time.monotonic())  # the wait took time: replies go out from now
-                used, replies = endpoint.inner.receive_packet(bytes(view[k:]), now)
+                used, replies = endpoint.inner.receive_packet(data[k:], now)
                 out += replies
                 k += used
                 robot.note_traffic()
