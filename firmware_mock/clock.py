@@ -11,6 +11,14 @@ The physics publishes its lag in a `ClockBlock`, a named block of shared memory 
 host side of a run (`mobets run`) attaches to by name, watches while the loop runs, and
 reads the final figures from. Each slot has one writer; 8-byte aligned stores are atomic
 on the machines we run on, so no lock is needed.
+
+What the host sees of the robot is what its devices sample, so that is what the verdict
+is on: the age of the state a device answered with, behind the wall time at which the
+request reached it (a `SampleMeter` per bus, in the process that serves it). A physics
+that fell behind between two samples (the whole VM stalled, then the physics, at
+SCHED_FIFO, caught up in a fraction of a millisecond) showed the host nothing stale; a
+device that samples while the physics is behind waits for it (realtime.py), and only what
+it could not wait out counts.
 """
 
 from __future__ import annotations
@@ -33,7 +41,11 @@ CPU_S = 10  # [physics] at stop: its CPU time over the watch, s
 FINAL = 11  # [physics] 1 once the figures at stop are in
 WATCH = 12  # [host] 1 when control starts (the lag counts from the next frame), 2 when it ends
 PID = 13  # [physics] its process id
-SLOTS = 14
+# [the bus's serving process] while the host controls: the oldest state a device answered
+# with (s behind the request), and how many samples waited for the physics
+SAMPLE_AGE = {"servos": 14, "wheels": 15}
+SAMPLES_WAITED = {"servos": 16, "wheels": 17}
+SLOTS = 18
 
 
 class LagHistogram:
@@ -110,7 +122,16 @@ class ClockBlock:
         frames = int(self.slots[FRAMES])
         return {"p50": ms(P50), "p99": ms(P99), "max": ms(MAX), "frames": frames,
                 "before_control_max": ms(BEFORE_MAX), "physics_cpu_s": float(self.slots[CPU_S]),
-                "watched_from_s": float(self.slots[WATCHED_FROM]), "origin_mono": float(self.slots[ORIGIN])}
+                "watched_from_s": float(self.slots[WATCHED_FROM]), "origin_mono": float(self.slots[ORIGIN]),
+                **self.sample_figures()}
+
+    def sample_age_max(self) -> float:
+        """The oldest state any device answered with while the host controlled, s."""
+        return max(float(self.slots[slot]) for slot in SAMPLE_AGE.values())
+
+    def sample_figures(self) -> dict:
+        return {"sample_age_max": 1e3 * self.sample_age_max(),
+                "samples_waited": int(sum(self.slots[slot] for slot in SAMPLES_WAITED.values()))}
 
     def close(self) -> None:
         del self.slots  # views into the buffer go before it can close
@@ -168,3 +189,21 @@ class LagMeter:
             self._cpu_watched = time.process_time() - self._cpu_at_watch if self.watching else 0.0
         b[CPU_S] = self._cpu_watched
         b[FINAL] = 1.0
+
+
+class SampleMeter:
+    """A bus's side: one `note(age, waited)` per sample its devices take, counted while the
+    host controls (the block's WATCH slot is 1)."""
+
+    def __init__(self, block: ClockBlock, bus: str):
+        self.block = block
+        self.age_slot, self.waited_slot = SAMPLE_AGE[bus], SAMPLES_WAITED[bus]
+
+    def note(self, age_s: float, waited: bool) -> None:
+        slots = getattr(self.block, "slots", None)  # gone once the block is closed (the run is over)
+        if slots is None or slots[WATCH] != 1.0:
+            return
+        if age_s > slots[self.age_slot]:
+            slots[self.age_slot] = age_s
+        if waited:
+            slots[self.waited_slot] += 1.0

@@ -8,15 +8,22 @@ them, through DynamixelBus.sample; the boards at each packet, as a SYNC latches 
 the latest frame's state moved on at its rate to that moment. A packet is thus answered at
 once, never after an integration step. On a thread of this process the physics held the
 GIL ~40 % of the time and a Sync Read waited ~1.3 ms for its reply.
+
+A device that samples while the physics is behind (the VM stalled every process, and the
+physics has not yet caught up) waits for it, up to SAMPLE_WAIT_S, as a real robot's state
+is never late; the age of what it answers with goes to the clock block (clock.SampleMeter),
+and that age is what `emulator.max_lag_ms` bounds.
 """
 
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
-from mobets.core.plant import N
+from mobets.core.plant import N, Plant
+from mobets.firmware_mock.clock import SampleMeter
 from mobets.firmware_mock.physics_process import STATE_SIZE, PhysicsProcess, PhysicsSpec
 from mobets.firmware_mock.pty_link import Output
 from mobets.firmware_mock.robot import Coupled, EmulatedRobot
@@ -26,18 +33,27 @@ REALTIME_FRAME_S = 0.001  # the physics' frame in real time: the devices sample 
 # rate over the time since. Never further than two frames: later than that, the physics
 # itself is behind, which its lag watch reports.
 MAX_SAMPLE_EXTRAPOLATION_S = 2 * REALTIME_FRAME_S
+# How long a device waits for a physics behind the request: well inside the host's
+# patience for a reply (a Sync Read's timeout is its wire time, twice the latency timer and
+# a 3 ms margin: drivers/dynamixel/timing.py), and ~40 frames of catching up for a physics
+# that has a core. A physics still behind after it has fallen behind for good, and the
+# sample's age says so.
+SAMPLE_WAIT_S = 0.002
+SAMPLE_POLL_S = 0.0001
 
 
 class RealtimeClock:
     lockstep = False
     cycles = 0  # real time has no cycles of its own: the physics keeps the wall clock
     _published_inputs: tuple | None = None  # what the last command to the physics followed from
+    sample_wait_s = SAMPLE_WAIT_S
 
     def __init__(self, robot: EmulatedRobot):
         self.robot = robot
         self.physics: PhysicsProcess | None = None  # once prepared (or a SharedPhysics, given)
         self.stall: tuple[float, float] | None = None  # (at, seconds): the physics stops, on purpose
         self._frame = np.empty(STATE_SIZE)
+        self._meters: dict[str, SampleMeter | None] = {}
         # (robot time, state, torques) of the latest frame, replaced whole under the robot's
         # lock and read without it by the buses' sampling: one tuple, so never half old.
         self.note_latest()
@@ -143,25 +159,54 @@ class RealtimeClock:
         r = self.robot
         self._latest = (r.t, r.plant.y.copy(), r.torque)
 
-    def _sample(self, now: float) -> tuple[np.ndarray, float, np.ndarray]:
+    def _sample(self, now: float, bus: str) -> tuple[np.ndarray, float, np.ndarray]:
         """The robot at `now` (time.monotonic()), when a request reached a device, as a
         board latching its counter on SYNC does; not at the physics' last frame, up to a
         frame earlier (at 12 rad/s a wheel turns 6 mrad in 0.5 ms, the mean age of a frame,
         which the host would not know of). Returns (state, age, torques)."""
         t, y, torque = self._latest  # one frame's, whichever thread took it in
         origin = self.physics.origin if self.physics is not None else math.nan
-        age = min(max(now - origin - t, 0.0), MAX_SAMPLE_EXTRAPOLATION_S) if math.isfinite(origin) else 0.0
-        return y, age, torque
+        if not math.isfinite(origin):
+            return y, 0.0, torque
+        age, waited = now - origin - t, False
+        if age > MAX_SAMPLE_EXTRAPOLATION_S:
+            t, y = self._await_physics(now - origin - MAX_SAMPLE_EXTRAPOLATION_S, t, y)
+            age, waited = now - origin - t, True
+        meter = self._meter(bus)
+        if meter is not None:
+            meter.note(age, waited)
+        return y, min(max(age, -MAX_SAMPLE_EXTRAPOLATION_S), MAX_SAMPLE_EXTRAPOLATION_S), torque
+
+    def _await_physics(self, t_wanted: float, t: float, y: np.ndarray) -> tuple[float, np.ndarray]:
+        """The physics' first frame at robot time t_wanted or later, read straight from it
+        (the robot's own state is taken in under its lock, at the next packet), within
+        sample_wait_s; else the latest it got to."""
+        frame = np.empty(STATE_SIZE)  # rare (a stalled machine): no buffer to share between buses
+        give_up = time.monotonic() + self.sample_wait_s
+        while True:
+            if self.physics.read(frame) and frame[0] > t:
+                t, y = Plant.frame_state(frame)
+                if t >= t_wanted:
+                    return t, y
+            if time.monotonic() >= give_up:
+                return t, y
+            time.sleep(SAMPLE_POLL_S)
+
+    def _meter(self, bus: str) -> SampleMeter | None:
+        if bus not in self._meters:
+            block = getattr(self.physics, "clock", None)
+            self._meters[bus] = SampleMeter(block, bus) if block is not None else None
+        return self._meters[bus]
 
     def sample_servos(self, now: float) -> None:
         """The servos sample at `now`: the Dynamixel bus calls this before a packet that
         reads them, holding its lock (so it takes no lock of the robot's: see _latest)."""
-        y, age, torque = self._sample(now)
+        y, age, torque = self._sample(now, "servos")
         for i, a in enumerate(self.robot.actuators):
             a.sense(y[2 + i] + age * y[N + 2 + i], y[N + 2 + i], torque[2 + i])
 
     def sample_wheels(self, now: float) -> None:
         """The boards sample at `now`, when a packet reaches them (a SYNC latches them)."""
-        y, age, _ = self._sample(now)
+        y, age, _ = self._sample(now, "wheels")
         for k, b in enumerate(self.robot.boards):
             b.set_wheel_state(y[k] + age * y[N + k], y[N + k])

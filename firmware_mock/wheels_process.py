@@ -63,12 +63,12 @@ class SharedPhysics:
     block to command. What EmulatedRobot asks of a physics handle in real time."""
 
     def __init__(self, state: Seqlock, wheels: Seqlock, clock: ClockBlock, enabled: Callable[[], list[bool]]):
-        self._state, self._wheels, self._clock, self._enabled = state, wheels, clock, enabled
+        self._state, self._wheels, self.clock, self._enabled = state, wheels, clock, enabled
         self._out = np.zeros(WHEELS_SIZE)
 
     @property
     def origin(self) -> float:
-        origin = self._clock[ORIGIN]  # 0 until the physics has written it
+        origin = self.clock[ORIGIN]  # 0 until the physics has written it
         return origin if origin > 0.0 else math.nan
 
     def read(self, out: np.ndarray) -> bool:

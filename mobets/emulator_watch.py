@@ -1,9 +1,12 @@
 """The host's watch on an emulated robot in real time: its lag behind the wall clock.
 
 A run against an emulator that fell behind is no longer a real-time test (the robot moves
-in slow motion while the reference runs on), so `mobets run --emulate` watches the lag
-the physics publishes (firmware_mock/clock.py) from the moment the loop starts controlling
-to its end, and stops the run once it passes `emulator.max_lag_ms`.
+in slow motion while the reference runs on), so `mobets run --emulate` watches, from the
+moment the loop starts controlling to its end, the age of the state the emulated devices
+answered with (firmware_mock/clock.py: behind the wall time the request reached them), and
+stops the run once it passes `emulator.max_lag_ms`. The physics' own lag per frame stays
+in the figures: on a VM that stalls every process it passes the bound while no device
+looks (the physics catches up first), and a verdict on it ended nearly every run there.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ class EmulatorWatch:
     def __init__(self, clock_name: str, max_lag_ms: float, foreign: bool = True):
         self.block = ClockBlock.attach(clock_name, foreign)  # foreign: not the emulator's own process
         self.max_lag_s = max_lag_ms / 1000.0
-        self.breach: tuple[float, float] | None = None  # (lag s, the loop's t) when first past the bound
+        self.breach: tuple[float, float] | None = None  # (sample age s, the loop's t) when first past the bound
 
     def arm(self) -> None:
         """Control starts: the lag counts from the physics' next frame."""
@@ -32,30 +35,34 @@ class EmulatorWatch:
         self.block[WATCH] = DONE
 
     def check(self, t: float) -> bool:
-        """Whether the lag has passed its bound (the first time, noted at the loop's time t)."""
+        """Whether a sample's age has passed the bound (the first time, noted at the loop's time t)."""
         if self.breach is None and self.block[WATCH] == WATCHING:
-            peak = self.block[PEAK]
-            if peak > self.max_lag_s:
-                self.breach = (peak, t)
+            age = self.block.sample_age_max()
+            if age > self.max_lag_s:
+                self.breach = (age, t)
         return self.breach is not None
 
     def message(self, figures: dict | None) -> str:
         """The one line for stderr and metrics.json's exit_reason."""
-        lag_s, t = self.breach if self.breach is not None else ((figures or {}).get("max", math.nan) / 1e3, math.nan)
+        lag_s, t = self.breach if self.breach is not None else (_sample_age_ms(figures) / 1e3, math.nan)
         at = f" at t = {t:.2f} s" if math.isfinite(t) else ""
-        return (f"the emulated robot fell {1e3 * lag_s:.1f} ms behind the wall clock{at} (emulator.max_lag_ms = "
-                f"{1e3 * self.max_lag_s:g}): the run is no longer real time; try a lower --rate, --lockstep, "
-                "or fewer programs running")
+        return (f"the emulated robot fell {1e3 * lag_s:.1f} ms behind the wall clock{at}: its devices answered "
+                f"with a state that old (emulator.max_lag_ms = {1e3 * self.max_lag_s:g}); the run is no longer "
+                "real time; try a lower --rate, --lockstep, or fewer programs running")
 
     def exceeded(self, figures: dict | None) -> bool:
         """After the run: whether the lag passed its bound while the loop controlled (the
         figures over that window, where there are any; else what the watch saw)."""
-        if figures is not None and math.isfinite(figures.get("max", math.nan)):
-            return figures["max"] > 1e3 * self.max_lag_s
+        if figures is not None and math.isfinite(_sample_age_ms(figures)):
+            return _sample_age_ms(figures) > 1e3 * self.max_lag_s
         return self.breach is not None
 
     def close(self) -> None:
         self.block.close()
+
+
+def _sample_age_ms(figures: dict | None) -> float:
+    return float((figures or {}).get("sample_age_max", math.nan))
 
 
 class StandaloneWatch:
@@ -69,7 +76,8 @@ class StandaloneWatch:
         self.emulator = emulator
         self.watch = EmulatorWatch(handles["clock"], max_lag_ms, foreign=False) if "clock" in handles else None
         self.state = "waiting"  # -> "watching" -> "done"
-        self.peak_ms: float | None = None
+        self.peak_ms: float | None = None  # the physics' largest lag per frame
+        self.sample_age_ms: float | None = None
 
     def poll(self) -> str | None:
         """Called now and then; a warning line the first time the bound is passed."""
@@ -81,22 +89,24 @@ class StandaloneWatch:
             self.state = "watching"
         elif self.state == "watching":
             self.peak_ms = 1e3 * self.watch.block[PEAK]
+            self.sample_age_ms = 1e3 * self.watch.block.sample_age_max()
             if not any(self.emulator.torque_states().values()):
                 self.watch.end()  # the host let go: its run is over
                 self.state = "done"
             elif self.watch.breach is None and self.watch.check(robot.t - robot.control_origin):
                 lag_s, t = self.watch.breach
                 return (f"the emulated robot fell {1e3 * lag_s:.1f} ms behind the wall clock at t = {t:.2f} s "
-                        f"of control (emulator.max_lag_ms = {1e3 * self.watch.max_lag_s:g}): the host's run is no "
+                        f"of control: its devices answered with a state that old (emulator.max_lag_ms = {1e3 * self.watch.max_lag_s:g}): the host's run is no "
                         "real-time test from here; fewer programs running, or a lower --rate")
         return None
 
     def status(self) -> dict:
-        """For the --status file: the largest lag while the host controlled, and the bound."""
+        """For the --status file: the oldest state a device answered with while the host
+        controlled, the physics' largest lag, and the bound."""
         if self.watch is None:
             return {}
-        return {"lag_over_control_max_ms": self.peak_ms, "max_lag_ms": 1e3 * self.watch.max_lag_s,
-                "lag_bound_passed": self.watch.breach is not None}
+        return {"lag_over_control_max_ms": self.sample_age_ms, "physics_lag_over_control_max_ms": self.peak_ms,
+                "max_lag_ms": 1e3 * self.watch.max_lag_s, "lag_bound_passed": self.watch.breach is not None}
 
     def close(self) -> None:
         if self.watch is not None:

@@ -27,7 +27,7 @@ from mobets.core.plant import Plant
 from mobets.firmware_mock.realtime import REALTIME_FRAME_S
 from mobets.firmware_mock.truth import TruthFile, raw_path, read_truth
 
-from mobets.emulator_watch import EmulatorWatch, lag_over_control
+from mobets.emulator_watch import lag_over_control
 
 lags = st.lists(st.floats(0.0, 0.5, allow_nan=False), min_size=1, max_size=300)
 
@@ -157,9 +157,10 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_the_lag_judged_is_the_lag_while_the_loop_controlled():
+def test_the_lag_reported_is_the_lag_while_the_loop_controlled():
     """A stall during the emulator's stop (after the last tick) is not the run's lag; one
-    inside the control window is, exactly, frame by frame."""
+    inside the control window is, exactly, frame by frame. (The verdict is on what the
+    devices sampled: tests/test_sample_age.py.)"""
     origin = 100.0
     t = np.arange(0.0, 3.0, 0.001)
     lag = np.full_like(t, 0.0002)
@@ -171,7 +172,4 @@ def test_the_lag_judged_is_the_lag_while_the_loop_controlled():
     got = lag_over_control(physics, truth, first_mono=origin + 0.5, last_mono=origin + 2.0)
     assert got["max"] == pytest.approx(3.0) and got["p50"] == pytest.approx(0.2)
     assert abs(got["frames"] - 1500) <= 1  # the 1.5 s window at 1 kHz
-    watch = EmulatorWatch.__new__(EmulatorWatch)  # its verdict, without a block to attach to
-    watch.max_lag_s, watch.breach = 0.005, None
-    assert not watch.exceeded(got) and watch.exceeded(physics)
     assert lag_over_control(physics, None, origin, origin + 2.0) is physics  # no truth: the physics' own

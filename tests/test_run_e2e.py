@@ -260,7 +260,12 @@ def test_realtime_run_reports_the_loop_and_the_bus(batch, work):
     assert m["emulator"]["torque_on_at_exit"] == []
     assert m["tracking_source"] == "emulator ground truth"
     lag = m["emulator"]["realtime_lag_ms"]  # the robot kept the wall clock, and says how well
-    assert 0 < lag["p50"] <= lag["p99"] <= lag["max"] <= m["emulator"]["max_lag_ms"] == 5.0
+    # what its devices answered with was never older than the bound (the run completed), and
+    # the physics' own lag per frame is reported beside it (a stalled VM can push that past
+    # the bound while no device looks)
+    assert 0 <= lag["sample_age_max"] <= m["emulator"]["max_lag_ms"] == 5.0
+    assert isinstance(lag["samples_waited"], int) and lag["samples_waited"] >= 0
+    assert 0 < lag["p50"] <= lag["p99"] <= lag["max"]
     assert lag["frames"] >= 900  # every millisecond of control: 1 s and the approach
     cpu = m["cpu_percent_by_process"]
     assert set(cpu) == {"loop", "emulator", "wheels", "physics", "parent"}
@@ -286,6 +291,7 @@ def test_an_emulator_that_falls_behind_the_wall_clock_ends_the_run_with_its_own_
     assert m["exit"] == "emulator_lag" and m["exit_reason"] == lines[0].removeprefix("mobets: emulator lag: ")
     assert m["emulator"]["torque_on_at_exit"] == []
     assert m["emulator"]["realtime_lag_ms"]["max"] >= 60.0
+    assert m["emulator"]["realtime_lag_ms"]["sample_age_max"] > 20.0  # a device answered with the stalled state
     assert m["emulator"]["max_lag_ms"] == 20.0
     ts = read_csv(out / "timeseries.csv")
     # fault time counts from the first control cycle (the approach to the start included):
@@ -416,3 +422,4 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
     assert set(status["torque_on"]) == MOTORS and not any(status["torque_on"].values())
     # and it watched its own lag over the run's control (from its first cycle to torque off)
     assert status["lag_over_control_max_ms"] is not None and status["max_lag_ms"] == 5.0
+    assert status["physics_lag_over_control_max_ms"] is not None

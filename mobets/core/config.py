@@ -313,7 +313,8 @@ class MetricsConfig(Frozen):
 class EmulatorConfig(Frozen):
     """The emulated robot in real time (`mobets run --emulate`)."""
 
-    # past this lag behind the wall clock the run is no longer a real-time test: it stops
+    # past this lag behind the wall clock (of the oldest state a device answered the host
+    # with) the run is no longer a real-time test: it stops
     max_lag_ms: Annotated[float, Field(gt=0, allow_inf_nan=True)] = 5.0
 
 

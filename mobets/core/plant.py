@@ -119,6 +119,11 @@ class Plant:
         """Write the frame (FRAME_SIZE) at robot time t into out."""
         out[0], out[1:1 + integrator.STATE], out[1 + integrator.STATE:] = t, self._y, self.total_disturbance
 
+    @staticmethod
+    def frame_state(frame: np.ndarray) -> tuple[float, np.ndarray]:
+        """A frame's robot time and state (a copy), without taking it in."""
+        return float(frame[0]), frame[1:1 + integrator.STATE].copy()
+
     def load_frame(self, frame: np.ndarray) -> float:
         """Take a frame's state and disturbance; returns its robot time."""
         self.t = t = float(frame[0])

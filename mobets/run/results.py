@@ -137,3 +137,15 @@ def loop_line(m: dict) -> str:
             f"{fmt(late.get('p50'))}/{fmt(late.get('p99'))}/{fmt(late.get('max'))} us, "
             f"CPU {loop['cpu_percent'] or 0:.0f} %, telemetry dropped {loop['telemetry_dropped']}"
             if rate else "  loop: did not run")
+
+
+def emulator_line(m: dict) -> str | None:
+    """How far the emulated robot fell behind, beside the loop's figures (None without one
+    in real time): what the host saw of it, and the physics' own lag."""
+    emulator = m.get("emulator") or {}
+    lag, bound = emulator.get("realtime_lag_ms"), emulator.get("max_lag_ms")
+    if not lag or bound is None or lag.get("sample_age_max") is None:
+        return None
+    return (f"  emulator: oldest state a device answered with {lag['sample_age_max']:.2f} ms behind the wall clock "
+            f"(bound {bound:g} ms; {lag['samples_waited']} samples waited for the physics), physics lag p99/max "
+            f"{lag['p99']:.2f}/{lag['max']:.2f} ms")

@@ -33,7 +33,7 @@ from mobets.run.drain import Drain
 from mobets.run.emulator_process import EmulatorProcess, links, truth_of
 from mobets.run.partial import PartialRun
 from mobets.run.request import RunRequest
-from mobets.run.results import delays_line, header, loop_line, metrics, timeseries
+from mobets.run.results import delays_line, emulator_line, header, loop_line, metrics, timeseries
 from mobets.signals import forwarded_to, sigterm_as_interrupt
 from mobets.summary import summary_table
 from mobets.telemetry.live import OpeningTelemetry, close_into, close_telemetry, hold_serving, open_telemetry
@@ -226,6 +226,8 @@ class RunSession:
         if "tracking" in m:
             print(summary_table(m, self.req.out_dir))
         print(loop_line(m))
+        if (line := emulator_line(m)) is not None:
+            print(line)
         if not self.req.lockstep and m["loop"].get("delays_ms"):
             print(delays_line(m["loop"]["delays_ms"], self.req.rate_hz))
         # A motor that could not be switched off is for the terminal too, not only the file.
