@@ -18,7 +18,7 @@ from mobets.signals import stop_event
 
 
 def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, request: EmulationRequest, truth_path: Path | None,
-                print_ports: bool, status_path: Path | None = None) -> int:
+                print_ports: bool, status_path: Path | None = None, own_watch: bool = True) -> int:
     options = request.options(truth_path)
     # The two buses are served on two threads: with CPython's 5 ms switch interval, one
     # busy with a packet could keep the other's waiting reply out for that long.
@@ -26,7 +26,7 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, request: EmulationR
     stop = stop_event()
     say = log.get("emulate")
     emulator = Emulator(cfg, scenario, options).start()
-    watch = StandaloneWatch(emulator, cfg.emulator.max_lag_ms)
+    watch = StandaloneWatch(emulator, cfg.emulator.max_lag_ms) if own_watch else None
     try:
         # so that `mobets ports` lists this emulator and the options to reach it
         register(RunningEmulator(os.getpid(), emulator.ports["dynamixel"], emulator.ports["can"],
@@ -38,7 +38,7 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, request: EmulationR
                      f"wheel boards (SLCAN) on {emulator.ports['can']}; Ctrl-C stops")
         said: set[str] = set()
         while not stop.wait(0.05):
-            warning = watch.poll()
+            warning = watch.poll() if watch is not None else None
             if warning is not None:
                 say.warning(warning)
             for note in emulator.scheduling_notes() - said:
@@ -49,8 +49,9 @@ def run_emulate(cfg: MobetsConfig, scenario: ScenarioConfig, request: EmulationR
                 return 1
     finally:
         unregister(os.getpid())
-        lag = watch.status()
-        watch.close()
+        lag = watch.status() if watch is not None else {}
+        if watch is not None:
+            watch.close()
         emulator.stop()
     states = emulator.torque_states()
     on = [k for k, v in states.items() if v]

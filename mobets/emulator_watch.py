@@ -78,6 +78,9 @@ class StandaloneWatch:
         self.state = "waiting"  # -> "watching" -> "done"
         self.peak_ms: float | None = None  # the physics' largest lag per frame
         self.sample_age_ms: float | None = None
+        # A host's first goal write (the control origin) may come before its torque enable:
+        # its run is over when every motor is off after one was on, not at once.
+        self._torque_seen = False
 
     def poll(self) -> str | None:
         """Called now and then; a warning line the first time the bound is passed."""
@@ -90,7 +93,9 @@ class StandaloneWatch:
         elif self.state == "watching":
             self.peak_ms = 1e3 * self.watch.block[PEAK]
             self.sample_age_ms = 1e3 * self.watch.block.sample_age_max()
-            if not any(self.emulator.torque_states().values()):
+            on = any(self.emulator.torque_states().values())
+            self._torque_seen = self._torque_seen or on
+            if self._torque_seen and not on:
                 self.watch.end()  # the host let go: its run is over
                 self.state = "done"
             elif self.watch.breach is None and self.watch.check(robot.t - robot.control_origin):

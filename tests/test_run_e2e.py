@@ -290,8 +290,10 @@ def test_an_emulator_that_falls_behind_the_wall_clock_ends_the_run_with_its_own_
     m = _metrics(out)
     assert m["exit"] == "emulator_lag" and m["exit_reason"] == lines[0].removeprefix("mobets: emulator lag: ")
     assert m["emulator"]["torque_on_at_exit"] == []
-    assert m["emulator"]["realtime_lag_ms"]["max"] >= 60.0
-    assert m["emulator"]["realtime_lag_ms"]["sample_age_max"] > 20.0  # a device answered with the stalled state
+    # a device answered with the stalled state, older than the bound, and the run stopped
+    # then: within the stall (whose late frames the physics publishes after the loop's
+    # last tick, outside the window its per-frame lag is reported over)
+    assert 20.0 < m["emulator"]["realtime_lag_ms"]["sample_age_max"] < 80.0
     assert m["emulator"]["max_lag_ms"] == 20.0
     ts = read_csv(out / "timeseries.csv")
     # fault time counts from the first control cycle (the approach to the start included):

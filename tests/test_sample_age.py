@@ -162,3 +162,42 @@ def test_a_realtime_run_says_what_its_devices_answered_with_beside_the_physics_l
     assert "1.84 ms" in line and "bound 5 ms" in line and "12 samples waited" in line and "0.42/7.25 ms" in line
     assert emulator_line({"emulator": {"max_lag_ms": None, "realtime_lag_ms": None}}) is None  # lock-step
     assert emulator_line({}) is None  # the robot itself
+
+
+class _Emulator:
+    """What StandaloneWatch asks of an emulator: its clock block, its robot, its motors."""
+
+    def __init__(self, block: ClockBlock):
+        self.block = block
+        self.robot = type("Robot", (), {"control_origin": None, "t": 0.0})()
+        self.torque = {"servo_1": False, "wheel_1": False}
+
+    def clock_handles(self) -> dict:
+        return {"clock": self.block.name}
+
+    def torque_states(self) -> dict:
+        return dict(self.torque)
+
+
+def test_a_standalone_emulator_watches_from_the_first_goal_to_every_motor_off_after_one_was_on(block):
+    """A host may write its first goal (the control origin) before it enables a torque: the
+    watch must not take the motors still off then for the end of the host's run."""
+    from mobets.emulator_watch import StandaloneWatch
+
+    emulator = _Emulator(block)
+    watch = StandaloneWatch(emulator, max_lag_ms=5.0)
+    try:
+        watch.poll()
+        assert block[WATCH] == 0.0  # no control yet
+        emulator.robot.control_origin = 0.2
+        watch.poll()
+        watch.poll()  # goals written, no torque on yet: still the host's run
+        assert block[WATCH] == 1.0
+        emulator.torque["servo_1"] = True
+        watch.poll()
+        assert block[WATCH] == 1.0
+        emulator.torque["servo_1"] = False  # the host let go
+        watch.poll()
+        assert block[WATCH] == 2.0 and watch.status()["lag_bound_passed"] is False
+    finally:
+        watch.close()

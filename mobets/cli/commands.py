@@ -91,9 +91,12 @@ def run(config_path, emulate, port, can_spec, scenario_file, controller, duratio
 @click.option("--status", "status_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="On exit, write which motors still had torque, as JSON, to this file.")
 @click.option("--print-ports", is_flag=True, help="Print one JSON line with the pty paths once they are ready.")
+# `mobets run --emulate` watches its emulator's lag itself, over its own control window:
+# a second watch in the emulator wrote the same shared slot over another window.
+@click.option("--host-watches", is_flag=True, hidden=True)
 @set_option
 def emulate(config_path, scenario_file, protocol, link, faults, servos, lockstep, rate, truth_path, no_wire_time,
-            status_path, print_ports, latency_ms, overrides):
+            status_path, print_ports, host_watches, latency_ms, overrides):
     """Emulate the robot on two ptys, until SIGINT or SIGTERM."""
     from mobets.emulate_command import run_emulate
 
@@ -102,7 +105,7 @@ def emulate(config_path, scenario_file, protocol, link, faults, servos, lockstep
     if latency_ms is not None and not lockstep:
         raise click.UsageError("--latency-ms needs --lockstep: in real time the delays are the machine's own")
     request = emulation_request(click.get_current_context().params, rate)
-    sys.exit(run_emulate(cfg, scenario, request, truth_path, print_ports, status_path))
+    sys.exit(run_emulate(cfg, scenario, request, truth_path, print_ports, status_path, own_watch=not host_watches))
 
 
 @click.command(short_help="The paper's figures and a metrics table for one or more runs.")

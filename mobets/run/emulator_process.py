@@ -24,7 +24,7 @@ class EmulatorProcess:
         self.status = out_dir / "emulator_status.json"
         self.duration_s = duration_s
         args = [str(exe), "emulate", "--print-ports", "--truth", str(self.truth), "--status", str(self.status),
-                *emulation.argv()]
+                "--host-watches", *emulation.argv()]
         # Its own session: a Ctrl-C at the terminal must reach the loop first, and the
         # emulator only when the loop has turned every motor off.
         self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
