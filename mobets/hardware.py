@@ -41,9 +41,10 @@ ACTIVATE_WAIT_S, ACTIVATE_TRIES = 0.1, 20  # the first state's wait for the whee
 LOCKSTEP_PATIENCE_S = 0.25  # lock-step: how long a reply or a write may take (no deadline to keep)
 # Lock-step: how long the boards' replies may trail the servos' statuses. The emulator
 # answers a cycle's Sync Read only after the boards have answered its SYNC, so they are on
-# their way by then; the wait covers replies a fault delays (10 ms), and is all that a
-# reply a fault dropped costs (the whole patience made 5 % lost replies a crawl).
-LOCKSTEP_WHEEL_GRACE_S = 0.02
+# their way by then; the wait covers replies a fault delays (10 ms, and a loaded machine's
+# stall on top: at 20 ms a CI run once lost one, and lock-step its repeatability), and is
+# all that a reply a fault dropped costs (the whole patience made 5 % lost replies a crawl).
+LOCKSTEP_WHEEL_GRACE_S = 0.05
 # Setting up and shutting down keep no deadline either: a reply held up past a cycle's
 # margin would time out, then arrive late and be taken for the next transaction's.
 SETUP_MARGIN_S = 0.05
