@@ -26,8 +26,8 @@ def test_the_usage_names_every_option(command):
     usage = _usage_lines(command)
     assert usage, f"README's usage has no line for mobets {command}"
     shared = {o for p in VERBOSITY for o in p.opts}  # on every command: the README says so once
-    options = [o for p in cli.commands[command].params for o in p.opts
-               if o.startswith("--") and o != "--help" and o not in shared]
+    options = [o for p in cli.commands[command].params for o in p.opts  # hidden: plumbing between mobets' processes
+               if o.startswith("--") and o != "--help" and o not in shared and not getattr(p, "hidden", False)]
     missing = [o for o in options if not re.search(re.escape(o) + r"\b", usage)]
     assert not missing, f"mobets {command}: the README's usage leaves out {missing}"
 
