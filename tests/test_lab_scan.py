@@ -57,3 +57,22 @@ def test_baud_lists():
     assert parse_bauds("all") == ALL_BAUDS and 4_500_000 in ALL_BAUDS
     with pytest.raises(ValueError, match="--baud"):
         parse_bauds("fast")
+
+
+def test_a_lost_firmware_reply_is_asked_again_and_a_servo_that_never_answers_has_none():
+    from dynamixel_sdk import COMM_RX_TIMEOUT, COMM_SUCCESS
+
+    from mobets.lab.scan import FIRMWARE_TRIES, _firmware
+
+    class Handler:
+        def __init__(self, fail: int):
+            self.fail, self.asked = fail, 0
+
+        def read1ByteTxRx(self, port, servo_id, address):
+            self.asked += 1
+            return (44, COMM_SUCCESS, 0) if self.asked > self.fail else (0, COMM_RX_TIMEOUT, 0)
+
+    once = Handler(fail=1)
+    assert _firmware(None, once, 7) == 44 and once.asked == 2
+    never = Handler(fail=99)
+    assert _firmware(None, never, 7) is None and never.asked == FIRMWARE_TRIES

@@ -24,6 +24,7 @@ ALL_BAUDS = (9_600, 57_600, 115_200, 200_000, 250_000, 400_000, 500_000, 1_000_0
              3_000_000, 4_000_000, 4_500_000)
 MAX_ID = 252
 FIRMWARE_VERSION_ADDRESS = 2  # "Firmware Version", 1 byte, on both protocols' tables
+FIRMWARE_TRIES = 3
 
 
 @dataclass(frozen=True)
@@ -114,12 +115,21 @@ def _broadcast_ping(port, handler, baud: int, ids: tuple[int, ...], found: list[
     yield len(ids)
 
 
+def _firmware(port, handler, servo_id: int) -> int | None:
+    """The firmware of a servo that has just answered its ping, asked again if a reply is
+    lost (a loaded machine: CI once saw one read fail with its ping answered), or None."""
+    for _ in range(FIRMWARE_TRIES):
+        firmware, result, _ = handler.read1ByteTxRx(port, servo_id, FIRMWARE_VERSION_ADDRESS)
+        if result == COMM_SUCCESS:
+            return firmware
+    return None
+
+
 def _ping_each(port, handler, baud: int, ids: tuple[int, ...], found: list[FoundServo]):
     for n, servo_id in enumerate(ids, 1):
         model, result, _ = handler.ping(port, servo_id)
         if result == COMM_SUCCESS:
-            firmware, result, _ = handler.read1ByteTxRx(port, servo_id, FIRMWARE_VERSION_ADDRESS)
-            found.append(FoundServo(servo_id, model, firmware if result == COMM_SUCCESS else None, baud, 1))
+            found.append(FoundServo(servo_id, model, _firmware(port, handler, servo_id), baud, 1))
         if n % 16 == 0 or n == len(ids):
             yield n
 
