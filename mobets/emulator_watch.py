@@ -47,7 +47,7 @@ class EmulatorWatch:
         lag_s, t = self.breach if self.breach is not None else (_sample_age_ms(figures) / 1e3, math.nan)
         at = f" at t = {t:.2f} s" if math.isfinite(t) else ""
         return (f"the emulated robot fell {1e3 * lag_s:.1f} ms behind the wall clock{at}: its devices answered "
-                f"with a state that old (emulator.max_lag_ms = {1e3 * self.max_lag_s:g}); the run is no longer "
+                f"from a frame that old (emulator.max_lag_ms = {1e3 * self.max_lag_s:g}); the run is no longer "
                 "real time; try a lower --rate, --lockstep, or fewer programs running")
 
     def exceeded(self, figures: dict | None) -> bool:
@@ -101,8 +101,9 @@ class StandaloneWatch:
             elif self.watch.breach is None and self.watch.check(robot.t - robot.control_origin):
                 lag_s, t = self.watch.breach
                 return (f"the emulated robot fell {1e3 * lag_s:.1f} ms behind the wall clock at t = {t:.2f} s "
-                        f"of control: its devices answered with a state that old (emulator.max_lag_ms = {1e3 * self.watch.max_lag_s:g}): the host's run is no "
-                        "real-time test from here; fewer programs running, or a lower --rate")
+                        f"of control: its devices answered from a frame that old (emulator.max_lag_ms = "
+                        f"{1e3 * self.watch.max_lag_s:g}): the host's run is no real-time test from here; fewer "
+                        "programs running, or a lower --rate")
         return None
 
     def status(self) -> dict:
