@@ -146,7 +146,7 @@ def emulator_line(m: dict) -> str | None:
     lag, bound = emulator.get("realtime_lag_ms"), emulator.get("max_lag_ms")
     if not lag or bound is None or lag.get("sample_age_max") is None:
         return None
-    return (f"  emulator: the oldest frame a device answered from was {lag['sample_age_max']:.2f} ms behind the request "
-            f"(moved on at its rate, up to 2 ms; bound {bound:g} ms; {lag['samples_waited']} samples waited for the "
+    return (f"  emulator: the oldest frame a device answered from was {lag['sample_age_max']:.2f} ms behind the "
+            f"request (moved on at its rate, up to 2 ms; bound {bound:g} ms; {lag['samples_waited']} samples waited for the "
             f"physics), physics lag p99/max "
             f"{lag['p99']:.2f}/{lag['max']:.2f} ms")
