@@ -33,10 +33,10 @@ REALTIME_FRAME_S = 0.001  # the physics' frame in real time: the devices sample 
 # rate over the time since. Never further than two frames: later than that, the physics
 # itself is behind, which its lag watch reports.
 MAX_SAMPLE_EXTRAPOLATION_S = 2 * REALTIME_FRAME_S
-# How long a device waits for a physics behind the request: well inside the host's
+# How long after the request a device waits for a physics behind it: inside the host's
 # patience for a reply (a Sync Read's timeout is its wire time, twice the latency timer and
 # a 3 ms margin: drivers/dynamixel/timing.py), and ~40 frames of catching up for a physics
-# that has a core. A physics still behind after it has fallen behind for good, and the
+# that has a core. A physics still behind after that has fallen behind for good, and the
 # sample's age says so.
 SAMPLE_WAIT_S = 0.002
 SAMPLE_POLL_S = 0.0001
@@ -54,6 +54,7 @@ class RealtimeClock:
         self.stall: tuple[float, float] | None = None  # (at, seconds): the physics stops, on purpose
         self._frame = np.empty(STATE_SIZE)
         self._meters: dict[str, SampleMeter | None] = {}
+        self._stuck_at: float | None = None  # robot time of the frame the last wait gave up on
         # (robot time, state, torques) of the latest frame, replaced whole under the robot's
         # lock and read without it by the buses' sampling: one tuple, so never half old.
         self.note_latest()
@@ -163,33 +164,40 @@ class RealtimeClock:
         """The robot at `now` (time.monotonic()), when a request reached a device, as a
         board latching its counter on SYNC does; not at the physics' last frame, up to a
         frame earlier (at 12 rad/s a wheel turns 6 mrad in 0.5 ms, the mean age of a frame,
-        which the host would not know of). Returns (state, age, torques)."""
+        which the host would not know of). A frame newer than the request (one waited for)
+        is moved back to it the same way. Returns (state, age, torques)."""
         t, y, torque = self._latest  # one frame's, whichever thread took it in
         origin = self.physics.origin if self.physics is not None else math.nan
         if not math.isfinite(origin):
             return y, 0.0, torque
         age, waited = now - origin - t, False
         if age > MAX_SAMPLE_EXTRAPOLATION_S:
-            t, y = self._await_physics(now - origin - MAX_SAMPLE_EXTRAPOLATION_S, t, y)
-            age, waited = now - origin - t, True
+            t, y, waited = self._await_physics(now, now - origin - MAX_SAMPLE_EXTRAPOLATION_S, t, y)
+            age = now - origin - t
         meter = self._meter(bus)
         if meter is not None:
             meter.note(age, waited)
         return y, min(max(age, -MAX_SAMPLE_EXTRAPOLATION_S), MAX_SAMPLE_EXTRAPOLATION_S), torque
 
-    def _await_physics(self, t_wanted: float, t: float, y: np.ndarray) -> tuple[float, np.ndarray]:
+    def _await_physics(self, now: float, t_wanted: float, t: float, y: np.ndarray) -> tuple[float, np.ndarray, bool]:
         """The physics' first frame at robot time t_wanted or later, read straight from it
-        (the robot's own state is taken in under its lock, at the next packet), within
-        sample_wait_s; else the latest it got to."""
+        (the robot's own state is taken in under its lock, at the next packet), until
+        sample_wait_s after the request; else the latest it got to. A physics that did not
+        move since the last wait gave up on it (stalled) is read once, not waited for again:
+        each packet of a stall would otherwise hold its bus for the whole wait. Returns
+        (t, y, whether it waited)."""
         frame = np.empty(STATE_SIZE)  # rare (a stalled machine): no buffer to share between buses
-        give_up = time.monotonic() + self.sample_wait_s
+        stuck = self._stuck_at is not None and t <= self._stuck_at
+        give_up = now + (0.0 if stuck else self.sample_wait_s)
         while True:
             if self.physics.read(frame) and frame[0] > t:
                 t, y = Plant.frame_state(frame)
                 if t >= t_wanted:
-                    return t, y
+                    self._stuck_at = None
+                    return t, y, not stuck
             if time.monotonic() >= give_up:
-                return t, y
+                self._stuck_at = t
+                return t, y, not stuck
             time.sleep(SAMPLE_POLL_S)
 
     def _meter(self, bus: str) -> SampleMeter | None:

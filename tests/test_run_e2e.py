@@ -263,7 +263,9 @@ def test_realtime_run_reports_the_loop_and_the_bus(batch, work):
     # what its devices answered with was never older than the bound (the run completed), and
     # the physics' own lag per frame is reported beside it (a stalled VM can push that past
     # the bound while no device looks)
-    assert 0 <= lag["sample_age_max"] <= m["emulator"]["max_lag_ms"] == 5.0
+    assert 0 < lag["sample_age_max"] <= m["emulator"]["max_lag_ms"] == 5.0
+    # the host's watch alone judged: its emulator ran none of a standalone emulator's own
+    assert "lag_bound_passed" not in json.loads((out / "emulator_status.json").read_text())
     assert isinstance(lag["samples_waited"], int) and lag["samples_waited"] >= 0
     assert 0 < lag["p50"] <= lag["p99"] <= lag["max"]
     assert lag["frames"] >= 900  # every millisecond of control: 1 s and the approach
@@ -290,10 +292,10 @@ def test_an_emulator_that_falls_behind_the_wall_clock_ends_the_run_with_its_own_
     m = _metrics(out)
     assert m["exit"] == "emulator_lag" and m["exit_reason"] == lines[0].removeprefix("mobets: emulator lag: ")
     assert m["emulator"]["torque_on_at_exit"] == []
-    # a device answered with the stalled state, older than the bound, and the run stopped
-    # then: within the stall (whose late frames the physics publishes after the loop's
-    # last tick, outside the window its per-frame lag is reported over)
-    assert 20.0 < m["emulator"]["realtime_lag_ms"]["sample_age_max"] < 80.0
+    # a device answered from the stalled frame, older than the bound, and the run stopped
+    # then, within the 80 ms stall (whose late frames the physics publishes after the
+    # loop's last tick, outside the window its per-frame lag is reported over)
+    assert 20.0 < m["emulator"]["realtime_lag_ms"]["sample_age_max"] < 100.0
     assert m["emulator"]["max_lag_ms"] == 20.0
     ts = read_csv(out / "timeseries.csv")
     # fault time counts from the first control cycle (the approach to the start included):

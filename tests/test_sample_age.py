@@ -89,7 +89,9 @@ def test_a_device_waits_for_a_physics_behind_the_request_and_answers_with_its_fr
 def test_a_physics_that_never_catches_up_gives_the_true_age_of_the_stale_state(cfg, scenario, block):
     """Stuck 80 ms behind (a starved physics): the device gives up waiting and answers with
     the latest frame; the age metered is the whole 80 ms, which the watch then judges."""
-    _, physics = _sampled(cfg, scenario, block, [0.0], 0.080, "servos")
+    began = time.monotonic()
+    robot, physics = _sampled(cfg, scenario, block, [0.0], 0.080, "servos")
+    assert time.monotonic() - began < 1.0  # it gave up (no timing claim: a liveness bound)
     assert physics.reads >= 2  # it did look again before giving up
     assert block.sample_age_max() == pytest.approx(0.080, abs=1e-9)
     watch = EmulatorWatch(block.name, max_lag_ms=5.0, foreign=False)
@@ -98,6 +100,14 @@ def test_a_physics_that_never_catches_up_gives_the_true_age_of_the_stale_state(c
         assert "fell 80.0 ms behind the wall clock at t = 1.25 s" in watch.message(None)
     finally:
         watch.close()
+    # Still stuck at the next packet: read once, not waited for again (a stall must not hold
+    # the bus for the whole wait at every packet), and its age still metered.
+    reads = physics.reads
+    later = time.monotonic()
+    robot.clock.sample_servos(later)
+    assert physics.reads == reads + 1
+    assert block.sample_figures()["samples_waited"] == 1
+    assert block.sample_age_max() == pytest.approx(later - physics.origin, abs=1e-9)
 
 
 def test_a_fresh_frame_is_sampled_without_waiting(cfg, scenario, block):
