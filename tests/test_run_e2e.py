@@ -416,10 +416,10 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
     print("last 0.5 s: RMS", rms, "max", error.max(axis=0))
     # RMS, not the largest: on a machine that stalls, one late cycle is a spike (CI saw
     # 58 mrad for a tick with the RMS of the rest a few mrad); the largest only bounds it.
-    # 20 mrad, not 10: runs that completed with no deadline missed and no device's frame
-    # past the bound measured 1.2-3.9 mrad, and 10.4 and 12.2 mrad on one joint twice in ten
-    # (2026-12-21) where a stall of this VM fell in the last half second; a law that lost
-    # the path is off by the 40 mm start's tens of mrad and more.
+    # 20 mrad, not 10: nine runs today measured 1.2-5.5 mrad on the arm, two others 10.4 and
+    # 12.2 on one joint (one in CI), their wheels off by 15-18 mrad too (against 3-9): the
+    # whole run disturbed, as this VM's stalls do; a law that lost the path is off by the
+    # 40 mm start's tens of mrad and more.
     assert rms[2:].max() < 0.02, rms
     assert error[:, 2:].max() < 0.1, error[:, 2:].max(axis=0)
     assert error[:, :2].max() < 0.1, error[:, :2].max(axis=0)
