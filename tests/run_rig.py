@@ -74,19 +74,21 @@ TIMING_TROUBLE = ("did not answer", "no good read for", "WATCHDOG", "Could not w
 ATTEMPTS = 3
 
 
-def _timing_trouble(returncode: int, stderr: str) -> bool:
+def _timing_trouble(returncode: int, stderr: str, lag_expected: bool = False) -> bool:
+    """lag_expected: the run is meant to end by emulator lag (a stall on purpose), so only
+    a safe stop is the machine's timing."""
     return (returncode in (3, 4) and any(p in stderr for p in TIMING_TROUBLE)
-            or returncode == 5 and "behind the wall clock" in stderr)
+            or returncode == 5 and "behind the wall clock" in stderr and not lag_expected)
 
 
-def _retrying(attempt, out: Path, off_time=lambda result: None):
+def _retrying(attempt, out: Path, off_time=lambda result: None, lag_expected: bool = False):
     """attempt() -> (result, returncode, stderr); again while the host's timing stopped it,
     or while off_time(result) says why the attempt was no real-time test though it completed."""
     for n in range(1, ATTEMPTS + 1):
         shutil.rmtree(out, ignore_errors=True)
         result, returncode, stderr = attempt()
         why = f"stopped on the host's timing: {stderr.strip().splitlines()[-1]}" \
-            if _timing_trouble(returncode, stderr) else off_time(result) if returncode == 0 else None
+            if _timing_trouble(returncode, stderr, lag_expected) else off_time(result) if returncode == 0 else None
         if n == ATTEMPTS or why is None:
             return result
         print(f"attempt {n} {why}; run again")

@@ -281,8 +281,13 @@ def test_an_emulator_that_falls_behind_the_wall_clock_ends_the_run_with_its_own_
     the stall passes it: a CI run on this loaded 2-core VM once passed the default 5 ms of
     its own before the stall came."""
     out = work / "stalled"
-    r = _run(["run", "--emulate", "--duration", "3", "--fault", "stall:at=0.5,ms=80", "--set", "emulator.max_lag_ms=20",
-              "--out", out], cwd=work)
+
+    def attempt():  # a safe stop before the stall (CI once missed 14 deadlines at the start) is run again
+        r = _run(["run", "--emulate", "--duration", "3", "--fault", "stall:at=0.5,ms=80", "--set",
+                  "emulator.max_lag_ms=20", "--out", out], cwd=work)
+        return r, r.returncode, r.stderr
+
+    r = _retrying(attempt, out, lag_expected=True)
     assert r.returncode == 5, r.stderr
     _assert_no_traceback(r.stderr)
     lines = [x for x in r.stderr.splitlines() if x.startswith("mobets: emulator lag:")]
