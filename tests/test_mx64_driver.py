@@ -24,6 +24,7 @@ from mobets.drivers.dynamixel.errors import (
 )
 from mobets.drivers.dynamixel.mx64 import Lifecycle, Mx64Arm
 from mobets.drivers.dynamixel.tables import HardwareError, table_for
+from mobets.drivers.protocol import dxl1, dxl2
 from mobets.drivers.transport.null_modem import NullModem
 from mobets.firmware_mock.dynamixel import DynamixelBus, Mx64
 from mobets.firmware_mock.emulator import Emulator, EmulatorOptions
@@ -54,6 +55,7 @@ class Dropper:
         self.drop_next = 0
         self.every = 0
         self.late_next, self.late_s = 0, 0.0
+        self.stray_next: bytes | None = None  # sent just before the next reply, as a late one would be
         self._held_until = 0.0
         self.replies = 0
         self.dropped = 0
@@ -72,6 +74,9 @@ class Dropper:
                 self._held_until = when
             elif when < self._held_until + self.STALLED_GAP_S:  # a stalled device answers in order
                 when = self._held_until = self._held_until + self.STALLED_GAP_S
+            if self.stray_next is not None:
+                kept.append((when, self.stray_next))
+                self.stray_next = None
             kept.append((when, reply))
         return kept
 
@@ -587,3 +592,51 @@ def test_a_reply_later_than_its_timeout_is_not_taken_for_the_next_read(make_rig,
     got = [rig.arm.tx.read(1, name, "test") for name in names]
     assert got == [servo.value(name) for name in names]
     assert rig.arm.tx.counters.timeouts >= 1  # the first read did time out and was retried
+
+
+@PROTOCOLS
+def test_a_late_reply_of_another_length_is_not_taken_for_the_next_read(make_rig, protocol):
+    """A read that gave up leaves its reply on the way, later than the discard after it: the
+    next read, of a 2-byte register, gets that 1-byte status first. The SDK's readTxRx
+    slices two bytes from it anyway (the value and a CRC byte); the driver knows a status
+    by its own length, so it asks again and reads the register's true value."""
+    rig = make_rig(protocol)
+    rig.arm.configure()
+    servo, tx = rig.devices[1], rig.arm.tx
+    two_bytes = "Current Limit" if protocol == 2 else "Max Torque"
+    # past the read's timeout (~0.1 s) and the 0.1 s discard that follows its giving up
+    rig.dropper.late_next, rig.dropper.late_s = 1, 0.25
+    with pytest.raises(CommunicationError):
+        tx.read(1, "Temperature Limit", "test", retries=0)
+    assert tx.read(1, two_bytes, "test") == servo.value(two_bytes)
+    assert tx.counters.misfits == 1
+    assert tx.read(1, "Temperature Limit", "test") == servo.value("Temperature Limit")
+
+
+@PROTOCOLS
+def test_a_stray_status_of_another_length_is_no_servos_part_of_the_cycle_read(make_rig, protocol):
+    """Servo 1's 1-byte status (a single read's late reply) arrives first while the cycle's
+    group read waits: it is no servo's block of the read, which takes servo 1's own status
+    after it, in the same attempt (taken as servo 1's, it was a short block: corrupt, and
+    servo 1 asked again, a retry the cycle pays for)."""
+    rig = make_rig(protocol)
+    rig.arm.configure()
+    rig.devices[1].set_present(2048 + 512, 0, 0, 120, 30)
+    rig.dropper.stray_next = dxl2.encode_status(1, 0, bytes([80])) if protocol == 2 else dxl1.encode(1, 0, bytes([80]))
+    state = rig.arm.read()
+    assert state.ok and state.failed == (), state
+    assert state.positions_rad[0] == pytest.approx(512 * RAD_PER_COUNT, rel=1e-12)
+    assert rig.arm.tx.counters.misfits == 1
+    assert rig.arm.counters["retries"] == 0 and rig.arm.counters["corrupt"] == 0
+
+
+@PROTOCOLS
+def test_read_block_gives_each_register_as_a_read_of_it_alone(make_rig, protocol):
+    rig = make_rig(protocol)
+    rig.arm.configure()
+    rig.devices[2].set_present(1000 + 77, 0, 0, 118, 41)
+    names = ("Model Number", "Return Delay Time", "Temperature Limit", "Present Position", "Present Temperature")
+    block, error = rig.arm.tx.read_block(2, names, "test")
+    assert error == 0 and set(block) == set(names)
+    assert block == {name: rig.arm.tx.read(2, name, "test") for name in names}
+    assert block["Present Position"] % 4096 == 1077 and block["Present Temperature"] == 41

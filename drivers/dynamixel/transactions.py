@@ -31,6 +31,7 @@ from dynamixel_sdk import (
     COMM_SUCCESS,
     COMM_TX_FAIL,
     INST_PING,
+    INST_READ,
     GroupSyncRead,
     GroupSyncWrite,
     PacketHandler,
@@ -80,6 +81,7 @@ class DriverCounters:
     tx_failures: int = 0  # instruction packets the port did not take, or port busy
     device_errors: int = 0  # statuses with an error the driver raised DeviceError for
     device_crc_errors: int = 0  # servos reporting they received a corrupted instruction
+    misfits: int = 0  # statuses of the right ID with another read's byte count: a late reply
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -147,11 +149,25 @@ class Transactions:
         """(value, status error byte); the value is None when the status carried no data."""
         reg = self.table[name]
         data, error = self._retrying(f"{operation}: read {name}", servo_id,
-                                     lambda: self.ph.readTxRx(self.port, servo_id, reg.address, reg.size),
-                                     retries)
+                                     lambda: self._read_once(servo_id, reg.address, reg.size), retries)
         if len(data) != reg.size:
             return None, error
         return decode(reg, int.from_bytes(bytes(data), "little")), error
+
+    def read_block(self, servo_id: int, names: Sequence[str], operation: str = "read", *,
+                   retries: int | None = None) -> tuple[dict[str, int], int]:
+        """These registers in one READ, from the lowest to the end of the highest (what lies
+        between is read and dropped); ({name: value}, status error byte), {} when the status
+        carried no data. One status whose length no other request of a check shares: a late
+        reply cannot pass for it, as one to a read of a same-sized register can for that."""
+        regs = [self.table[name] for name in names]
+        start, end = min(r.address for r in regs), max(r.end for r in regs)
+        data, error = self._retrying(f"{operation}: read {len(regs)} registers", servo_id,
+                                     lambda: self._read_once(servo_id, start, end - start), retries)
+        if len(data) != end - start:
+            return {}, error
+        raw = bytes(data)
+        return {r.name: decode(r, int.from_bytes(raw[r.address - start:r.end - start], "little")) for r in regs}, error
 
     def read(self, servo_id: int, name: str, operation: str, *, allow_alert: bool = False,
              retries: int | None = None) -> int:
@@ -290,13 +306,46 @@ class Transactions:
                 if timed_out:
                     self._discard_late_replies()
                 return value, error
-            timed_out = timed_out or result == COMM_RX_TIMEOUT
+            # A reply that did not come, or one that was another's (a misfit), may still be on its way.
+            timed_out = timed_out or result in (COMM_RX_TIMEOUT, COMM_RX_CORRUPT)
             self._count(result, error)
             if n > retries or self.clock() - began >= self.retry_budget_s:
                 if result == COMM_SUCCESS:
                     return value, error  # the servo kept reporting a CRC error: let check() say so
+                if timed_out:  # nor may the next transaction take it for its own
+                    self._discard_late_replies()
                 raise self.comm_error(operation, servo_id, result, n)
             self.counters.retries += 1
+
+    def _read_once(self, servo_id: int, address: int, size: int) -> tuple[list[int], int, int]:
+        """One READ, as the SDK's readTxRx sends it, but its status is taken only if it
+        carries `size` bytes: the SDK slices `size` bytes from whatever status came with the
+        ID, so a late reply to a read of a shorter register gave its value and CRC bytes as
+        this one's (`mobets check` on a stalling machine read Current Limit 0). A misfit is
+        a corrupt reply: retried, and the late replies discarded after (dynamixel-sdk 4.1.0)."""
+        if self.protocol == 2:
+            packet = [0] * 14
+            packet[sdk_p2.PKT_ID], packet[sdk_p2.PKT_LENGTH_L], packet[sdk_p2.PKT_INSTRUCTION] = servo_id, 7, INST_READ
+            packet[sdk_p2.PKT_PARAMETER0:sdk_p2.PKT_PARAMETER0 + 4] = [address & 0xFF, address >> 8, size & 0xFF,
+                                                                       size >> 8]
+        else:
+            packet = [0] * 8
+            packet[sdk_p1.PKT_ID], packet[sdk_p1.PKT_LENGTH], packet[sdk_p1.PKT_INSTRUCTION] = servo_id, 4, INST_READ
+            packet[sdk_p1.PKT_PARAMETER0:sdk_p1.PKT_PARAMETER0 + 2] = [address, size]
+        status, result, error = self.ph.txRxPacket(self.port, packet)
+        if result != COMM_SUCCESS:
+            return [], result, error
+        if self._data_count(status) != size:
+            self.counters.misfits += 1
+            return [], COMM_RX_CORRUPT, 0
+        return list(status[self._data_at:self._data_at + size]), result, status[self._sdk.PKT_ERROR]
+
+    def _data_count(self, status: Sequence[int]) -> int:
+        """The parameter bytes a status carries, from its own LENGTH field (P2: instruction,
+        error and CRC besides; P1: error and checksum)."""
+        if self.protocol == 2:
+            return (status[sdk_p2.PKT_LENGTH_L] | status[sdk_p2.PKT_LENGTH_H] << 8) - 4
+        return status[sdk_p1.PKT_LENGTH] - 2
 
     def _discard_late_replies(self) -> None:
         """After a timed-out attempt its reply may still be on its way, and the next request
@@ -344,6 +393,9 @@ class Transactions:
                     self.counters.corrupt += 1
                     continue
                 sid = packet[self._sdk.PKT_ID]
+                if self._data_count(packet) != length:  # a single read's late reply: not this block
+                    self.counters.misfits += 1
+                    continue
                 if sid in ids and sid not in statuses:
                     data = bytes(packet[self._data_at : self._data_at + length])
                     statuses[sid] = (data, packet[self._sdk.PKT_ERROR])
