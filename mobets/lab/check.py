@@ -15,12 +15,13 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 from enum import IntEnum
-from typing import Callable
+from collections.abc import Callable, Mapping
 
 from dynamixel_sdk import PacketHandler
 
 from mobets.core.config import MobetsConfig
 from mobets.drivers.dynamixel.errors import CommunicationError, DynamixelError
+from mobets.drivers.dynamixel.mx64 import SETUP_RETRIES
 from mobets.drivers.dynamixel.port import TransportPortHandler
 from mobets.drivers.dynamixel.tables import MODEL_NUMBER, hardware_names, model_name, p1_error_names
 from mobets.drivers.dynamixel.transactions import Transactions
@@ -90,13 +91,35 @@ def check_port(url: str, cfg: MobetsConfig) -> tuple[TransportPortHandler | None
 # --- the servos ----------------------------------------------------------------------------
 
 
+# Every register a check reads, per protocol: fetched in one READ.
+CHECKED: Mapping[int, tuple[str, ...]] = {
+    2: ("Model Number", "Firmware Version", "Return Delay Time", "Operating Mode", "Current Limit",
+        "Present Input Voltage", "Min Voltage Limit", "Max Voltage Limit", "Present Temperature",
+        "Temperature Limit", "Hardware Error Status", "Present Position"),
+    1: ("Model Number", "Firmware Version", "Return Delay Time", "Max Torque", "Present Voltage",
+        "Min Voltage Limit", "Max Voltage Limit", "Present Temperature", "Temperature Limit", "Present Position"),
+}
+
+
 class _ServoReader:
-    """One servo's registers, read through the drivers' transactions (retries included)."""
+    """One servo's registers, read through the drivers' transactions (retries included):
+    every one the check needs in one READ, so that no late reply to one read is taken for
+    another's (on a machine that stalls, a dozen reads of 1- and 2-byte registers gave a
+    check "Current Limit is 0" and a temperature read as hardware errors); a register the
+    block did not bring is read alone."""
 
     def __init__(self, tx: Transactions, sid: int):
         self.tx, self.sid = tx, sid
+        self._block: dict[str, int] | None = None
 
     def __call__(self, name: str) -> int | None:
+        if self._block is None:
+            try:
+                self._block, _ = self.tx.read_block(self.sid, CHECKED[self.tx.protocol], "check")
+            except CommunicationError:
+                self._block = {}
+        if name in self._block:
+            return self._block[name]
         try:
             value, _ = self.tx.read_status(self.sid, name, "check")
         except CommunicationError:
@@ -185,7 +208,9 @@ def _posture(who: str, position: int | None, k: int, cfg: MobetsConfig) -> Findi
 
 def check_bus(port: TransportPortHandler, cfg: MobetsConfig) -> list[Finding]:
     bus = cfg.dynamixel
-    tx = Transactions(port, bus.protocol, {sid: k + 1 for k, sid in enumerate(bus.ids)})  # the arm's joints 1..3
+    # A check keeps no deadline: as patient with a lost reply as configure is.
+    tx = Transactions(port, bus.protocol, {sid: k + 1 for k, sid in enumerate(bus.ids)},  # the arm's joints 1..3
+                      retries=SETUP_RETRIES, retry_budget_s=math.inf)
     found = []
     for k, sid in enumerate(bus.ids):
         try:
