@@ -212,8 +212,24 @@ def test_too_long_without_a_good_read_ends_in_a_safe_stop(rig, lockstep):
     assert "ms at t = " in res.exit_reason and "servo(s) 2 did not answer" in res.exit_reason
     ms = float(res.exit_reason.split("no good read for ")[1].split(" ms")[0])
     assert ms > 20.0
+    assert "hung or starved host" not in res.exit_reason  # the loop kept reading: the devices went quiet
     r.assert_shut_down()
     assert 0 < r.hw.calls["read"] - 40 < 100  # it did not wait for the consecutive budget
+
+
+def test_a_silence_across_the_loops_own_stall_names_the_host(rig):
+    """One failing read that itself took 120 ms (the host stopped or starved inside it): the
+    state is stale past the 50 ms budget, and the loop, not the devices, went away."""
+    r = rig(100, lockstep=False, budget=FaultBudget(max_consecutive_failures=100, max_stale_s=0.05))
+    r.hw.fail_reads_from, r.hw.fail_reads_count, r.hw.fail_sleep_s = 40, 1, 0.12
+    res = r.run()
+    assert res.exit == "safe_stop"
+    assert res.exit_reason.startswith("no good read for "), res.exit_reason
+    gap = float(res.exit_reason.split("the loop itself went ")[1].split(" ms")[0])
+    assert 120 <= gap < 1000, res.exit_reason
+    assert res.exit_reason.endswith("between two reads (a hung or starved host)"), res.exit_reason
+    assert r.hw.calls["read"] == 41
+    r.assert_shut_down()
 
 
 def test_each_row_says_how_many_periods_were_skipped_before_it(rig):

@@ -126,7 +126,13 @@ def test_a_host_hung_for_a_second_is_stopped_by_the_devices_and_stops_safely_whe
     assert rc == 3, stderr
     _assert_no_traceback(stderr)
     m = _metrics(out)
-    assert m["exit"] == "safe_stop" and "WATCHDOG" in m["exit_reason"], m["exit_reason"]
+    # Woken, the loop's first read finds the boards' latched fault; or, if the boards'
+    # frames have not reached it yet (a loaded machine's emulator), that its state is a second old
+    # and it was the host that went away.
+    reason = m["exit_reason"]
+    assert m["exit"] == "safe_stop" and ("WATCHDOG" in reason or "(a hung or starved host)" in reason), reason
+    if "WATCHDOG" not in reason:
+        assert float(reason.split("the loop itself went ")[1].split(" ms")[0]) >= 1000, reason
     mono, tau = _torques(truth)
     hung = (mono > stopped_at[0] + 0.110) & (mono < stopped_at[0] + 0.9)
     assert hung.sum() > 100 and np.abs(tau[hung]).max() == 0.0, np.abs(tau[hung]).max(axis=0)

@@ -148,6 +148,7 @@ class _Held:
     last_good: float  # when the last good read came (wall time; the tick's time in lock-step)
     failures: int = 0  # failed reads in a row
     last_k: int = -1  # the last tick run
+    last_read: float | None = None  # when the last read, good or not, returned (as last_good)
 
 
 class ControlLoop:
@@ -278,13 +279,19 @@ class ControlLoop:
         """A good read replaces the held state; a failed one counts against the budget."""
         if m.ok:
             held.theta[:], held.theta_dot[:], held.sampled_at[:] = m.theta, m.theta_dot, m.sampled_at
-            held.failures, held.last_good = 0, since
+            held.failures, held.last_good, held.last_read = 0, since, since
             return
+        # How long the loop itself went between two reads: a host that hung or starved
+        # (SIGSTOP, a swapping VM) past the budget is the likelier cause of a silence.
+        gap, held.last_read = since - (held.last_read if held.last_read is not None else held.last_good), since
         held.failures += 1
         if held.failures >= self.budget.max_consecutive_failures:
             raise SafeStop(f"{held.failures} consecutive failed reads at t = {t:.3f} s: {m.error}")
         if since - held.last_good > self.budget.max_stale_s:
-            raise SafeStop(f"no good read for {1e3 * (since - held.last_good):.1f} ms at t = {t:.3f} s: {m.error}")
+            stalled = f"; the loop itself went {1e3 * gap:.0f} ms between two reads (a hung or starved host)" \
+                if gap > self.budget.max_stale_s else ""
+            raise SafeStop(f"no good read for {1e3 * (since - held.last_good):.1f} ms at t = {t:.3f} s: "
+                           f"{m.error}{stalled}")
 
     def _reference(self, k: int, t: float, held: _Held, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Odometry from this tick's wheels, then theta_d: the path's, corrected from the
