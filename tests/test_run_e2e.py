@@ -27,6 +27,7 @@ from mobets.drivers.wheels.frames import Fault
 from mobets.core.config import load_config
 from mobets.timeseries import read_csv
 from run_rig import (
+    ATTEMPTS,
     MOBETS,
     MOTORS,
     _start,
@@ -395,6 +396,10 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
         return f"was no real-time test: the loop missed {100 * missed:.0f} % of its ticks" if missed > 0.05 else None
 
     r, emu_rc, emu_err = _retrying(attempt, out, off_time)
+    if r.returncode == 0 and (why := off_time((r, emu_rc, emu_err))) is not None:
+        # Tracking on a machine that never kept real time measures the machine (CI, once:
+        # three runs 12.8-13.1 ms behind, the third's arm 50 mrad off): as test_latency does.
+        pytest.skip(f"this machine did not keep real time in {ATTEMPTS} runs (the last {why})")
     assert r.returncode == 0, r.stderr
     _assert_no_traceback(r.stderr)
     assert "cleared the watchdog fault latched when the last session stopped" in r.stderr
