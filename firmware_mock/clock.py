@@ -29,6 +29,12 @@ from multiprocessing import resource_tracker, shared_memory
 
 import numpy as np
 
+REALTIME_FRAME_S = 0.001  # the physics' frame in real time: the devices sample between frames
+# A device samples when a request reaches it: the latest frame's state moved on at its
+# rate over the time since. Never further than two frames: later than that, the physics
+# itself is behind, which its lag watch reports.
+MAX_SAMPLE_EXTRAPOLATION_S = 2 * REALTIME_FRAME_S
+
 # slots of the block (float64); the writer of each is in brackets
 ORIGIN = 0  # [physics] time.monotonic() of robot time 0
 ROBOT_TIME = 1  # [physics] robot time of the latest frame, s

@@ -23,16 +23,11 @@ import time
 import numpy as np
 
 from mobets.core.plant import N, Plant
-from mobets.firmware_mock.clock import SampleMeter
+from mobets.firmware_mock.clock import MAX_SAMPLE_EXTRAPOLATION_S, REALTIME_FRAME_S, SampleMeter
 from mobets.firmware_mock.physics_process import STATE_SIZE, PhysicsProcess, PhysicsSpec
 from mobets.firmware_mock.pty_link import Output
 from mobets.firmware_mock.robot import Coupled, EmulatedRobot
 
-REALTIME_FRAME_S = 0.001  # the physics' frame in real time: the devices sample between frames
-# A device samples when a request reaches it: the latest frame's state moved on at its
-# rate over the time since. Never further than two frames: later than that, the physics
-# itself is behind, which its lag watch reports.
-MAX_SAMPLE_EXTRAPOLATION_S = 2 * REALTIME_FRAME_S
 # How long after the request a device waits for a physics behind it: inside the host's
 # patience for a reply (a Sync Read's timeout is its wire time, twice the latency timer and
 # a 3 ms margin: drivers/dynamixel/timing.py), and ~40 frames of catching up for a physics
