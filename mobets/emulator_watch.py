@@ -45,10 +45,8 @@ class EmulatorWatch:
     def message(self, figures: dict | None) -> str:
         """The one line for stderr and metrics.json's exit_reason."""
         lag_s, t = self.breach if self.breach is not None else (_sample_age_ms(figures) / 1e3, math.nan)
-        at = f" at t = {t:.2f} s" if math.isfinite(t) else ""
-        return (f"the emulated robot fell {1e3 * lag_s:.1f} ms behind the wall clock{at}: its devices answered "
-                f"from a frame that old (emulator.max_lag_ms = {1e3 * self.max_lag_s:g}); the run is no longer "
-                "real time; try a lower --rate, --lockstep, or fewer programs running")
+        return fell_behind(lag_s, f" at t = {t:.2f} s" if math.isfinite(t) else "", self.max_lag_s,
+                           "; the run is no longer real time; try a lower --rate, --lockstep, or fewer programs running")
 
     def exceeded(self, figures: dict | None) -> bool:
         """After the run: whether the lag passed its bound while the loop controlled (the
@@ -59,6 +57,12 @@ class EmulatorWatch:
 
     def close(self) -> None:
         self.block.close()
+
+
+def fell_behind(lag_s: float, at: str, bound_s: float, then: str) -> str:
+    """The line that says the emulated robot fell behind, and what follows from it."""
+    return (f"the emulated robot fell {1e3 * lag_s:.1f} ms behind the wall clock{at}: its devices answered "
+            f"from a frame that old (emulator.max_lag_ms = {1e3 * bound_s:g}){then}")
 
 
 def _sample_age_ms(figures: dict | None) -> float:
@@ -100,10 +104,9 @@ class StandaloneWatch:
                 self.state = "done"
             elif self.watch.breach is None and self.watch.check(robot.t - robot.control_origin):
                 lag_s, t = self.watch.breach
-                return (f"the emulated robot fell {1e3 * lag_s:.1f} ms behind the wall clock at t = {t:.2f} s "
-                        f"of control: its devices answered from a frame that old (emulator.max_lag_ms = "
-                        f"{1e3 * self.watch.max_lag_s:g}): the host's run is no real-time test from here; fewer "
-                        "programs running, or a lower --rate")
+                return fell_behind(lag_s, f" at t = {t:.2f} s of control", self.watch.max_lag_s,
+                                   ": the host's run is no real-time test from here; fewer programs running, "
+                                   "or a lower --rate")
         return None
 
     def status(self) -> dict:
