@@ -640,3 +640,15 @@ def test_read_block_gives_each_register_as_a_read_of_it_alone(make_rig, protocol
     assert error == 0 and set(block) == set(names)
     assert block == {name: rig.arm.tx.read(2, name, "test") for name in names}
     assert block["Present Position"] % 4096 == 1077 and block["Present Temperature"] == 41
+
+
+@PROTOCOLS
+def test_a_stray_status_before_a_pings_is_not_taken_for_it(make_rig, protocol):
+    """The SDK's ping takes the model from whatever status came with the ID: a late 1-byte
+    read's gave a P2 check "model: MX-28"-like nonsense. The ping's own status follows it."""
+    rig = make_rig(protocol)
+    rig.arm.configure()
+    rig.dropper.stray_next = dxl2.encode_status(1, 0, bytes([80])) if protocol == 2 else dxl1.encode(1, 0, bytes([80]))
+    model, error = rig.arm.tx.ping(1)
+    assert (model, error) == ((311, 0) if protocol == 2 else (None, 0))
+    assert rig.arm.tx.counters.misfits == 1

@@ -133,16 +133,21 @@ class Transactions:
         """(model number, status error byte). A Ping is answered whatever the Status Return
         Level; the P1 status carries no model, and the SDK's P1 ping follows it with a Read
         that a servo at level 0 ignores, so on P1 only the Ping is sent (model None)."""
-        if self.protocol == 2:
-            return self._retrying("ping", servo_id, lambda: self.ph.ping(self.port, servo_id), retries)
-
-        def bare_ping() -> tuple[None, int, int]:
-            packet = [0] * 6  # FF FF ID LEN INST CHK, as the SDK's own ping builds it
+        def checked_ping() -> tuple[int | None, int, int]:
+            # As the SDK's ping builds it; its status taken only with a ping's byte count
+            # (P2: the model and the firmware), not a late read's (_exchange).
+            if self.protocol == 2:
+                packet = [0] * 10
+                packet[sdk_p2.PKT_ID], packet[sdk_p2.PKT_LENGTH_L], packet[sdk_p2.PKT_INSTRUCTION] = servo_id, 3, \
+                    INST_PING
+                data, result, error = self._exchange(packet, 3)
+                return (data[0] | data[1] << 8 if data else None), result, error
+            packet = [0] * 6  # FF FF ID LEN INST CHK
             packet[sdk_p1.PKT_ID], packet[sdk_p1.PKT_LENGTH], packet[sdk_p1.PKT_INSTRUCTION] = servo_id, 2, INST_PING
-            _, result, error = self.ph.txRxPacket(self.port, packet)
+            _, result, error = self._exchange(packet, 0)
             return None, result, error
 
-        return self._retrying("ping", servo_id, bare_ping, retries)
+        return self._retrying("ping", servo_id, checked_ping, retries)
 
     def read_status(self, servo_id: int, name: str, operation: str = "read", *,
                     retries: int | None = None) -> tuple[int | None, int]:
@@ -332,13 +337,18 @@ class Transactions:
             packet = [0] * 8
             packet[sdk_p1.PKT_ID], packet[sdk_p1.PKT_LENGTH], packet[sdk_p1.PKT_INSTRUCTION] = servo_id, 4, INST_READ
             packet[sdk_p1.PKT_PARAMETER0:sdk_p1.PKT_PARAMETER0 + 2] = [address, size]
+        return self._exchange(packet, size)
+
+    def _exchange(self, packet: list[int], count: int) -> tuple[list[int], int, int]:
+        """The SDK's txRxPacket (the status with the packet's ID), taken only if it carries
+        `count` parameter bytes: (its parameters, result, its error byte)."""
         status, result, error = self.ph.txRxPacket(self.port, packet)
         if result != COMM_SUCCESS:
             return [], result, error
-        if self._data_count(status) != size:
+        if self._data_count(status) != count:
             self.counters.misfits += 1
             return [], COMM_RX_CORRUPT, 0
-        return list(status[self._data_at:self._data_at + size]), result, status[self._sdk.PKT_ERROR]
+        return list(status[self._data_at:self._data_at + count]), result, status[self._sdk.PKT_ERROR]
 
     def _data_count(self, status: Sequence[int]) -> int:
         """The parameter bytes a status carries, from its own LENGTH field (P2: instruction,
