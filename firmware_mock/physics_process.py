@@ -40,7 +40,7 @@ from mobets.firmware_mock.truth import RawTruth, append_raw_rows
 
 from mobets.core.config import MobetsConfig, ScenarioConfig
 
-STATE_SIZE = FRAME_SIZE  # the state block holds one frame: t, y = [theta, theta_dot, pose], f
+STATE_SIZE = FRAME_SIZE  # the state block holds one frame: t, y = [theta, theta_dot, pose], f, tau
 # torque, holding, and a stall: at robot time STALL_AT the process stops for STALL_S (a
 # starved process, on purpose: the `stall` fault)
 COMMAND_SIZE = 2 * N + 2

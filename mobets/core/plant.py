@@ -27,8 +27,9 @@ from mobets.core.reference import start_of_path
 
 N = 5
 # One frame of the true robot, as the physics process publishes it (physics_process.py):
-# robot time, the state y = [theta, theta_dot, pose], and the total disturbance f.
-FRAME_SIZE = 1 + integrator.STATE + N
+# robot time, the state y = [theta, theta_dot, pose], the total disturbance f, and the
+# torques applied over the frame (what a device integrating ahead of it holds).
+FRAME_SIZE = 1 + integrator.STATE + 2 * N
 
 
 class ExternalTorque:
@@ -68,6 +69,7 @@ class Plant:
     def __init__(self, true_robot: MobileManipulator, nominal_robot: MobileManipulator, scenario: ScenarioConfig,
                  torque_limits: np.ndarray, max_step: float):
         self.robot = true_robot
+        self._made = (true_robot, nominal_robot, scenario, torque_limits, max_step)  # for twin()
         self.external = ExternalTorque(scenario.disturbance)
         fr = scenario.friction
         self.friction = Friction(fr.coulomb_nm, fr.viscous_nms_per_rad, fr.velocity_scale_rad_s)
@@ -115,9 +117,15 @@ class Plant:
         plant.reset(*offset_start(pose_d0, theta_d0, np.array(cfg.initial_offset.theta_rad), nominal))
         return plant
 
+    def twin(self) -> Plant:
+        """A plant of the same robot and scenario with a state of its own (to integrate
+        ahead of this one); its holding friction is its own too, zero until set."""
+        return Plant(*self._made)
+
     def to_frame(self, t: float, out: np.ndarray) -> None:
         """Write the frame (FRAME_SIZE) at robot time t into out."""
-        out[0], out[1:1 + integrator.STATE], out[1 + integrator.STATE:] = t, self._y, self.total_disturbance
+        s = 1 + integrator.STATE
+        out[0], out[1:s], out[s:s + N], out[s + N:] = t, self._y, self.total_disturbance, self.applied_torque
 
     @staticmethod
     def frame_state(frame: np.ndarray) -> tuple[float, np.ndarray]:
@@ -125,10 +133,12 @@ class Plant:
         return float(frame[0]), frame[1:1 + integrator.STATE].copy()
 
     def load_frame(self, frame: np.ndarray) -> float:
-        """Take a frame's state and disturbance; returns its robot time."""
+        """Take a frame's state, disturbance and applied torques; returns its robot time."""
+        s = 1 + integrator.STATE
         self.t = t = float(frame[0])
-        self._y[:] = frame[1:1 + integrator.STATE]
-        self.total_disturbance[:] = frame[1 + integrator.STATE:]
+        self._y[:] = frame[1:s]
+        self.total_disturbance[:] = frame[s:s + N]
+        self.applied_torque[:] = frame[s + N:]
         return t
 
     def reset(self, theta: np.ndarray, theta_dot: np.ndarray, pose: np.ndarray, t: float = 0.0) -> None:
