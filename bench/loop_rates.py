@@ -61,7 +61,7 @@ def row(r: dict) -> str:
             f"{_f(late.get('p50'))} / {_f(late.get('p99'))} / {_f(late.get('max'))} | "
             f"{_f(read.get('p50'))} / {_f(read.get('p99'))} | "
             f"{_f(lag.get('p50'), '.2f')} / {_f(lag.get('p99'), '.2f')} / {_f(lag.get('max'), '.2f')} | "
-            f"{_f(lag.get('sample_age_max'), '.2f')} ({lag.get('samples_waited', 'n/a')}) | "
+            f"{_f(lag.get('sample_age_max'), '.2f')} ({lag.get('samples_caught_up', 'n/a')}) | "
             f"{' / '.join(_f(cpu.get(p)) for p in PROCESSES)} | "
             f"{_f(tr.get('ee_rms_mm'), '.2f')} | {converged} | {_f(tr.get('ee_rms_mm_after_convergence'), '.2f')} / "
             f"{_f(tr.get('ee_max_mm_after_convergence'), '.2f')} | {r['exit']} ({r['code']}) |")
@@ -80,7 +80,7 @@ def main() -> None:
     rates = args.rates or ([25.0] if args.link == "xbee" else [250.0, 500.0])
     print(f"| controller, link | Hz | mode | achieved Hz | / wire limit ({LIMIT_HZ:.0f} Hz) | missed (of deadlines) | "
           "lateness p50 / p99 / max µs | read p50 / p99 µs | physics lag p50 / p99 / max ms | "
-          "oldest sample ms (samples that waited) | "
+          "oldest sample ms (samples integrated on) | "
           f"CPU % {' / '.join(PROCESSES)} | ee RMS mm | converged | after convergence RMS / max mm | exit |")
     print("|---" * 15 + "|")
     for controller in args.controllers:

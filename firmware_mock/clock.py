@@ -48,9 +48,9 @@ FINAL = 11  # [physics] 1 once the figures at stop are in
 WATCH = 12  # [host] 1 when control starts (the lag counts from the next frame), 2 when it ends
 PID = 13  # [physics] its process id
 # [the bus's serving process] while the host controls: the oldest state a device answered
-# with (s behind the request), and how many samples waited for the physics
+# with (s behind the request), and how many samples integrated ahead of a late physics
 SAMPLE_AGE = {"servos": 14, "wheels": 15}
-SAMPLES_WAITED = {"servos": 16, "wheels": 17}
+SAMPLES_CAUGHT_UP = {"servos": 16, "wheels": 17}
 SLOTS = 18
 
 
@@ -137,7 +137,7 @@ class ClockBlock:
 
     def sample_figures(self) -> dict:
         return {"sample_age_max": 1e3 * self.sample_age_max(),
-                "samples_waited": int(sum(self.slots[slot] for slot in SAMPLES_WAITED.values()))}
+                "samples_caught_up": int(sum(self.slots[slot] for slot in SAMPLES_CAUGHT_UP.values()))}
 
     def close(self) -> None:
         del self.slots  # views into the buffer go before it can close
@@ -198,18 +198,19 @@ class LagMeter:
 
 
 class SampleMeter:
-    """A bus's side: one `note(age, waited)` per sample its devices take, counted while the
-    host controls (the block's WATCH slot is 1)."""
+    """A bus's side: one `note(age, caught_up)` per sample its devices take (caught_up: it
+    integrated ahead of a late physics), counted while the host controls (the block's WATCH
+    slot is 1)."""
 
     def __init__(self, block: ClockBlock, bus: str):
         self.block = block
-        self.age_slot, self.waited_slot = SAMPLE_AGE[bus], SAMPLES_WAITED[bus]
+        self.age_slot, self.caught_up_slot = SAMPLE_AGE[bus], SAMPLES_CAUGHT_UP[bus]
 
-    def note(self, age_s: float, waited: bool) -> None:
+    def note(self, age_s: float, caught_up: bool) -> None:
         slots = getattr(self.block, "slots", None)  # gone once the block is closed (the run is over)
         if slots is None or slots[WATCH] != 1.0:
             return
         if age_s > slots[self.age_slot]:
             slots[self.age_slot] = age_s
-        if waited:
-            slots[self.waited_slot] += 1.0
+        if caught_up:
+            slots[self.caught_up_slot] += 1.0

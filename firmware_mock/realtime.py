@@ -9,39 +9,39 @@ the latest frame's state moved on at its rate to that moment. A packet is thus a
 once, never after an integration step. On a thread of this process the physics held the
 GIL ~40 % of the time and a Sync Read waited ~1.3 ms for its reply.
 
-A device that samples while the physics is behind (the VM stalled every process, and the
-physics has not yet caught up) waits for it, up to SAMPLE_WAIT_S, as a real robot's state
-is never late; the age of what it answers with goes to the clock block (clock.SampleMeter),
-and that age is what `emulator.max_lag_ms` bounds.
+A device that samples while the physics is behind (its process stalled: on a VM, a vCPU
+preempted while the other runs) does not answer from the old frame: it integrates the
+robot on from it to the request, with the torques the frame applied, on a twin of the plant
+(~20 µs per ms of robot time), as a real robot's state is never late. Up to
+MAX_CATCH_UP_S: a physics further behind has stopped, and the device answers from where
+the twin got to. The age of what it answers with goes to the clock block
+(clock.SampleMeter), and that age is what `emulator.max_lag_ms` bounds.
 """
 
 from __future__ import annotations
 
 import math
-import time
+import threading
 
 import numpy as np
 
-from mobets.core.plant import N, Plant
+from mobets.core.plant import N
 from mobets.firmware_mock.clock import MAX_SAMPLE_EXTRAPOLATION_S, REALTIME_FRAME_S, SampleMeter
 from mobets.firmware_mock.physics_process import STATE_SIZE, PhysicsProcess, PhysicsSpec
 from mobets.firmware_mock.pty_link import Output
 from mobets.firmware_mock.robot import Coupled, EmulatedRobot
 
-# How long after the request a device waits for a physics behind it: inside the host's
-# patience for a reply (a Sync Read's timeout is its wire time, twice the latency timer and
-# a 3 ms margin: drivers/dynamixel/timing.py), and ~40 frames of catching up for a physics
-# that has a core. A physics still behind after that has fallen behind for good, and the
-# sample's age says so.
-SAMPLE_WAIT_S = 0.002
-SAMPLE_POLL_S = 0.0001
+# How far past the physics' latest frame a device integrates the robot itself: VM stalls of
+# 10-15 ms are common here (CI: three runs 12.8-13.1 ms behind); a physics 20 ms late has
+# stopped, and what the devices answer then is that old (a planned `stall` fault says so).
+MAX_CATCH_UP_S = 0.02
 
 
 class RealtimeClock:
     lockstep = False
     cycles = 0  # real time has no cycles of its own: the physics keeps the wall clock
     _published_inputs: tuple | None = None  # what the last command to the physics followed from
-    sample_wait_s = SAMPLE_WAIT_S
+    max_catch_up_s = MAX_CATCH_UP_S
 
     def __init__(self, robot: EmulatedRobot):
         self.robot = robot
@@ -49,9 +49,12 @@ class RealtimeClock:
         self.stall: tuple[float, float] | None = None  # (at, seconds): the physics stops, on purpose
         self._frame = np.empty(STATE_SIZE)
         self._meters: dict[str, SampleMeter | None] = {}
-        self._stuck_at: float | None = None  # robot time of the frame the last wait gave up on
-        # (robot time, state, torques) of the latest frame, replaced whole under the robot's
-        # lock and read without it by the buses' sampling: one tuple, so never half old.
+        # Integrates ahead of a late physics, for either bus's thread; continued from where
+        # it got to while the physics has published nothing newer than _ahead_from.
+        self._ahead, self._ahead_lock, self._ahead_from = robot.plant.twin(), threading.Lock(), math.nan
+        # (robot time, state, the devices' torques, the torques the frame applied) of the
+        # latest frame, replaced whole under the robot's lock and read without it by the
+        # buses' sampling: one tuple, so never half old.
         self.note_latest()
         robot.dynamixel.sample = self.sample_servos
 
@@ -153,47 +156,38 @@ class RealtimeClock:
         """The snapshot the buses sample from, replaced whole (y copied: the plant rewrites
         its state in place)."""
         r = self.robot
-        self._latest = (r.t, r.plant.y.copy(), r.torque)
+        self._latest = (r.t, r.plant.y.copy(), r.torque, r.plant.applied_torque.copy())
 
     def _sample(self, now: float, bus: str) -> tuple[np.ndarray, float, np.ndarray]:
         """The robot at `now` (time.monotonic()), when a request reached a device, as a
         board latching its counter on SYNC does; not at the physics' last frame, up to a
         frame earlier (at 12 rad/s a wheel turns 6 mrad in 0.5 ms, the mean age of a frame,
-        which the host would not know of). A frame newer than the request (one waited for)
-        is moved back to it the same way. Returns (state, age, torques)."""
-        t, y, torque = self._latest  # one frame's, whichever thread took it in
+        which the host would not know of): moved on at its rate, or integrated on from a
+        frame further behind (_catch_up). Returns (state, age, torques)."""
+        t, y, torque, applied = self._latest  # one frame's, whichever thread took it in
         origin = self.physics.origin if self.physics is not None else math.nan
         if not math.isfinite(origin):
             return y, 0.0, torque
-        age, waited = now - origin - t, False
+        age, caught_up = now - origin - t, False
         if age > MAX_SAMPLE_EXTRAPOLATION_S:
-            t, y, waited = self._await_physics(now, now - origin - MAX_SAMPLE_EXTRAPOLATION_S, t, y)
-            age = now - origin - t
+            t, y = self._catch_up(t, y, applied, now - origin)
+            age, caught_up = now - origin - t, True
         meter = self._meter(bus)
         if meter is not None:
-            meter.note(age, waited)
+            meter.note(age, caught_up)
         return y, min(max(age, -MAX_SAMPLE_EXTRAPOLATION_S), MAX_SAMPLE_EXTRAPOLATION_S), torque
 
-    def _await_physics(self, now: float, t_wanted: float, t: float, y: np.ndarray) -> tuple[float, np.ndarray, bool]:
-        """The physics' first frame at robot time t_wanted or later, read straight from it
-        (the robot's own state is taken in under its lock, at the next packet), until
-        sample_wait_s after the request; else the latest it got to. A physics that did not
-        move since the last wait gave up on it (stalled) is read once, not waited for again:
-        each packet of a stall would otherwise hold its bus for the whole wait. Returns
-        (t, y, whether it waited)."""
-        frame = np.empty(STATE_SIZE)  # rare (a stalled machine): no buffer to share between buses
-        stuck = self._stuck_at is not None and t <= self._stuck_at
-        give_up = now + (0.0 if stuck else self.sample_wait_s)
-        while True:
-            if self.physics.read(frame) and frame[0] > t:
-                t, y = Plant.frame_state(frame)
-                if t >= t_wanted:
-                    self._stuck_at = None
-                    return t, y, not stuck
-            if time.monotonic() >= give_up:
-                self._stuck_at = t
-                return t, y, not stuck
-            time.sleep(SAMPLE_POLL_S)
+    def _catch_up(self, t: float, y: np.ndarray, applied: np.ndarray, t_wanted: float) -> tuple[float, np.ndarray]:
+        """The robot at robot time t_wanted, integrated on from the frame at t (state y) with
+        the torques it applied and the devices' holding friction, at most max_catch_up_s past
+        it: (the time it got to, the state there)."""
+        with self._ahead_lock:
+            ahead = self._ahead
+            if t != self._ahead_from or ahead.t > t_wanted:  # a newer frame, or a request behind the last
+                ahead.t, ahead.y, self._ahead_from = t, y, t
+            ahead.holding[:] = self.robot.plant.holding
+            ahead.advance(min(t_wanted, t + self.max_catch_up_s) - ahead.t, applied)
+            return ahead.t, ahead.y.copy()
 
     def _meter(self, bus: str) -> SampleMeter | None:
         if bus not in self._meters:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
+from mobets.core.plant import Plant
 from mobets.drivers.protocol import dxl2
 from mobets.drivers.wheels import frames as f
 from mobets.firmware_mock.actuators import Mount, Mx64Actuator
@@ -262,7 +263,7 @@ def test_the_physics_always_holds_the_torques_the_devices_produce(cfg, scenario)
 def test_the_devices_sample_the_robot_when_the_request_reaches_them(cfg, scenario):
     """Real time: a SYNC or a Sync Read half a millisecond after the physics' last frame
     reports the state half a millisecond on, at the frame's rate, as a board latching its
-    counter does; never more than two frames on (past that the physics is late)."""
+    counter does; past two frames (the physics is late), the robot integrated on to it."""
     robot = EmulatedRobot(cfg, scenario, RealtimeClock)
     physics = RecordingPhysics(robot.plant.y)
     robot.clock.physics = physics
@@ -281,8 +282,15 @@ def test_the_devices_sample_the_robot_when_the_request_reaches_them(cfg, scenari
         robot.clock.sample_wheels(now)
         servos.receive(sync_read, now)  # the servos sample when a packet that reads them arrives
         samples[now] = board_counts(), servo_counts()
-    for later, age in ((1.0005, 0.0005), (1.01, MAX_SAMPLE_EXTRAPOLATION_S)):
-        wheels = samples[later][0] - samples[1.0][0]
-        servos = np.abs(samples[later][1] - samples[1.0][1])  # a servo's direction may be reversed
-        np.testing.assert_allclose(wheels, speed * age * per_rad_wheel, atol=1.0)
-        np.testing.assert_allclose(servos, speed * age * per_rad_servo, atol=1.0)
+    wheels = samples[1.0005][0] - samples[1.0][0]
+    servos = np.abs(samples[1.0005][1] - samples[1.0][1])  # a servo's direction may be reversed
+    np.testing.assert_allclose(wheels, speed * 0.0005 * per_rad_wheel, atol=1.0)
+    np.testing.assert_allclose(servos, speed * 0.0005 * per_rad_servo, atol=1.0)
+    # 10 ms on: where the scenario's physics takes the frame in 10 ms (the frame applied no torque)
+    plant = Plant.from_config(cfg, scenario)
+    plant.t, plant.y, plant.holding[:] = 1.0, physics.frame[1:1 + len(plant.y)], robot.plant.holding
+    plant.advance(0.01, np.zeros(5))
+    moved = plant.theta - physics.frame[1:6]
+    assert np.all(np.abs(moved) > speed * MAX_SAMPLE_EXTRAPOLATION_S)  # further than a frame moved on at its rate
+    np.testing.assert_allclose(samples[1.01][0] - samples[1.0][0], moved[:2] * per_rad_wheel, atol=1.0)
+    np.testing.assert_allclose(np.abs(samples[1.01][1] - samples[1.0][1]), np.abs(moved[2:]) * per_rad_servo, atol=1.0)

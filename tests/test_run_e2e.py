@@ -267,7 +267,7 @@ def test_realtime_run_reports_the_loop_and_the_bus(batch, work):
     assert 0 < lag["sample_age_max"] <= m["emulator"]["max_lag_ms"] == 5.0
     # the host's watch alone judged: its emulator ran none of a standalone emulator's own
     assert "lag_bound_passed" not in json.loads((out / "emulator_status.json").read_text())
-    assert isinstance(lag["samples_waited"], int) and lag["samples_waited"] >= 0
+    assert isinstance(lag["samples_caught_up"], int) and lag["samples_caught_up"] >= 0
     assert 0 < lag["p50"] <= lag["p99"] <= lag["max"]
     assert lag["frames"] >= 900  # every millisecond of control: 1 s and the approach
     cpu = m["cpu_percent_by_process"]

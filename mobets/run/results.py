@@ -146,9 +146,8 @@ def emulator_line(m: dict) -> str | None:
     lag, bound = emulator.get("realtime_lag_ms"), emulator.get("max_lag_ms")
     if not lag or bound is None or lag.get("sample_age_max") is None:
         return None
-    from mobets.firmware_mock.clock import MAX_SAMPLE_EXTRAPOLATION_S as ahead  # numpy and shared memory: light
-    return (f"  emulator: the oldest frame a device answered from was {lag['sample_age_max']:.2f} ms behind the "
-            f"request (moved on at its rate, up to {1e3 * ahead:g} ms; bound {bound:g} ms; "
-            f"{lag['samples_waited']} samples waited for the "
-            f"physics), physics lag p99/max "
+    from mobets.firmware_mock.clock import MAX_SAMPLE_EXTRAPOLATION_S as moved  # numpy and shared memory: light
+    return (f"  emulator: the oldest state a device answered with was {lag['sample_age_max']:.2f} ms behind the "
+            f"request (bound {bound:g} ms; a frame up to {1e3 * moved:g} ms old moved on at its rate, "
+            f"{lag['samples_caught_up']} samples integrated on from an older one), physics lag p99/max "
             f"{lag['p99']:.2f}/{lag['max']:.2f} ms")
