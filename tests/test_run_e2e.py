@@ -355,48 +355,79 @@ def _leave_watchdog_latched(can_port: str) -> None:
         bus.shutdown()
 
 
-def test_run_on_ports_of_a_standalone_emulator(batch, work):
-    out = work / "robot"
-    status_file = work / "standalone_status.json"
-    ports_seen: list[dict] = []
-
-    def attempt():
-        # a fresh emulator each time: a retried run would find the boards' latched WATCHDOG
-        emu = subprocess.Popen([str(MOBETS), "emulate", "--print-ports", "--status", str(status_file)], cwd=work,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+def _run_on_a_fresh_standalone_emulator(work, out, status_file, ports_seen: list):
+    """One attempt: a fresh emulator (a retried run would find the boards' latched
+    WATCHDOG), its boards left latched as by a session that died, a 2 s run on its ports;
+    ((run, emulator's exit code, its stderr), returncode, stderr)."""
+    emu = subprocess.Popen([str(MOBETS), "emulate", "--print-ports", "--status", str(status_file)], cwd=work,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        ready, _, _ = select.select([emu.stdout], [], [], 60)
+        assert ready, "the emulator printed no ports"
+        ports = json.loads(emu.stdout.readline())
+        ports_seen[:] = [ports]
+        # 100 Hz: the rate is not what this test is about. At 250 Hz on a 2-core machine
+        # the loop, its parent, the emulator's servers and its physics share the cores;
+        # measured: 9 % of the ticks missed, the arm 37 mrad off in the last 0.5 s (at
+        # 100 Hz: none missed, 5-9 mrad), though no process lagged past its bound.
+        _leave_watchdog_latched(ports["can"])
+        r = _run(["run", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--duration", "2",
+                  "--rate", "100", "--out", out], cwd=work)
+    finally:
+        emu.send_signal(signal.SIGINT)
         try:
-            ready, _, _ = select.select([emu.stdout], [], [], 60)
-            assert ready, "the emulator printed no ports"
-            ports = json.loads(emu.stdout.readline())
-            ports_seen[:] = [ports]
-            # 100 Hz: the rate is not what this test is about. At 250 Hz on a 2-core machine
-            # the loop, its parent, the emulator's servers and its physics share the cores;
-            # measured: 9 % of the ticks missed, the arm 37 mrad off in the last 0.5 s (at
-            # 100 Hz: none missed, 5-9 mrad), though no process lagged past its bound.
-            _leave_watchdog_latched(ports["can"])  # as a session that died without disabling the boards
-            r = _run(["run", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--duration", "2",
-                      "--rate", "100", "--out", out], cwd=work)
-        finally:
-            emu.send_signal(signal.SIGINT)
-            try:
-                _, emu_err = emu.communicate(timeout=30)
-            except subprocess.TimeoutExpired:
-                emu.kill()
-                _, emu_err = emu.communicate()
-        return (r, emu.returncode, emu_err), r.returncode, r.stderr
+            _, emu_err = emu.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            emu.kill()
+            _, emu_err = emu.communicate()
+    return (r, emu.returncode, emu_err), r.returncode, r.stderr
 
-    def off_time(result) -> str | None:
-        # A run that completed on a machine that stalled is no measure of tracking: the
-        # emulator says when it fell behind its bound while the host controlled, the loop
-        # how many deadlines it missed.
-        status = json.loads(status_file.read_text())
-        missed = _metrics(out)["loop"]["missed"] / max(1, _metrics(out)["loop"]["ticks"])
-        if status.get("lag_bound_passed"):
-            return f"was no real-time test: the emulator fell {status['lag_over_control_max_ms']:.1f} ms behind"
-        return f"was no real-time test: the loop missed {100 * missed:.0f} % of its ticks" if missed > 0.05 else None
 
-    r, emu_rc, emu_err = _retrying(attempt, out, off_time)
-    if r.returncode == 0 and (why := off_time((r, emu_rc, emu_err))) is not None:
+def _off_real_time(out, status_file) -> str | None:
+    """Why a run that completed on a machine that stalled is no measure of tracking: the
+    emulator says when it fell behind its bound while the host controlled, the loop how many
+    deadlines it missed."""
+    status = json.loads(status_file.read_text())
+    missed = _metrics(out)["loop"]["missed"] / max(1, _metrics(out)["loop"]["ticks"])
+    if status.get("lag_bound_passed"):
+        return f"was no real-time test: the emulator fell {status['lag_over_control_max_ms']:.1f} ms behind"
+    return f"was no real-time test: the loop missed {100 * missed:.0f} % of its ticks" if missed > 0.05 else None
+
+
+def _assert_what_configure_found(m: dict, stderr: str, port: str) -> None:
+    """Said at the start and kept in the metrics."""
+    robot = m["robot"]
+    assert (robot["port"], robot["baud"], robot["protocol"]) == (port, 1_000_000, 2)
+    assert [(s["id"], s["joint"], s["model_number"]) for s in robot["servos"]] == [(1, 1, 311), (2, 2, 311), (3, 3, 311)]
+    assert [(b["side"], b["node"], b["protocol_version"]) for b in robot["wheel_boards"]] == [("right", 1, 1), ("left", 2, 1)]
+    assert f"mobets: robot: servos 1, 2, 3 (MX-64(2.0) firmware 44) at 1000000 bps on {robot['port']}" in stderr
+
+
+def _assert_the_sensors_say_it_tracked(ts) -> None:
+    """The arm's measured joints on theta_d over the last 0.5 s of 2 (converged by ~0.35 s;
+    2-3 mrad RMS; a loaded machine converges later, and a 1 s run's last 0.3 s caught it
+    still converging), the wheels within 0.1 rad."""
+    late = ts.time >= ts.time[-1] - 0.5
+    error = np.abs(ts["theta_meas"][late] - ts["theta_d"][late])
+    rms = np.sqrt(np.mean(error**2, axis=0))
+    print("last 0.5 s: RMS", rms, "max", error.max(axis=0))
+    # RMS, not the largest: on a machine that stalls, one late cycle is a spike (CI saw
+    # 58 mrad for a tick with the RMS of the rest a few mrad); the largest only bounds it.
+    # 20 mrad, not 10: nine runs on 2026-12-21 measured 1.2-5.5 mrad on the arm, two others
+    # 10.4 and 12.2 on one joint (one in CI), their wheels off by 15-18 mrad too (against
+    # 3-9): the whole run disturbed, as this VM's stalls do; a law that lost the path is off
+    # by the 40 mm start's tens of mrad and more.
+    assert rms[2:].max() < 0.02, rms
+    assert error[:, 2:].max() < 0.1, error[:, 2:].max(axis=0)
+    assert error[:, :2].max() < 0.1, error[:, :2].max(axis=0)
+
+
+def test_run_on_ports_of_a_standalone_emulator(batch, work):
+    out, status_file = work / "robot", work / "standalone_status.json"
+    ports_seen: list[dict] = []
+    r, emu_rc, emu_err = _retrying(lambda: _run_on_a_fresh_standalone_emulator(work, out, status_file, ports_seen),
+                                   out, lambda result: _off_real_time(out, status_file))
+    if r.returncode == 0 and (why := _off_real_time(out, status_file)) is not None:
         # Tracking on a machine that never kept real time measures the machine (CI, once:
         # three runs 12.8-13.1 ms behind, the third's arm 50 mrad off): as test_latency does.
         pytest.skip(f"this machine did not keep real time in {ATTEMPTS} runs (the last {why})")
@@ -410,29 +441,8 @@ def test_run_on_ports_of_a_standalone_emulator(batch, work):
     assert m["tracking_source"] == "measured (sensors and odometry)"
     assert m["tracking"]["ee_rms_mm"] is not None and m["tracking"]["ee_rms_mm"] >= 0
     assert "emulator" not in m
-    # What configure found, said at the start and kept in the metrics.
-    robot = m["robot"]
-    assert (robot["port"], robot["baud"], robot["protocol"]) == (ports_seen[0]["dynamixel"], 1_000_000, 2)
-    assert [(s["id"], s["joint"], s["model_number"]) for s in robot["servos"]] == [(1, 1, 311), (2, 2, 311), (3, 3, 311)]
-    assert [(b["side"], b["node"], b["protocol_version"]) for b in robot["wheel_boards"]] == [("right", 1, 1), ("left", 2, 1)]
-    assert f"mobets: robot: servos 1, 2, 3 (MX-64(2.0) firmware 44) at 1000000 bps on {robot['port']}" in r.stderr
-    # What the sensors say must be tracking: the arm's measured joints on theta_d over the
-    # last 0.5 s of 2 (converged by ~0.35 s; 2-3 mrad RMS; a loaded machine converges later,
-    # and a 1 s run's last 0.3 s caught it still converging), the wheels within 0.1 rad.
-    ts = read_csv(out / "timeseries.csv")
-    late = ts.time >= ts.time[-1] - 0.5
-    error = np.abs(ts["theta_meas"][late] - ts["theta_d"][late])
-    rms = np.sqrt(np.mean(error**2, axis=0))
-    print("last 0.5 s: RMS", rms, "max", error.max(axis=0))
-    # RMS, not the largest: on a machine that stalls, one late cycle is a spike (CI saw
-    # 58 mrad for a tick with the RMS of the rest a few mrad); the largest only bounds it.
-    # 20 mrad, not 10: nine runs today measured 1.2-5.5 mrad on the arm, two others 10.4 and
-    # 12.2 on one joint (one in CI), their wheels off by 15-18 mrad too (against 3-9): the
-    # whole run disturbed, as this VM's stalls do; a law that lost the path is off by the
-    # 40 mm start's tens of mrad and more.
-    assert rms[2:].max() < 0.02, rms
-    assert error[:, 2:].max() < 0.1, error[:, 2:].max(axis=0)
-    assert error[:, :2].max() < 0.1, error[:, :2].max(axis=0)
+    _assert_what_configure_found(m, r.stderr, ports_seen[0]["dynamixel"])
+    _assert_the_sensors_say_it_tracked(read_csv(out / "timeseries.csv"))
     # The emulator saw every motor switched off when the run ended.
     assert emu_rc == 130, emu_err  # stopped by its SIGINT
     assert "torque on: none" in emu_err
