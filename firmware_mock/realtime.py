@@ -11,7 +11,8 @@ GIL ~40 % of the time and a Sync Read waited ~1.3 ms for its reply.
 
 A device that samples while the physics is behind (its process stalled: on a VM, a vCPU
 preempted while the other runs) does not answer from the old frame: it integrates the
-robot on from it to the request, with the torques the frame applied, on a twin of the plant
+robot on from it to the request (its own bus's torques as they are now, the other joints'
+and the holding friction as the frame applied them) on a twin of the plant
 (~20 µs per ms of robot time), as a real robot's state is never late. Up to
 MAX_CATCH_UP_S: a physics further behind has stopped, and the device answers from where
 the twin got to. The age of what it answers with goes to the clock block
@@ -25,7 +26,7 @@ import threading
 
 import numpy as np
 
-from mobets.core.plant import N
+from mobets.core.plant import N, Plant
 from mobets.firmware_mock.clock import MAX_SAMPLE_EXTRAPOLATION_S, REALTIME_FRAME_S, SampleMeter
 from mobets.firmware_mock.physics_process import STATE_SIZE, PhysicsProcess, PhysicsSpec
 from mobets.firmware_mock.pty_link import Output
@@ -35,6 +36,11 @@ from mobets.firmware_mock.robot import Coupled, EmulatedRobot
 # 10-15 ms are common here (CI: three runs 12.8-13.1 ms behind); a physics 20 ms late has
 # stopped, and what the devices answer then is that old (a planned `stall` fault says so).
 MAX_CATCH_UP_S = 0.02
+# The joints whose torques a bus's devices produce: the ones its own process knows afresh
+# (the other bus's are the frame's).
+OWN_JOINTS = {"servos": slice(2, N), "wheels": slice(0, 2)}
+# A request stamped a hair before the time the twin got to (its substeps' sum) continues it.
+RESTART_TOLERANCE_S = 1e-6
 
 
 class RealtimeClock:
@@ -52,9 +58,10 @@ class RealtimeClock:
         # Integrates ahead of a late physics, for either bus's thread; continued from where
         # it got to while the physics has published nothing newer than _ahead_from.
         self._ahead, self._ahead_lock, self._ahead_from = robot.plant.twin(), threading.Lock(), math.nan
-        # (robot time, state, the devices' torques, the torques the frame applied) of the
-        # latest frame, replaced whole under the robot's lock and read without it by the
-        # buses' sampling: one tuple, so never half old.
+        self._frame_holding = robot.plant.holding.copy()  # the latest frame's, both buses' joints
+        # (robot time, state, the devices' torques, the torques and the holding friction the
+        # frame applied) of the latest frame, replaced whole under the robot's lock and read
+        # without it by the buses' sampling: one tuple, so never half old.
         self.note_latest()
         robot.dynamixel.sample = self.sample_servos
 
@@ -125,6 +132,7 @@ class RealtimeClock:
         if float(self._frame[0]) == robot.t:
             return
         robot.t = t = robot.plant.load_frame(self._frame)
+        self._frame_holding = Plant.frame_holding(self._frame).copy()
         self.note_latest()
         for hook in robot.on_step:
             hook(t)
@@ -156,7 +164,7 @@ class RealtimeClock:
         """The snapshot the buses sample from, replaced whole (y copied: the plant rewrites
         its state in place)."""
         r = self.robot
-        self._latest = (r.t, r.plant.y.copy(), r.torque, r.plant.applied_torque.copy())
+        self._latest = (r.t, r.plant.y.copy(), r.torque, r.plant.applied_torque.copy(), self._frame_holding)
 
     def _sample(self, now: float, bus: str) -> tuple[np.ndarray, float, np.ndarray]:
         """The robot at `now` (time.monotonic()), when a request reached a device, as a
@@ -164,29 +172,33 @@ class RealtimeClock:
         frame earlier (at 12 rad/s a wheel turns 6 mrad in 0.5 ms, the mean age of a frame,
         which the host would not know of): moved on at its rate, or integrated on from a
         frame further behind (_catch_up). Returns (state, age, torques)."""
-        t, y, torque, applied = self._latest  # one frame's, whichever thread took it in
+        t, y, torque, applied, holding = self._latest  # one frame's, whichever thread took it in
         origin = self.physics.origin if self.physics is not None else math.nan
         if not math.isfinite(origin):
             return y, 0.0, torque
         age, caught_up = now - origin - t, False
         if age > MAX_SAMPLE_EXTRAPOLATION_S:
-            t, y = self._catch_up(t, y, applied, now - origin)
+            tau = applied.copy()  # rare: a stalled physics
+            tau[OWN_JOINTS[bus]] = torque[OWN_JOINTS[bus]]  # this bus's devices, as they drive now
+            t, y = self._catch_up(t, y, tau, holding, now - origin)
             age, caught_up = now - origin - t, True
         meter = self._meter(bus)
         if meter is not None:
             meter.note(age, caught_up)
         return y, min(max(age, -MAX_SAMPLE_EXTRAPOLATION_S), MAX_SAMPLE_EXTRAPOLATION_S), torque
 
-    def _catch_up(self, t: float, y: np.ndarray, applied: np.ndarray, t_wanted: float) -> tuple[float, np.ndarray]:
+    def _catch_up(self, t: float, y: np.ndarray, tau: np.ndarray, holding: np.ndarray,
+                  t_wanted: float) -> tuple[float, np.ndarray]:
         """The robot at robot time t_wanted, integrated on from the frame at t (state y) with
-        the torques it applied and the devices' holding friction, at most max_catch_up_s past
-        it: (the time it got to, the state there)."""
+        the torques tau and the frame's holding friction, at most max_catch_up_s past it, and
+        continued from where it got to for a later request of the same stall (with the
+        torques then): (the time it got to, the state there)."""
         with self._ahead_lock:
             ahead = self._ahead
-            if t != self._ahead_from or ahead.t > t_wanted:  # a newer frame, or a request behind the last
+            if t != self._ahead_from or ahead.t > t_wanted + RESTART_TOLERANCE_S:  # a newer frame, an older request
                 ahead.t, ahead.y, self._ahead_from = t, y, t
-            ahead.holding[:] = self.robot.plant.holding
-            ahead.advance(min(t_wanted, t + self.max_catch_up_s) - ahead.t, applied)
+            ahead.holding[:] = holding
+            ahead.advance(min(t_wanted, t + self.max_catch_up_s) - ahead.t, tau)
             return ahead.t, ahead.y.copy()
 
     def _meter(self, bus: str) -> SampleMeter | None:

@@ -288,9 +288,10 @@ def test_the_devices_sample_the_robot_when_the_request_reaches_them(cfg, scenari
     np.testing.assert_allclose(servos, speed * 0.0005 * per_rad_servo, atol=1.0)
     # 10 ms on: where the scenario's physics takes the frame in 10 ms (the frame applied no torque)
     plant = Plant.from_config(cfg, scenario)
-    plant.t, plant.y, plant.holding[:] = 1.0, physics.frame[1:1 + len(plant.y)], robot.plant.holding
-    plant.advance(0.01, np.zeros(5))
+    plant.t, plant.y, plant.holding[:] = 1.0, physics.frame[1:1 + len(plant.y)], Plant.frame_holding(physics.frame)
+    plant.advance(0.01, robot.torque)  # the devices' torques (the boards' and servos' own), none applied before
     moved = plant.theta - physics.frame[1:6]
     assert np.all(np.abs(moved) > speed * MAX_SAMPLE_EXTRAPOLATION_S)  # further than a frame moved on at its rate
-    np.testing.assert_allclose(samples[1.01][0] - samples[1.0][0], moved[:2] * per_rad_wheel, atol=1.0)
+    counted = (samples[1.01][0] - samples[1.0][0] + 2**31) % 2**32 - 2**31  # a board's count is 32 bits, wrapping
+    np.testing.assert_allclose(counted, moved[:2] * per_rad_wheel, atol=1.0)
     np.testing.assert_allclose(np.abs(samples[1.01][1] - samples[1.0][1]), np.abs(moved[2:]) * per_rad_servo, atol=1.0)

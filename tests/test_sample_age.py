@@ -18,6 +18,11 @@ from mobets.firmware_mock.robot import EmulatedRobot
 
 MOVING = np.array([0.3, -0.2, 0.1, 0.5, -0.4])  # rad/s: every joint on its way somewhere
 APPLIED = np.array([0.4, -0.3, 0.2, 1.5, 0.1])  # N m, the frame's torques
+# The holding friction: this process's own view of it (each device process knows only its
+# own bus's motors: the other bus's look unpowered to it), and the physics' in the frame.
+LOCAL_HOLDING = np.array([0.3, 0.3, 1.5, 1.5, 1.5])
+FRAME_HOLDING = np.array([0.0, 0.0, 0.0, 1.5, 0.0])
+OWN = {"wheels": slice(0, 2), "servos": slice(2, 5)}
 
 
 @pytest.fixture
@@ -43,7 +48,8 @@ class StoppedPhysics:
 
 
 def _robot(cfg, scenario, block) -> tuple[EmulatedRobot, StoppedPhysics]:
-    """A robot whose latest frame is at robot time 0, moving, with APPLIED torques."""
+    """A robot whose latest frame is at robot time 0, moving, with APPLIED torques and
+    FRAME_HOLDING; its devices drive other torques now (the host wrote since)."""
     block[WATCH] = 1.0  # the host controls
     robot = EmulatedRobot(cfg, scenario, RealtimeClock)
     physics = StoppedPhysics(block)
@@ -51,17 +57,24 @@ def _robot(cfg, scenario, block) -> tuple[EmulatedRobot, StoppedPhysics]:
     robot.plant.t = robot.t = 0.0
     robot.plant.theta_dot[:] = MOVING
     robot.plant.applied_torque[:] = APPLIED
+    robot.plant.holding[:] = LOCAL_HOLDING
+    robot.torque = np.array([-0.5, 0.6, -0.7, 2.5, -0.3])
+    robot.clock._frame_holding = FRAME_HOLDING.copy()
     robot.clock.note_latest()
     return robot, physics
 
 
-def _physics_at(cfg, scenario, robot: EmulatedRobot, seconds: float) -> np.ndarray:
-    """What a physics of the scenario would have published `seconds` after the latest frame:
-    a plant of its own from the same state, under the same torques and holding friction."""
+def _physics_at(cfg, scenario, robot: EmulatedRobot, seconds: float, bus: str, holding=FRAME_HOLDING) -> np.ndarray:
+    """What a physics of the scenario would have published `seconds` after the latest frame,
+    as the `bus` devices see it: a plant of its own from the same state, that bus's joints
+    under the torques its devices drive now, the others' as the frame applied them, and the
+    frame's holding friction."""
     plant = Plant.from_config(cfg, scenario)
     plant.t, plant.y = robot.clock._latest[0], robot.clock._latest[1]
-    plant.holding[:] = robot.plant.holding
-    plant.advance(seconds, APPLIED)
+    plant.holding[:] = holding
+    tau = APPLIED.copy()
+    tau[OWN[bus]] = robot.torque[OWN[bus]]
+    plant.advance(seconds, tau)
     return plant.y.copy()
 
 
@@ -75,14 +88,17 @@ def test_a_device_integrates_on_from_a_late_frame_to_the_request(cfg, scenario, 
     boards latch the wheels where the physics would have had them at the request, and the
     age metered is nil, not 12 ms."""
     robot, physics = _robot(cfg, scenario, block)
-    now = time.monotonic()
-    physics.origin = now - 0.012
-    robot.clock.sample_wheels(now)
-    expected = _physics_at(cfg, scenario, robot, 0.012)
+    # robot time 0 at clock time 0: the request's 12 ms is the float the expectation
+    # integrates, so both take the same substeps
+    physics.origin = 0.0
+    robot.clock.sample_wheels(0.012)
+    expected = _physics_at(cfg, scenario, robot, 0.012, "wheels")
     board = robot.boards[0]
     latched = board.count
     assert latched == _count_at(board, expected[0])
     assert latched != _count_at(board, robot.clock._latest[1][0])  # not the old frame's angle
+    # the arm's holding friction as the physics had it, not as this bus's process knows it
+    assert latched != _count_at(board, _physics_at(cfg, scenario, robot, 0.012, "wheels", LOCAL_HOLDING)[0])
     assert block[SAMPLE_AGE["wheels"]] == pytest.approx(0.0, abs=1e-9)
     assert block.sample_figures()["samples_caught_up"] == 1
     assert block[SAMPLE_AGE["servos"]] == 0.0  # the other bus's slot is the other bus's
@@ -90,20 +106,23 @@ def test_a_device_integrates_on_from_a_late_frame_to_the_request(cfg, scenario, 
 
 def test_requests_through_one_stall_continue_one_integration(cfg, scenario, block):
     """At 5 ms and then 9 ms past the frame: the second answer is the robot 9 ms on, as one
-    integration from the frame gives it; a newer frame then starts from itself."""
+    integration from the frame gives it; a newer frame then starts from itself. (Within
+    1e-4: an integration in two pieces may take a substep more than one of the whole, by a
+    float's rounding of its length; the frame moved on at its rate is 1.2 rad/s off in a
+    joint's velocity after 9 ms.)"""
     robot, physics = _robot(cfg, scenario, block)
     clock = robot.clock
-    t0 = time.monotonic()
-    physics.origin = t0 - 0.005
-    first = clock._sample(t0, "servos")[0]
-    second = clock._sample(t0 + 0.004, "servos")[0]
-    np.testing.assert_allclose(first, _physics_at(cfg, scenario, robot, 0.005), rtol=0, atol=1e-9)
-    np.testing.assert_allclose(second, _physics_at(cfg, scenario, robot, 0.009), rtol=0, atol=1e-9)
+    physics.origin = 0.0  # robot time is clock time
+    first = clock._sample(0.005, "servos")[0]
+    second = clock._sample(0.009, "servos")[0]
+    np.testing.assert_allclose(first, _physics_at(cfg, scenario, robot, 0.005, "servos"), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(second, _physics_at(cfg, scenario, robot, 0.009, "servos"), rtol=0, atol=1e-4)
     robot.plant.t = robot.t = 0.0085  # the physics publishes again, from another state
     robot.plant.theta[:] += 0.1
     clock.note_latest()
-    third = clock._sample(t0 + 0.006, "servos")[0]  # 2.5 ms after it: integrated from it
-    np.testing.assert_allclose(third, _physics_at(cfg, scenario, robot, 0.0025), rtol=0, atol=1e-9)
+    third = clock._sample(0.011, "servos")[0]  # 2.5 ms after it: integrated from it
+    np.testing.assert_allclose(third, _physics_at(cfg, scenario, robot, 0.0025, "servos"), rtol=0, atol=1e-4)
+    assert np.abs(third - second).max() > 0.05  # from the new frame's state, not the old integration's
     assert block.sample_figures()["samples_caught_up"] == 3
 
 

@@ -28,8 +28,9 @@ from mobets.core.reference import start_of_path
 N = 5
 # One frame of the true robot, as the physics process publishes it (physics_process.py):
 # robot time, the state y = [theta, theta_dot, pose], the total disturbance f, and the
-# torques applied over the frame (what a device integrating ahead of it holds).
-FRAME_SIZE = 1 + integrator.STATE + 2 * N
+# torques and the holding friction applied over the frame (what a device integrating ahead
+# of it holds: each device process knows only its own bus's).
+FRAME_SIZE = 1 + integrator.STATE + 3 * N
 
 
 class ExternalTorque:
@@ -125,20 +126,27 @@ class Plant:
     def to_frame(self, t: float, out: np.ndarray) -> None:
         """Write the frame (FRAME_SIZE) at robot time t into out."""
         s = 1 + integrator.STATE
-        out[0], out[1:s], out[s:s + N], out[s + N:] = t, self._y, self.total_disturbance, self.applied_torque
+        out[0], out[1:s], out[s:s + N] = t, self._y, self.total_disturbance
+        out[s + N:s + 2 * N], out[s + 2 * N:] = self.applied_torque, self.holding
 
     @staticmethod
     def frame_state(frame: np.ndarray) -> tuple[float, np.ndarray]:
         """A frame's robot time and state (a copy), without taking it in."""
         return float(frame[0]), frame[1:1 + integrator.STATE].copy()
 
+    @staticmethod
+    def frame_holding(frame: np.ndarray) -> np.ndarray:
+        """The holding friction a frame was integrated with, per joint (a view)."""
+        return frame[1 + integrator.STATE + 2 * N:]
+
     def load_frame(self, frame: np.ndarray) -> float:
-        """Take a frame's state, disturbance and applied torques; returns its robot time."""
+        """Take a frame's state, disturbance and applied torques; returns its robot time. Not
+        its holding friction: that is the devices' to set (load_torques), bus by bus."""
         s = 1 + integrator.STATE
         self.t = t = float(frame[0])
         self._y[:] = frame[1:s]
         self.total_disturbance[:] = frame[s:s + N]
-        self.applied_torque[:] = frame[s + N:]
+        self.applied_torque[:] = frame[s + N:s + 2 * N]
         return t
 
     def reset(self, theta: np.ndarray, theta_dot: np.ndarray, pose: np.ndarray, t: float = 0.0) -> None:
