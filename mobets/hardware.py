@@ -227,8 +227,8 @@ class RobotHardware:
                 self.wheel_late += 1
             else:
                 problems.append(f"{side} wheel board did not answer")
-        if wheels.faults:  # the board switched its motor off: no held state brings it back
-            raise BoardFault(wheels.faults)
+        if wheels.confirmed_faults:  # the board switched its motor off: no held state brings it back
+            raise BoardFault(wheels.confirmed_faults)
         m.ok = not problems and bool(np.all(np.isfinite(m.theta)))
         m.error = "; ".join(problems)
         return m

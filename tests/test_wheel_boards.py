@@ -11,6 +11,7 @@ import pytest
 from mobets.drivers.wheels import BoardFault, BoardMissing, BusSettings, WheelBoards
 from mobets.drivers.wheels import frames as f
 from mobets.drivers.wheels.can_io import from_can_message
+from mobets.drivers.wheels.client import WheelReading, WheelState
 from mobets.firmware_mock.pty_link import PtyLink
 from mobets.firmware_mock.wheels import (
     BoardConfig,
@@ -426,3 +427,25 @@ def test_python_can_slcan_configure_sync_read_and_setpoint(wheel):
         finally:
             bus.shutdown()
     assert link.error is None
+
+
+def _state(flags: f.StatusFlag) -> WheelState:
+    return WheelState(count=0, angle_rad=0.0, velocity_rad_s=0.0, current_a=0.0, torque_nm=0.0, flags=flags)
+
+
+def test_a_fault_report_counts_once_the_boards_own_state_bears_it_out():
+    """A heartbeat or STATUS whose faults one flipped bit of its slcan line invented (no
+    checksum) must not stop a run: a fault counts where that board's DRIVE frame for the
+    same SYNC is flagged FAULT too, as a board that latched one flags every frame."""
+    healthy, faulted = _state(f.StatusFlag.ENABLED), _state(f.StatusFlag.FAULT)
+    invented = f.Fault.OVERCURRENT | f.Fault.UNDERVOLTAGE | f.Fault.OVERTEMPERATURE  # CI's, on a healthy board
+    reading = WheelReading(7, {"right": healthy, "left": healthy}, {"left": invented})
+    assert dict(reading.confirmed_faults) == {}
+    reading.raise_for_status()  # nothing to raise: the left board drives on
+    reading = WheelReading(7, {"right": faulted, "left": healthy}, {"right": f.Fault.OVERCURRENT, "left": invented})
+    assert dict(reading.confirmed_faults) == {"right": f.Fault.OVERCURRENT}
+    with pytest.raises(BoardFault) as err:
+        reading.raise_for_status()
+    assert dict(err.value.faults) == {"right": f.Fault.OVERCURRENT}
+    # a side without a state this SYNC confirms nothing (its silence is read()'s to judge)
+    assert dict(WheelReading(7, {"right": healthy}, {"left": f.Fault.WATCHDOG}).confirmed_faults) == {}

@@ -107,10 +107,21 @@ class WheelReading:
     def complete(self) -> bool:
         return not self.missing
 
+    @property
+    def confirmed_faults(self) -> Mapping[str, f.Fault]:
+        """The reported faults of the sides whose DRIVE frame for this SYNC agrees (its FAULT
+        flag): slcan's lines carry no checksum, and one bit flipped in a heartbeat's or a
+        STATUS's faults once stopped a healthy run. A real fault shows in both within a
+        cycle (the board flags every DRIVE frame while one is latched); a report the
+        board's own state does not bear out stands until its next heartbeat corrects it."""
+        return MappingProxyType({side: fault for side, fault in self.faults.items()
+                                 if side in self.states and self.states[side].flags & f.StatusFlag.FAULT})
+
     def raise_for_status(self) -> None:
-        """:raises BoardFault: a board reports faults. :raises BoardMissing: a side is missing."""
-        if self.faults:
-            raise BoardFault(self.faults)
+        """:raises BoardFault: a board reports faults its state bears out (confirmed_faults).
+        :raises BoardMissing: a side is missing."""
+        if self.confirmed_faults:
+            raise BoardFault(self.confirmed_faults)
         if self.missing:
             raise BoardMissing(self.missing, f"state for cycle {self.cycle}")
 
