@@ -14,13 +14,14 @@ class Exit(IntEnum):
     EMULATOR_LAG = 5  # the emulated robot fell behind the wall clock: no real-time test
     NOT_READY = 6  # a lab command found the robot not ready: no servo found, a check failed, a write not read back
     INCOMPLETE = 7  # mobets sweep: some runs did not finish (their rows say why); the same command again runs them
+    OVERRUN = 8  # mobets run in real time: the host missed more deadlines than loop.max_missed_fraction
     INTERRUPTED = 130  # Ctrl-C, as a shell reports SIGINT
 
 
 # A finished run's outcome (metrics.json `exit`, which the loop sets) and its exit code.
 # "stopped": the parent asked the loop to stop, which only its emulator-lag watch does.
 OUTCOME_EXIT = {"completed": Exit.OK, "safe_stop": Exit.SAFE_STOP, "emulator_lag": Exit.EMULATOR_LAG,
-                "stopped": Exit.EMULATOR_LAG, "interrupted": Exit.INTERRUPTED}
+                "stopped": Exit.EMULATOR_LAG, "overrun": Exit.OVERRUN, "interrupted": Exit.INTERRUPTED}
 
 
 def exit_for(outcome: str) -> Exit:

@@ -66,7 +66,8 @@ def _assert_no_traceback(stderr: str) -> None:
 # then does what it must on a robot: the failed reads run out their budget (10 in a row,
 # 100 ms) or the wheel boards' 50 ms watchdog trips, and it stops safely (exit 3; or 4
 # when a reply came too late, or a late reply was taken for the next one, while
-# configuring). Measured here: 1 run in 4 to 8 ends so. A real-time run that stopped for
+# configuring), or the host itself misses its deadlines past their budget (exit 8).
+# Measured here: 1 run in 4 to 8 ends so. A real-time run that stopped for
 # such a reason is run again, twice at most, and the retries are printed (pytest -rA);
 # the last attempt must pass. Any other outcome fails at once.
 TIMING_TROUBLE = ("did not answer", "no good read for", "WATCHDOG", "Could not write to serial device",
@@ -78,7 +79,8 @@ def _timing_trouble(returncode: int, stderr: str, lag_expected: bool = False) ->
     """lag_expected: the run is meant to end by emulator lag (a stall on purpose), so only
     a safe stop is the machine's timing."""
     return (returncode in (3, 4) and any(p in stderr for p in TIMING_TROUBLE)
-            or returncode == 5 and "behind the wall clock" in stderr and not lag_expected)
+            or returncode == 5 and "behind the wall clock" in stderr and not lag_expected
+            or returncode == 8 and "deadlines" in stderr)  # 8: the host missed its deadlines
 
 
 def _retrying(attempt, out: Path, off_time=lambda result: None, lag_expected: bool = False):

@@ -99,7 +99,7 @@ def _realtime(tmp_path: Path, name: str) -> tuple[dict, str]:
     out = tmp_path / name
     r = subprocess.run([str(MOBETS), "run", "--emulate", "--viewer", "none", "--rate", "250", "--duration", "4",
                         "--out", str(out)], capture_output=True, text=True, timeout=300)
-    assert r.returncode in (0, 5), r.stderr  # 5: the machine fell behind the wall clock
+    assert r.returncode in (0, 5, 8), r.stderr  # 5, 8: the machine fell behind the wall clock, or its deadlines
     return json.loads((out / "metrics.json").read_text()), r.stdout
 
 
@@ -130,7 +130,7 @@ def test_lockstep_playing_the_delays_a_realtime_run_measured_tracks_as_that_run(
     why_not = []
     for attempt in range(2):
         realtime, said = _realtime(tmp_path, f"realtime{attempt}")
-        assert realtime["exit"] in ("completed", "emulator_lag"), realtime["exit_reason"]
+        assert realtime["exit"] in ("completed", "emulator_lag", "overrun"), realtime["exit_reason"]
         why = _replayable(realtime)
         if why is None:
             break

@@ -1,4 +1,5 @@
-"""The README's usage names every option each command takes, and completion works as it says."""
+"""The README's usage names every option each command takes, its table every exit code, and
+completion works as it says."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from mobets.cli import VERBOSITY, cli
+from mobets.exits import Exit
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -30,6 +32,11 @@ def test_the_usage_names_every_option(command):
                if o.startswith("--") and o != "--help" and o not in shared and not getattr(p, "hidden", False)]
     missing = [o for o in options if not re.search(re.escape(o) + r"\b", usage)]
     assert not missing, f"mobets {command}: the README's usage leaves out {missing}"
+
+
+def test_the_exit_code_table_has_every_code_and_no_other():
+    codes = {int(c) for c in re.findall(r"^\| (\d+) \| ", README.read_text(), re.M)}
+    assert codes == {int(e) for e in Exit}
 
 
 def test_bash_completion_as_the_readme_says():

@@ -261,6 +261,9 @@ class LoopConfig(Frozen):
     spin_us: Annotated[float, Field(ge=0, le=10000)] = 100.0  # sleep until this long before a deadline, then spin
     max_consecutive_failures: Annotated[int, Field(ge=1)] = 10  # failed reads in a row before a safe stop
     max_stale_ms: Annotated[float, Field(gt=0)] = 100.0  # time without a good read before a safe stop
+    # a real-time run that skipped more of its deadlines ends as an overrun (exit 8): it
+    # tracked the host's stalls, not the controller (mobets/run/deadlines.py)
+    max_missed_fraction: Annotated[float, Field(ge=0, le=1)] = 0.05
     start_tolerance_rad: Annotated[float, Field(gt=0, le=6.3)] = 0.3  # farther from theta_d(0): drive there first
     approach_rate_rad_s: Annotated[float, Field(gt=0, le=6.0)] = 1.0  # peak joint rate while driving there
     # move the measurements and the reference on to when the torque acts (docs/controllers.md)

@@ -29,6 +29,7 @@ from mobets.loop.rows import WIDTH
 from mobets import log
 from mobets.outputs import prepare_out_dir, write_metrics, write_run
 from mobets.provenance import add_devices, write_provenance
+from mobets.run.deadlines import judge_deadlines
 from mobets.run.drain import Drain
 from mobets.run.emulator_process import EmulatorProcess, links, truth_of
 from mobets.run.partial import PartialRun
@@ -40,6 +41,8 @@ from mobets.telemetry.live import OpeningTelemetry, close_into, close_telemetry,
 from mobets.telemetry.ring import TelemetryRing
 from mobets.timeseries import Timeseries
 
+# A run that ran but did not work says why in one line, under its kind.
+ERROR_LABELS = {Exit.EMULATOR_LAG: "emulator lag", Exit.SAFE_STOP: "safe stop", Exit.OVERRUN: "overrun"}
 RING_SECONDS = 2.0  # the consumer may fall this far behind before the loop drops rows
 TELEMETRY_NICE = 10
 
@@ -174,7 +177,9 @@ class RunSession:
         if lag is not None and len(rows):
             self.status["realtime_lag_ms"] = lag = lag_over_control(lag, truth, float(rows[0, 1]),
                                                                     float(rows[-1, 1]) + 1.0 / self.req.rate_hz)
-        return self._write(self._judge_lag(drain.result, lag), rows, truth)
+        result = judge_deadlines(self._judge_lag(drain.result, lag), self.cfg.loop.max_missed_fraction,
+                                 self.req.lockstep)
+        return self._write(result, rows, truth)
 
     def _judge_lag(self, result: dict, lag: dict | None) -> dict:
         """An emulator that fell behind the wall clock voids the run's real-time result: it
@@ -217,8 +222,7 @@ class RunSession:
         self._report(m, result)
         self._close_recording(m, ts if truth is not None else None)
         code = exit_for(result["exit"])
-        if code in (Exit.EMULATOR_LAG, Exit.SAFE_STOP):
-            kind = "emulator lag" if code is Exit.EMULATOR_LAG else "safe stop"
+        if (kind := ERROR_LABELS.get(code)) is not None:
             log.get().error(result["exit_reason"], extra={"label": kind})
         return code
 

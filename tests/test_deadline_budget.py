@@ -1,0 +1,90 @@
+"""The host's verdict on its own deadlines (mobets/run/deadlines.py): a completed real-time
+run that skipped more than loop.max_missed_fraction of them ends as an overrun, exit 8."""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+from hypothesis import given, strategies as st
+
+from mobets.core.config import LoopConfig
+from mobets.exits import Exit, exit_for
+from mobets.run.deadlines import judge_deadlines, missed_fraction
+from run_rig import ATTEMPTS, _act_mid_run, _assert_no_traceback, _loop_process, _metrics, _timing_trouble
+
+
+def _result(ticks: int, missed: int, exit: str = "completed") -> dict:
+    return {"exit": exit, "exit_reason": "end of the trajectory", "ticks": ticks, "missed": missed, "wall_s": 4.0}
+
+
+def test_the_budget_is_a_share_of_every_deadline_run_or_skipped():
+    # 1000 deadlines: 950 run, 50 skipped is 5.0 %, the default budget's edge, still kept
+    assert LoopConfig(rate_hz=250).max_missed_fraction == 0.05
+    assert missed_fraction(_result(950, 50)) == 0.05
+    assert judge_deadlines(_result(950, 50), 0.05, lockstep=False)["exit"] == "completed"
+    over = judge_deadlines(_result(949, 51), 0.05, lockstep=False)
+    assert over["exit"] == "overrun" and exit_for(over["exit"]) is Exit.OVERRUN == 8
+    assert over["exit_reason"].startswith("the host missed 51 of 1000 deadlines (5.1 %; "
+                                          "loop.max_missed_fraction = 5 %)")
+    assert "a quieter host or a lower --rate" in over["exit_reason"]
+    assert {k: v for k, v in over.items() if not k.startswith("exit")} == \
+        {k: v for k, v in _result(949, 51).items() if not k.startswith("exit")}
+
+
+def test_lockstep_and_runs_that_ended_otherwise_keep_their_outcome():
+    assert judge_deadlines(_result(10, 990), 0.05, lockstep=True)["exit"] == "completed"
+    for outcome in ("safe_stop", "emulator_lag", "interrupted", "stopped"):
+        assert judge_deadlines(_result(10, 990, outcome), 0.05, lockstep=False)["exit"] == outcome
+    assert missed_fraction({"exit": "completed"}) == 0.0  # a loop that never ticked
+
+
+@given(st.integers(0, 10_000), st.integers(0, 10_000), st.integers(0, 10_000), st.floats(0, 1))
+def test_skipping_more_of_the_same_deadlines_never_mends_a_verdict(ticks, missed, more, budget):
+    fewer_run = max(ticks - more, 0)
+    moved = ticks - fewer_run  # the same deadlines, more of them skipped
+    before = judge_deadlines(_result(ticks, missed), budget, lockstep=False)["exit"]
+    after = judge_deadlines(_result(fewer_run, missed + moved), budget, lockstep=False)["exit"]
+    assert not (before == "overrun" and after == "completed")
+    if ticks + missed and missed == 0:
+        assert before == "completed"  # a run that kept every deadline is never an overrun
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("overrun")
+
+
+STALL_S = 0.03  # under the wheel boards' 50 ms watchdog, over seven periods at 250 Hz
+
+
+def test_a_run_whose_host_stalled_past_the_budget_ends_as_an_overrun_with_its_files(work):
+    """The loop's process SIGSTOPped for 30 ms mid-run: it wakes to deadlines passed and
+    skips them. Under a budget of 0.1 % of a 3 s run's 750 deadlines, the run ends with
+    exit 8 and the one line, and its metrics and timeseries are written."""
+    def stall(proc):
+        loop = _loop_process(proc)
+        os.kill(loop, signal.SIGSTOP)
+        time.sleep(STALL_S)
+        os.kill(loop, signal.SIGCONT)
+
+    args = ["run", "--emulate", "--viewer", "none", "--rate", "250", "--duration", "3",
+            "--set", "loop.max_missed_fraction=0.001"]
+    for attempt in range(1, ATTEMPTS + 1):
+        out = work / f"stalled{attempt}"
+        signalled, rc, _, stderr = _act_mid_run(args, out, work, stall)
+        assert signalled, stderr
+        if rc == 8 or not _timing_trouble(rc, stderr) or attempt == ATTEMPTS:
+            break
+        print(f"attempt {attempt} stopped on the host's timing: {stderr.strip().splitlines()[-1]}; run again")
+    assert rc == 8, stderr
+    _assert_no_traceback(stderr)
+    m = _metrics(out)
+    assert m["exit"] == "overrun" and m["exit_code"] == 8 and m["loop"]["missed"] >= 7
+    line = [ln for ln in stderr.splitlines() if ln.startswith("mobets: overrun: ")]
+    assert line == [f"mobets: overrun: {m['exit_reason']}"], stderr
+    assert f"the host missed {m['loop']['missed']} of " in m["exit_reason"]
+    assert (out / "timeseries.csv").exists() and m["emulator"]["torque_on_at_exit"] == []
