@@ -68,6 +68,14 @@ def test_shipped_config_loads_and_broadcasts_scalar_gains():
     assert cfg.controller.k4 == (215.0,) * N_JOINTS
 
 
+@pytest.mark.parametrize("path", sorted(DEFAULT_CONFIG.parent.glob("*.toml")), ids=lambda p: p.name)
+def test_every_shipped_configuration_finds_its_scenario(path):
+    """A file `--config` takes names its scenario relative to itself (a tuned file written
+    elsewhere and copied into configs/ once named one two directories up from nowhere)."""
+    cfg = load_config(path)
+    assert load_scenario(scenario_path(cfg, path)) is not None
+
+
 def test_parse_config_accepts_the_shipped_dict(data):
     assert parse_config(data).eso.w0 == 5.0
 
