@@ -16,6 +16,7 @@ from mobets.loop.failure import LoopFailure
 from mobets.loop.pose_feedback import pose_feedback
 from mobets.loop.realtime import enter_realtime, leave_realtime
 from mobets.loop.rows import WIDTH
+from mobets.loop.schedule import WALL_CLOCK, LoopClock
 from mobets.loop.spec import LoopSpec
 from mobets.reference_cache import cached_reference
 from mobets.signals import install_interrupt_once, terminate_with_parent
@@ -39,8 +40,10 @@ def loop_parts(spec: LoopSpec) -> LoopParts:
     return LoopParts(robot, reference, make_controller(spec.controller, spec.cfg, ReducedDynamics(robot)))
 
 
-def make_loop(spec: LoopSpec, parts: LoopParts, hardware, ring: TelemetryRing, stop_request) -> ControlLoop:
-    """The spec's control loop on `hardware` (configured), publishing into `ring`."""
+def make_loop(spec: LoopSpec, parts: LoopParts, hardware, ring: TelemetryRing, stop_request,
+              clock: LoopClock = WALL_CLOCK) -> ControlLoop:
+    """The spec's control loop on `hardware` (configured), publishing into `ring`, on `clock`
+    (the wall's; a test's virtual one)."""
     lc = spec.cfg.loop
     return ControlLoop(hardware, parts.controller, parts.reference, parts.robot, ring, spec.rate_hz,
                        lockstep=spec.lockstep, budget=FaultBudget(lc.max_consecutive_failures, lc.max_stale_ms / 1000.0),
@@ -49,7 +52,7 @@ def make_loop(spec: LoopSpec, parts: LoopParts, hardware, ring: TelemetryRing, s
                        pose_feedback=pose_feedback(spec.cfg, parts.robot),
                        write_delay_s=spec.delays_s[1] if spec.lockstep and any(spec.delays_s) else None,
                        compensate_latency=lc.compensate_latency,
-                       end_reason=end_of_run(spec.duration_s, spec.cfg.trajectory.duration_s))
+                       end_reason=end_of_run(spec.duration_s, spec.cfg.trajectory.duration_s), clock=clock)
 
 
 def summary_of(result, hardware) -> dict:

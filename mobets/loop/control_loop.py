@@ -25,7 +25,7 @@ from mobets.loop.approach import with_approach
 from mobets.loop.hardware import Hardware
 from mobets.loop.pose_feedback import Odometry, PoseFeedback
 from mobets.loop.rows import SLICES, WIDTH
-from mobets.loop.schedule import Schedule
+from mobets.loop.schedule import WALL_CLOCK, LoopClock, Schedule
 from mobets.loop.stats import LoopStats
 from mobets.core.model.compiled import CompiledDynamics
 from mobets.core.model.multibody import MobileManipulator
@@ -157,10 +157,10 @@ class ControlLoop:
                  budget: FaultBudget = FaultBudget(), spin_s: float = 0.0002, start_tolerance: float = 0.3,
                  approach_rate: float = 1.0, stop_request=None, pose_feedback: PoseFeedback | None = None,
                  write_delay_s: float | None = None, compensate_latency: bool = True,
-                 end_reason: str = "end of the trajectory"):
+                 end_reason: str = "end of the trajectory", clock: LoopClock = WALL_CLOCK):
         self.hw, self.ctl, self.ref, self.robot, self.ring = hardware, controller, reference, robot, ring
         self.rate_hz, self.dt = rate_hz, 1.0 / rate_hz
-        self.lockstep, self.budget, self.spin_s = lockstep, budget, spin_s
+        self.lockstep, self.budget, self.spin_s, self.clock = lockstep, budget, spin_s, clock
         self.start_tolerance, self.approach_rate = start_tolerance, approach_rate
         self.stats = LoopStats(len(reference.t))
         self._row = np.zeros(WIDTH)
@@ -179,10 +179,10 @@ class ControlLoop:
         k = 0
         errors: list[str] = []
         schedule: Schedule | None = None
-        cpu0, wall0 = time.process_time(), time.monotonic()
+        cpu0, wall0 = time.process_time(), self.clock.monotonic()
         try:
             held = self._activate()
-            schedule = Schedule(self.dt, self.spin_s)
+            schedule = Schedule(self.dt, self.spin_s, clock=self.clock.monotonic, sleep=self.clock.sleep)
             n = len(self.ref.t)
             while True:
                 lateness = 0.0 if self.lockstep else schedule.wait()
@@ -210,7 +210,7 @@ class ControlLoop:
                 errors = [f"deactivate: {type(e).__name__}: {e}"]
         missed = schedule.missed if schedule is not None else 0
         return LoopResult(exit, reason, self.stats.n, missed, self.stats, time.process_time() - cpu0,
-                          time.monotonic() - wall0, errors)
+                          self.clock.monotonic() - wall0, errors)
 
     def _activate(self) -> _Held:
         """Torque on from a valid state; the reference from where the robot stands."""
@@ -228,17 +228,17 @@ class ControlLoop:
         # How long the loop has gone without a good read: wall time in real time; in
         # lock-step, where the emulator waits for the loop, the loop's own time (the
         # activation read is the state at the first tick's time).
-        last_good = float(self.ref.t[0]) if self.lockstep else time.monotonic()
+        last_good = float(self.ref.t[0]) if self.lockstep else self.clock.monotonic()
         return _Held(m.theta.copy(), m.theta_dot.copy(), m.sampled_at.copy(), odometry, last_good)
 
     def _tick(self, k: int, lateness: float, held: _Held, deadline: float) -> None:
-        ref, clock = self.ref, time.perf_counter
+        ref, clock, monotonic = self.ref, self.clock.perf_counter, self.clock.monotonic
         t = float(ref.t[k])
         if self.stop_request is not None and self.stop_request.value:
             raise StopRequested(f"stopped on request at t = {t:.3f} s")
         t_read = clock()
         m = self.hw.read(t, self.dt)
-        now = time.monotonic()
+        now = monotonic()
         self._take(m, t if self.lockstep else now, t, held)
         t_compute = clock()
         # After skipped periods the observer and the discrete law must step the time
@@ -260,7 +260,7 @@ class ControlLoop:
         t_publish = clock()
         self._latency.observe(t_publish - t_compute)
         if m.ok:  # the torque acts now (lock-step: its WRITE delay into the period)
-            acted = t + self._write_delay_s if self.lockstep else time.monotonic()
+            acted = t + self._write_delay_s if self.lockstep else monotonic()
             self.stats.record_ages(acted - held.sampled_at[2], acted - min(held.sampled_at[0], held.sampled_at[1]))
         row, S = self._row, SLICES
         # The tick's own time on the monotonic clock: in real time its deadline, the time the

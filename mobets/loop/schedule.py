@@ -15,6 +15,19 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 
+@dataclass(frozen=True)
+class LoopClock:
+    """The loop's time: the wall clock's, or a test's virtual one (a host that stalls on
+    cue, with a plant that moves meanwhile: tests/virtual_host.py)."""
+
+    monotonic: Callable[[], float] = time.monotonic  # deadlines, reads, sample ages
+    perf_counter: Callable[[], float] = time.perf_counter  # the sections' timings
+    sleep: Callable[[float], None] = time.sleep
+
+
+WALL_CLOCK = LoopClock()
+
+
 @dataclass
 class Schedule:
     period_s: float
