@@ -203,12 +203,15 @@ def test_eso_update_is_eso_step(z, y_offset, b_u, h, fresh):
 
 # --- the whole step against the reference step --------------------------------------------------
 
-VARIANTS = [(name, disc, phi) for name in ("nftsm", "eso-nftsm") for disc in ("implicit", "explicit")
+VARIANTS = [(name, disc, phi, 2.0) for name in ("nftsm", "eso-nftsm") for disc in ("implicit", "explicit")
             for phi in (0.0, 0.005)]
+# and the deadbeat horizon, step by step (a whole run of each is a run of the same code)
+STEP_VARIANTS = VARIANTS + [(name, "implicit", 0.005, 1.0) for name in ("nftsm", "eso-nftsm")]
 
 
-def variant(cfg, disc, phi):
-    c = cfg.controller.model_copy(update={"discretization": disc, "boundary_layer": phi})
+def variant(cfg, disc, phi, horizon_steps):
+    c = cfg.controller.model_copy(update={"discretization": disc, "boundary_layer": phi,
+                                          "implicit_horizon_steps": horizon_steps})
     return cfg.model_copy(update={"controller": c})
 
 
@@ -216,7 +219,7 @@ def variant(cfg, disc, phi):
 def pairs(cfg, robot):
     """(compiled, reference) for every variant, built once: hypothesis resets them."""
     return {v: tuple(make_controller(v[0], variant(cfg, *v[1:]), ReducedDynamics(robot), compiled=c)
-                     for c in (True, False)) for v in VARIANTS}
+                     for c in (True, False)) for v in STEP_VARIANTS}
 
 
 FIELDS = ("tau", "s", "e1", "e2", "f_used", "x3_hat")
@@ -240,7 +243,7 @@ rate = st.floats(-20.0, 20.0)
 small_error = st.one_of(zero, st.floats(1e-12, 1e-6), st.floats(-1e-6, -1e-12), st.floats(-2.0, 2.0))
 
 
-@pytest.mark.parametrize("v", VARIANTS, ids=lambda v: "-".join(map(str, v)))
+@pytest.mark.parametrize("v", STEP_VARIANTS, ids=lambda v: "-".join(map(str, v)))
 @settings(max_examples=60, deadline=None)
 @given(
     theta_d=hnp.arrays(np.float64, N, elements=angle),
@@ -324,8 +327,8 @@ class Shadow:
 
 @pytest.mark.parametrize("v", VARIANTS, ids=lambda v: "-".join(map(str, v)))
 def test_compiled_step_follows_the_reference_along_a_run(cfg, scenario, reference, v):
-    name, disc, phi = v
-    c = variant(cfg, disc, phi)
+    name, disc, phi, horizon_steps = v
+    c = variant(cfg, disc, phi, horizon_steps)
     # the whole path (10 s): long enough for the observer's rounding to have accumulated
     sim = Simulation(c, scenario, name, cfg.trajectory.duration_s, cfg.loop.rate_hz, reference=reference)
     shadow = Shadow(sim.controller, make_controller(name, c, ReducedDynamics(sim.nominal), compiled=False))

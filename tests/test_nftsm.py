@@ -245,7 +245,9 @@ def test_implicit_decay_limits_of_a_tiny_and_a_huge_gain():
 
 
 def test_implicit_acceleration_tends_to_explicit_as_dt_vanishes(gains):
-    # Away from e2 = 0 (where the explicit slope is unbounded and the limit is not uniform).
+    # Away from e2 = 0 (where the explicit slope is unbounded and the limit is not uniform);
+    # over one step's horizon, the bounds' scale (a longer horizon is a longer step).
+    gains = dataclasses.replace(gains, horizon_steps=1.0)
     e1 = np.array([0.2, -0.05, 0.0, 0.01, -1.0])
     e2 = np.array([0.1, -0.3, 0.05, -2.0, 1.0])
     f = np.array([1.0, -2.0, 0.5, 3.0, 0.0])
@@ -269,6 +271,20 @@ def test_implicit_damping_never_overshoots_in_one_period(gains):
     exp = equivalent_acceleration(e1, e2, zero_f, ZEROS, gains, dt=0.0)
     assert np.all(e2 + dt * imp > 0)
     assert np.all(e2 + dt * exp < 0)
+
+
+@pytest.mark.parametrize("horizon_steps", [1.0, 2.0, 3.0])
+def test_a_torque_held_past_its_horizon_overshoots_only_past_twice_it(gains, horizon_steps):
+    """Near e2 = 0 the implicit term is -e2 / h with h = horizon_steps dt: held for h it
+    brings e2 to the implicit point, for twice h to about -e2. A deadbeat (one step) held
+    over two periods, a deadline the host skipped, crosses zero; two steps do not."""
+    g = dataclasses.replace(gains, horizon_steps=horizon_steps)
+    e2, dt = np.full(N, 1e-3), 0.004
+    damping = equivalent_acceleration(ZEROS, e2, ZEROS, ZEROS, g, dt=dt)
+    held_two_periods = e2 + 2 * dt * damping
+    assert np.all(held_two_periods < 0) if horizon_steps == 1.0 else np.all(held_two_periods > 0)
+    held_twice_h = e2 + 2 * horizon_steps * dt * damping
+    assert np.all(held_twice_h < 0) and np.all(held_twice_h > -e2)
 
 
 # --- the reaching law ------------------------------------------------------------------------

@@ -201,6 +201,9 @@ class ControllerConfig(Frozen):
     boundary_layer: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.0
     saturate: bool = True
     discretization: Literal["implicit", "explicit"] = "implicit"
+    # the implicit e2 term's horizon in control steps (core/control/nftsm.py): 1 is a deadbeat
+    # that one skipped deadline makes overshoot; 2 holds a torque kept up to four periods
+    implicit_horizon_steps: Annotated[float, Field(ge=1, le=20, allow_inf_nan=False)] = 1.0
     # 1: e1 from the raw encoder count (the paper); below 1, from a position finer than a
     # count, blended from the count and the measured velocity (core/control/position.py)
     count_weight: Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)] = 1.0

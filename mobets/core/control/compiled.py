@@ -51,6 +51,7 @@ LAW = np.dtype([  # NftsmGains, the discretization and the saturation
     ("k3", np.float64, N),
     ("k4", np.float64, N),
     ("boundary_layer", np.float64),
+    ("horizon_steps", np.float64),
     ("implicit", np.bool_),
     ("newton_steps", np.int64),  # nftsm.NEWTON_STEPS, as data: numba's cache would not see it change
     ("torque_limit", np.float64, N),  # inf when the law does not saturate
@@ -71,7 +72,7 @@ TAU, S, E1, E2, F_USED, X3_HAT = range(6)  # rows of the output block, ControlOu
 
 def law_table(gains: NftsmGains, torque_limits: np.ndarray | None, implicit: bool) -> np.ndarray:
     law = np.zeros(1, dtype=LAW)
-    for name in ("sigma1", "sigma2", "k1", "k2", "k3", "k4", "boundary_layer"):
+    for name in ("sigma1", "sigma2", "k1", "k2", "k3", "k4", "boundary_layer", "horizon_steps"):
         law[name] = getattr(gains, name)
     law["implicit"] = implicit
     law["newton_steps"] = NEWTON_STEPS
@@ -170,7 +171,8 @@ def equivalent_acceleration(e1, e2, f, theta_ddot_d, law, dt, accel):
     for i in range(N):
         c = (1.0 + g.k1[i] * g.sigma1 * abs(e1[i]) ** (g.sigma1 - 1.0)) / (g.sigma2 * g.k2[i])
         if dt > 0.0:
-            damping = (implicit_decay(e2[i], c * dt, alpha, g.newton_steps) - e2[i]) / dt
+            h = g.horizon_steps * dt
+            damping = (implicit_decay(e2[i], c * h, alpha, g.newton_steps) - e2[i]) / h
         else:
             damping = -c * sig(e2[i], alpha)
         accel[i] = damping - f[i] + theta_ddot_d[i]

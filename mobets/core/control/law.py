@@ -215,7 +215,8 @@ assert tuple(sorted(CONTROLLERS)) == CONTROLLER_NAMES, "names.py lists the laws 
 
 def gains_from_config(cfg: MobetsConfig) -> NftsmGains:
     c = cfg.controller
-    return NftsmGains(c.sigma1, c.sigma2, np.array(c.k1), np.array(c.k2), np.array(c.k3), np.array(c.k4), c.boundary_layer)
+    return NftsmGains(c.sigma1, c.sigma2, np.array(c.k1), np.array(c.k2), np.array(c.k3), np.array(c.k4), c.boundary_layer,
+                      c.implicit_horizon_steps)
 
 
 def make_controller(name: str, cfg: MobetsConfig, dynamics: ReducedDynamics, compiled: bool = True) -> Controller:

@@ -21,6 +21,9 @@ class NftsmGains:
     k3: np.ndarray
     k4: np.ndarray
     boundary_layer: float = 0.0  # 0: the paper's sign(s); > 0: sat(s / boundary_layer)
+    # the implicit e2 term's horizon, in steps: 1 reaches its implicit-Euler value within the
+    # step, a deadbeat that a torque held one step longer overshoots by all of it
+    horizon_steps: float = 1.0
 
 
 def sig(x: np.ndarray, a: float) -> np.ndarray:
@@ -43,14 +46,16 @@ def equivalent_acceleration(e1: np.ndarray, e2: np.ndarray, f: np.ndarray, theta
 
     With dt = 0 the term is applied as written (explicit). With dt > 0 it is discretized
     implicitly: the e2 term becomes the acceleration that moves e2 to the implicit-Euler
-    solution of e2_dot = -c sig^(2 - sigma2)(e2) over one period (see implicit_decay).
-    The explicit form's slope is unbounded at e2 = 0, so at 500 Hz with the paper's gains
-    it settles into a period-2 cycle of +-0.1-0.2 rad/s and full-scale torque chatter;
-    the implicit form reaches the same surface without overshooting it.
+    solution of e2_dot = -c sig^(2 - sigma2)(e2) over a horizon h = horizon_steps dt (see
+    implicit_decay). The explicit form's slope is unbounded at e2 = 0, so at 500 Hz with
+    the paper's gains it settles into a period-2 cycle of +-0.1-0.2 rad/s and full-scale
+    torque chatter; the implicit form reaches the same surface without overshooting it,
+    as long as the torque is held no longer than 2 h: near e2 = 0 the term is -e2 / h.
     """
     c = (1.0 + g.k1 * g.sigma1 * np.abs(e1) ** (g.sigma1 - 1.0)) / (g.sigma2 * g.k2)
     if dt > 0.0:
-        damping = (implicit_decay(e2, c * dt, 2.0 - g.sigma2) - e2) / dt
+        h = g.horizon_steps * dt
+        damping = (implicit_decay(e2, c * h, 2.0 - g.sigma2) - e2) / h
     else:
         damping = -c * sig(e2, 2.0 - g.sigma2)
     return damping - f + theta_ddot_d
