@@ -1,7 +1,8 @@
 """The loop on a host that stalls (tests/virtual_host.py): this VM's worst minutes, its vCPU
 preempted for 1-3.8 ms at a time, reproduced exactly in virtual wall time, with the robot
 moving on meanwhile. The control must come through them converged, as it does on a quiet
-host; the deadbeat discretization of the law (implicit_horizon_steps = 1) did not."""
+host; the law's one-step deadbeat, held over the periods the host skipped, did not
+(loop.hold_aware = false)."""
 
 from __future__ import annotations
 
@@ -16,12 +17,9 @@ STALLS = (1.5, 4.5)  # s from the loop's start, inside a 6 s run converged by 0.
 SEED = 1
 
 
-def _config(horizon_steps: float | None = None):
+def _config(hold_aware: bool = True):
     cfg = load_config()
-    if horizon_steps is None:
-        return cfg
-    return cfg.model_copy(update={"controller": cfg.controller.model_copy(
-        update={"implicit_horizon_steps": horizon_steps})})
+    return cfg.model_copy(update={"loop": cfg.loop.model_copy(update={"hold_aware": hold_aware})})
 
 
 def _stalled(cfg, controller: str):
@@ -63,10 +61,10 @@ def test_three_seconds_of_a_preempted_host_leave_the_control_converged(quiet, co
 
 
 def test_a_deadbeat_law_does_not_survive_the_same_stalls(quiet):
-    """The rig reproduces what real-time runs here showed: at a horizon of one step, the
+    """The rig reproduces what real-time runs here showed: with a horizon of one step, the
     torques of ticks before a skipped deadline act over two periods, overshoot e2 = 0, and
     the arm swings between its torque limits."""
-    stalled = _stalled(_config(horizon_steps=1.0), "eso-nftsm")
+    stalled = _stalled(_config(hold_aware=False), "eso-nftsm")
     tracking = stalled.metrics["tracking"]
     assert not tracking["converged"] or tracking["convergence_time_s"] > STALLS[0], tracking
     assert _arm_chattering(stalled) > 4 * _arm_chattering(quiet["eso-nftsm"])

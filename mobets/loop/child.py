@@ -51,7 +51,7 @@ def make_loop(spec: LoopSpec, parts: LoopParts, hardware, ring: TelemetryRing, s
                        approach_rate=lc.approach_rate_rad_s, stop_request=stop_request,
                        pose_feedback=pose_feedback(spec.cfg, parts.robot),
                        write_delay_s=spec.delays_s[1] if spec.lockstep and any(spec.delays_s) else None,
-                       compensate_latency=lc.compensate_latency,
+                       compensate_latency=lc.compensate_latency, hold_aware=lc.hold_aware,
                        end_reason=end_of_run(spec.duration_s, spec.cfg.trajectory.duration_s), clock=clock)
 
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from mobets.core.control.law import Controller
 from mobets.loop.approach import with_approach
+from mobets.loop.hold import HoldEnvelope
 from mobets.loop.hardware import Hardware
 from mobets.loop.pose_feedback import Odometry, PoseFeedback
 from mobets.loop.rows import SLICES, WIDTH
@@ -157,7 +158,8 @@ class ControlLoop:
                  budget: FaultBudget = FaultBudget(), spin_s: float = 0.0002, start_tolerance: float = 0.3,
                  approach_rate: float = 1.0, stop_request=None, pose_feedback: PoseFeedback | None = None,
                  write_delay_s: float | None = None, compensate_latency: bool = True,
-                 end_reason: str = "end of the trajectory", clock: LoopClock = WALL_CLOCK):
+                 end_reason: str = "end of the trajectory", clock: LoopClock = WALL_CLOCK,
+                 hold_aware: bool = True):
         self.hw, self.ctl, self.ref, self.robot, self.ring = hardware, controller, reference, robot, ring
         self.rate_hz, self.dt = rate_hz, 1.0 / rate_hz
         self.lockstep, self.budget, self.spin_s, self.clock = lockstep, budget, spin_s, clock
@@ -173,6 +175,8 @@ class ControlLoop:
         self._latency = Latency(robot, max_lead_s=max(0.02, 10 * self.dt), fixed_s=write_delay_s)
         self._write_delay_s = write_delay_s or 0.0
         self._compensate = compensate_latency and (not lockstep or write_delay_s is not None)
+        # the law's horizon after skipped deadlines (loop/hold.py); lock-step never skips
+        self._hold = HoldEnvelope(self.dt) if hold_aware and not lockstep else None
 
     def run(self) -> LoopResult:
         exit, reason = "completed", self.end_reason
@@ -252,6 +256,8 @@ class ControlLoop:
             clock_now, tick_at = (t, t) if self.lockstep else (now, deadline)
             theta, theta_dot = self._latency.ahead(held, clock_now)
             law_d, law_d_dot = self._latency.reference_ahead(theta_d, theta_d_dot, ref.theta_ddot[k], clock_now, tick_at)
+        if self._hold is not None:
+            self.ctl.hold_steps = self._hold.update(skipped)
         out = self.ctl.step(theta, theta_dot, law_d, law_d_dot, ref.theta_ddot[k], dt_tick, fresh=m.ok)
         if self._compensate:
             self._latency.torque_sent(theta, out.tau, out.f_used, ref.theta_ddot[k], dt_tick)

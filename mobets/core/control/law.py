@@ -13,6 +13,7 @@ of nftsm.py and eso.py with pinocchio's model, and is the definition; the compil
 
 from __future__ import annotations
 
+import dataclasses
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import ClassVar
@@ -71,8 +72,23 @@ class Controller(ABC):
         self._out_block[kernel.X3_HAT] = np.nan
         self.out = ControlOutput(*self._out_block)
         self._law = kernel.law_table(gains, torque_limits, implicit)
+        self._hold_steps, self._held_gains = 1.0, gains
         self._buffers = kernel.StepBuffers(dynamics.robot)
         self._warm_up()
+
+    @property
+    def hold_steps(self) -> float:
+        """How many steps the torque is expected to be held: 1 on time; a real-time loop
+        that has lately skipped deadlines says more (loop/hold.py), and the implicit term's
+        horizon grows by as much, so that a torque held that long does not overshoot."""
+        return self._hold_steps
+
+    @hold_steps.setter
+    def hold_steps(self, value: float) -> None:
+        if value != self._hold_steps:
+            self._hold_steps = value
+            self._held_gains = dataclasses.replace(self.gains, horizon_steps=self.gains.horizon_steps * value)
+            self._law["horizon_steps"] = self._held_gains.horizon_steps
 
     def _state(self) -> list[np.ndarray]:
         """The arrays a step changes (the outputs, an observer's state)."""
@@ -128,7 +144,8 @@ class Controller(ABC):
         else:
             M, bias = self.dynamics.mass_matrix(theta), None
         o.f_used[:] = self._total_disturbance(M, bias)
-        accel = equivalent_acceleration(o.e1, o.e2, o.f_used, theta_d_ddot, g, dt if self.implicit else 0.0)
+        accel = equivalent_acceleration(o.e1, o.e2, o.f_used, theta_d_ddot, self._held_gains,
+                                        dt if self.implicit else 0.0)
         accel += reaching_acceleration(o.s, g)
         tau = M @ accel  # eq. (21): D^-1 = M_bar_k
         if self.torque_limits is not None:
