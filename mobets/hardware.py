@@ -218,7 +218,9 @@ class RobotHardware:
             w = wheels.states.get(side)
             if w is not None:
                 m.theta[k], m.theta_dot[k] = w.angle_rad, w.velocity_rad_s
-                m.sampled_at[k] = self._synced_at
+                # real time: when the board latched it, from its own clock (the SYNC's write
+                # returned up to a millisecond before it got there); lock-step: the tick's
+                m.sampled_at[k] = self._synced_at if self.lockstep else w.latched_at
                 self._wheel_seen[k] = now
             elif now - self._wheel_seen[k] <= self.wheel_hold_s:
                 # Late or lost, for a few periods: the wheel's last state stands in, with

@@ -17,7 +17,8 @@ def test_the_wire_limit_counts_the_cycle_s_bytes():
     assert dxl_cycle_bytes(2, 3) == (17 + 63, 17 + 63 + 23)
     # Protocol 1.0: Bulk Read 16 B, three statuses of 12 B, Sync Write 17 B
     assert dxl_cycle_bytes(1, 3) == (16 + 36, 16 + 36 + 17)
-    assert can_cycle_bits() > 7 * 47  # seven frames, each at least its 47 bits of overhead
+    # SYNC 65, ENCODER 135, DRIVE 115, SETPOINT 75 bits at worst (docs/wheel-protocol.md)
+    assert can_cycle_bits() == 65 + 2 * (135 + 115 + 75) == 715
 
 
 @pytest.mark.parametrize("protocol", [2, 1])

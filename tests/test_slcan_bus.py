@@ -23,8 +23,9 @@ def line(arbitration_id: int, data: bytes) -> bytes:
     return f"t{arbitration_id:03X}{len(data)}{data.hex().upper()}\r".encode()
 
 
-# One control cycle's replies from two boards: ENCODER (8 B) and DRIVE (4 B) each.
-CYCLE = [(0x181, bytes(range(8))), (0x281, bytes(range(4))), (0x182, bytes(range(8, 16))), (0x282, b"\x01\x02\x03\x04")]
+# One control cycle's replies from two boards: ENCODER (8 B) and DRIVE (6 B) each.
+CYCLE = [(0x181, bytes(range(8))), (0x281, bytes(range(6))), (0x182, bytes(range(8, 16))),
+         (0x282, b"\x01\x02\x03\x04\x05\x06")]
 
 
 class CountingPort:

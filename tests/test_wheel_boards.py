@@ -312,7 +312,7 @@ def test_heartbeat_comes_at_the_configured_period(rig, period_ms):
     steady = uptimes[2:] if period_ms != 100 else uptimes[1:]  # after CONFIG's immediate beat
     assert all(b - a == period_ms for a, b in zip(steady, steady[1:]))
     assert len(beats) >= 1000 // period_ms
-    assert all(b.state == f.BoardState.DISABLED and b.protocol_version == 1 for b in beats)
+    assert all(b.state == f.BoardState.DISABLED and b.protocol_version == f.PROTOCOL_VERSION == 2 for b in beats)
 
 
 def test_configure_finds_both_boards_and_sets_them(wheel):
@@ -430,7 +430,8 @@ def test_python_can_slcan_configure_sync_read_and_setpoint(wheel):
 
 
 def _state(flags: f.StatusFlag) -> WheelState:
-    return WheelState(count=0, angle_rad=0.0, velocity_rad_s=0.0, current_a=0.0, torque_nm=0.0, flags=flags)
+    return WheelState(count=0, angle_rad=0.0, velocity_rad_s=0.0, current_a=0.0, torque_nm=0.0, flags=flags,
+                      latched_at=0.0)
 
 
 def test_a_fault_report_counts_once_the_boards_own_state_bears_it_out():

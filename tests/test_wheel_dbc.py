@@ -40,7 +40,7 @@ MESSAGES = st.one_of(
     st.builds(f.Sync, u8),
     status(),
     st.builds(f.EncoderState, node, u32, st.integers(*f.I24_RANGE), u8),
-    st.builds(f.DriveState, node, st.integers(*f.I16_RANGE), st.integers(0, f.STATUS_FLAG_BITS), u8),
+    st.builds(f.DriveState, node, st.integers(*f.I16_RANGE), st.integers(0, f.STATUS_FLAG_BITS), u8, u16),
     st.builds(f.Setpoint, node, st.integers(*f.I16_RANGE)),
     st.builds(f.Config, node, st.integers(1, 2**16 - 1), u16),
     st.builds(f.ConfigAck, node, st.integers(1, 2**16 - 1), u16),

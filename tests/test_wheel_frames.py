@@ -19,10 +19,11 @@ GOLDEN = [
     (f.NmtCommand(f.Command.CLEAR_FAULTS, 2), 0x000, bytes([0x03, 0x02])),
     (f.Sync(42), 0x080, bytes([0x2A])),
     (f.Sync(255), 0x080, bytes([0xFF])),
-    # 0x1E240 = 123456 ms uptime; version 1
+    # 0x1E240 = 123456 ms uptime; version 2 (DRIVE with the latch time)
     (f.Heartbeat(1, f.BoardState.ENABLED, f.Fault.NONE, 123456), 0x701,
-     bytes([0x01, 0x00, 0x40, 0xE2, 0x01, 0x00, 0x01])),
-    (f.Heartbeat(2, f.BoardState.FAULT, f.Fault.WATCHDOG | f.Fault.UNDERVOLTAGE, 0xFFFFFFFF), 0x702,
+     bytes([0x01, 0x00, 0x40, 0xE2, 0x01, 0x00, 0x02])),
+    # a version-1 board's: decoded, and refused by configure()
+    (f.Heartbeat(2, f.BoardState.FAULT, f.Fault.WATCHDOG | f.Fault.UNDERVOLTAGE, 0xFFFFFFFF, 1), 0x702,
      bytes([0x02, 0x0A, 0xFF, 0xFF, 0xFF, 0xFF, 0x01])),
     # count 0xFFFFFFFE (-2), velocity -12300 = 0xFFCFF4 as i24, cycle 42
     (f.EncoderState(2, 0xFFFFFFFE, -12300, 42), 0x182,
@@ -30,9 +31,10 @@ GOLDEN = [
     # count 0x12345678, velocity +76400 = 0x012A70, cycle 0
     (f.EncoderState(1, 0x12345678, 76400, 0), 0x181,
      bytes([0x78, 0x56, 0x34, 0x12, 0x70, 0x2A, 0x01, 0x00])),
-    # -1999 mA = 0xF831, ENABLED | CURRENT_LIMITED = 0x05, cycle 42
-    (f.DriveState(1, -1999, f.StatusFlag.ENABLED | f.StatusFlag.CURRENT_LIMITED, 42), 0x281,
-     bytes([0x31, 0xF8, 0x05, 0x2A])),
+    # -1999 mA = 0xF831, ENABLED | CURRENT_LIMITED = 0x05, cycle 42, latched at 51966 us = 0xCAFE
+    (f.DriveState(1, -1999, f.StatusFlag.ENABLED | f.StatusFlag.CURRENT_LIMITED, 42, 0xCAFE), 0x281,
+     bytes([0x31, 0xF8, 0x05, 0x2A, 0xFE, 0xCA])),
+    (f.DriveState(2, 0, f.StatusFlag.NONE, 255, 0xFFFF), 0x282, bytes([0x00, 0x00, 0x00, 0xFF, 0xFF, 0xFF])),
     (f.Setpoint(1, 1500), 0x201, bytes([0xDC, 0x05])),
     (f.Setpoint(1, -1500), 0x201, bytes([0x24, 0xFA])),
     (f.Setpoint(2, 2000), 0x202, bytes([0xD0, 0x07])),  # 1.5 N m at the wheel, k_t 0.025, 30:1
@@ -56,12 +58,12 @@ def test_encode_helpers_match_the_golden_vectors():
     assert f.encode_nmt(f.Command.DISABLE) == (0x000, b"\x02\x00")
     assert f.encode_setpoint(1, -1500) == (0x201, b"\x24\xfa")
     assert f.encode_encoder_state(2, 0xFFFFFFFE, -12300, 42) == (0x182, bytes.fromhex("FEFFFFFFF4CFFF2A"))
-    assert f.encode_drive_state(1, -1999, f.StatusFlag(5), 42) == (0x281, bytes.fromhex("31F8052A"))
+    assert f.encode_drive_state(1, -1999, f.StatusFlag(5), 42, 0xCAFE) == (0x281, bytes.fromhex("31F8052AFECA"))
     assert f.encode_status(1, f.Fault.WATCHDOG, f.Fault.WATCHDOG, 12000) == (0x081, bytes.fromhex("0202E02E"))
     assert f.encode_config(2, 50, 100) == (0x602, bytes.fromhex("32006400"))
     assert f.encode_config_ack(2, 50, 100) == (0x582, bytes.fromhex("32006400"))
     assert f.encode_heartbeat(1, f.BoardState.ENABLED, f.Fault.NONE, 123456) == (
-        0x701, bytes.fromhex("010040E2010001"))
+        0x701, bytes.fromhex("010040E2010002"))
 
 
 def test_config_and_its_ack_are_different_messages():
@@ -76,7 +78,8 @@ def test_config_and_its_ack_are_different_messages():
     (0x080, b"\x01\x02", "SYNC too long"),
     (0x181, bytes(7), "ENCODER short"),
     (0x181, bytes(9), "more than 8 bytes"),
-    (0x281, b"\x00\x00\x08\x00", "DRIVE reserved flag bit 3"),
+    (0x281, b"\x00\x00\x08\x00\x00\x00", "DRIVE reserved flag bit 3"),
+    (0x281, b"\x00\x00\x01\x00", "DRIVE without its latch time (protocol 1)"),
     (0x081, b"\x20\x00\x00\x00", "STATUS reserved fault bit 5"),
     (0x081, b"\x01\x02\x00\x00", "STATUS raised outside faults"),
     (0x000, b"\x04\x01", "unknown NMT command"),
@@ -106,7 +109,7 @@ def test_errors_are_value_errors_that_say_which_frame():
 def test_encoding_out_of_range_values_is_refused():
     for build in (lambda: f.Sync(256), lambda: f.Setpoint(1, 40000), lambda: f.Setpoint(0, 1),
                   lambda: f.EncoderState(1, 1 << 32, 0, 0), lambda: f.EncoderState(1, 0, 1 << 23, 0),
-                  lambda: f.DriveState(1, 0, 0x08, 0), lambda: f.Config(1, 0, 100),
+                  lambda: f.DriveState(1, 0, 0x08, 0, 0), lambda: f.DriveState(1, 0, 0, 0, 0x10000), lambda: f.Config(1, 0, 100),
                   lambda: f.Status(1, 0, f.Fault.WATCHDOG, 0), lambda: f.NmtCommand(9, 1)):
         with pytest.raises(ValueError):
             build()
@@ -142,7 +145,7 @@ messages = st.one_of(
     statuses(),
     st.builds(f.EncoderState, nodes, u32, st.integers(*f.I24_RANGE), u8),
     st.builds(f.DriveState, nodes, st.integers(*f.I16_RANGE),
-              st.integers(0, f.STATUS_FLAG_BITS).map(f.StatusFlag), u8),
+              st.integers(0, f.STATUS_FLAG_BITS).map(f.StatusFlag), u8, u16),
     st.builds(f.Setpoint, nodes, st.integers(*f.I16_RANGE)),
     st.builds(f.Config, nodes, st.integers(1, 0xFFFF), u16),
     st.builds(f.ConfigAck, nodes, st.integers(1, 0xFFFF), u16),

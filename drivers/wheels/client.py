@@ -20,6 +20,7 @@ import can
 from mobets.drivers.wheels import frames as f
 from mobets.drivers.wheels.can_io import from_can_message, to_can_message
 from mobets.drivers.wheels.errors import BoardFault, BoardMissing, ProtocolMismatch
+from mobets.drivers.wheels.board_clock import BoardClock
 from mobets.drivers.wheels.unwrap import CounterUnwrapper
 
 SIDES = ("right", "left")  # the order of theta: theta_R, theta_L
@@ -81,6 +82,7 @@ class WheelState:
     current_a: float
     torque_nm: float  # wheel side, estimated from the measured current
     flags: f.StatusFlag
+    latched_at: float  # when the board latched it, on the host's clock (board_clock.BoardClock)
 
 
 @dataclass(frozen=True)
@@ -172,6 +174,8 @@ class WheelBoards:
             raise ValueError(f"current_limit_a = {config.current_limit_a} A exceeds the protocol's i16 mA setpoint")
         self.counters = WheelBusCounters()
         self._unwrap = {side: CounterUnwrapper() for side in SIDES}
+        self._board_clocks = {side: BoardClock() for side in SIDES}
+        self._synced_at = 0.0  # the host's stamp of the last SYNC: when its write returned
         self._faults = {side: f.Fault.NONE for side in SIDES}
         self._heartbeats: dict[str, f.Heartbeat] = {}
         self._heartbeat_at: dict[str, float] = {}
@@ -245,6 +249,7 @@ class WheelBoards:
         self._awaited = self._cycle
         self._collect = _Collect(self._cycle)
         self._send(f.encode_sync(self._cycle))
+        self._synced_at = self._clock()
         return self._cycle
 
     def take_arrived(self) -> None:
@@ -318,11 +323,13 @@ class WheelBoards:
     # --- internals -------------------------------------------------------------------------
 
     def _state(self, enc: f.EncoderState, drive: f.DriveState) -> WheelState:
-        count = self._unwrap[self._side_of[enc.node]].count
+        side = self._side_of[enc.node]
+        count = self._unwrap[side].count
         assert count is not None  # updated when the frame was taken in
         current_a = drive.current_ma / 1000.0
+        latched_at = self._board_clocks[side].latch_time(drive.latched_us, self._synced_at)
         return WheelState(count, count * self.rad_per_count, enc.velocity_cps * self.rad_per_count,
-                          current_a, drive.current_ma * self.nm_per_ma, drive.flags)
+                          current_a, drive.current_ma * self.nm_per_ma, drive.flags, latched_at)
 
     def _send(self, frame: f.RawFrame) -> None:
         self.bus.send(to_can_message(frame), timeout=self.settings.send_timeout_s)

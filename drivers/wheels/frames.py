@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from enum import Enum, IntEnum, IntFlag
 from typing import Union
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: DRIVE carries the board's clock at the latch
 MAX_NODE = 127
 MAX_DLC = 8
 
@@ -162,12 +162,14 @@ class DriveState:
     current_ma: int
     flags: StatusFlag
     cycle: int
+    latched_us: int  # the board's microsecond clock when the SYNC latched it, modulo 2^16
 
     def __post_init__(self) -> None:
         _check_node(self.node)
         _check("current_ma", self.current_ma, *I16_RANGE)
         _check_bits("flags", self.flags, STATUS_FLAG_BITS)
         _check("cycle", self.cycle, 0, _U8)
+        _check("latched_us", self.latched_us, 0, _U16)
         object.__setattr__(self, "flags", StatusFlag(self.flags))
 
 
@@ -233,7 +235,7 @@ def encode(msg: Message) -> RawFrame:
         data = struct.pack("<I", msg.count) + msg.velocity_cps.to_bytes(3, "little", signed=True)
         return ENCODER + msg.node, data + bytes([msg.cycle])
     if isinstance(msg, DriveState):
-        return DRIVE + msg.node, struct.pack("<hBB", msg.current_ma, msg.flags, msg.cycle)
+        return DRIVE + msg.node, struct.pack("<hBBH", msg.current_ma, msg.flags, msg.cycle, msg.latched_us)
     if isinstance(msg, Setpoint):
         return SETPOINT + msg.node, struct.pack("<h", msg.current_ma)
     if isinstance(msg, ConfigAck):  # before Config: it is a subclass
@@ -262,8 +264,8 @@ def encode_encoder_state(node: int, count: int, velocity_cps: int, cycle: int) -
     return encode(EncoderState(node, count, velocity_cps, cycle))
 
 
-def encode_drive_state(node: int, current_ma: int, flags: StatusFlag, cycle: int) -> RawFrame:
-    return encode(DriveState(node, current_ma, flags, cycle))
+def encode_drive_state(node: int, current_ma: int, flags: StatusFlag, cycle: int, latched_us: int) -> RawFrame:
+    return encode(DriveState(node, current_ma, flags, cycle, latched_us))
 
 
 def encode_setpoint(node: int, current_ma: int) -> RawFrame:
@@ -294,7 +296,7 @@ class Kind(Enum):
     STATUS = (STATUS, 4)
     ENCODER = (ENCODER, 8)
     SETPOINT = (SETPOINT, 2)
-    DRIVE = (DRIVE, 4)
+    DRIVE = (DRIVE, 6)
     CONFIG_ACK = (CONFIG_ACK, 4)
     CONFIG = (CONFIG, 4)
     HEARTBEAT = (HEARTBEAT, 7)
@@ -333,8 +335,8 @@ def _build(kind: Kind, node: int, data: bytes) -> Message:
         (count,) = struct.unpack_from("<I", data)
         return EncoderState(node, count, int.from_bytes(data[4:7], "little", signed=True), data[7])
     if kind is Kind.DRIVE:
-        current, flags, cycle = struct.unpack("<hBB", data)
-        return DriveState(node, current, StatusFlag(flags), cycle)
+        current, flags, cycle, latched_us = struct.unpack("<hBBH", data)
+        return DriveState(node, current, StatusFlag(flags), cycle, latched_us)
     if kind is Kind.SETPOINT:
         return Setpoint(node, struct.unpack("<h", data)[0])
     if kind in (Kind.CONFIG, Kind.CONFIG_ACK):

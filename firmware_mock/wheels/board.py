@@ -181,7 +181,7 @@ class WheelBoard:
     def _handle(self, msg: f.Message, now: float) -> None:
         c, reply_at = self.config, now + self.config.processing_delay_s
         if isinstance(msg, f.Sync):
-            self._latch(msg.cycle, reply_at)
+            self._latch(msg.cycle, now, reply_at)
         elif isinstance(msg, f.Setpoint) and msg.node == c.node:
             self.setpoints_received += 1
             if self._enabled:
@@ -209,8 +209,10 @@ class WheelBoard:
             self._faults &= persisting
             self._send(reply_at, self._status(f.Fault.NONE))
 
-    def _latch(self, cycle: int, reply_at: float) -> None:
+    def _latch(self, cycle: int, now: float, reply_at: float) -> None:
         c = self.config
+        # its own microsecond clock at the latch, from power-up: the host's map to its own
+        latched_us = round((now - (self._boot or 0.0)) * 1e6) & 0xFFFF
         # The board counts over its window: one count per window is the velocity resolution.
         per_window = round(self._velocity * self._counts_per_rad * c.velocity_window_s)
         velocity = round(per_window / c.velocity_window_s)
@@ -223,7 +225,7 @@ class WheelBoard:
         if self._faults:
             flags |= f.StatusFlag.FAULT
         self._send(reply_at, f.encode_encoder_state(c.node, self._count(), velocity, cycle))
-        self._send(reply_at, f.encode_drive_state(c.node, self._current_ma(), flags, cycle))
+        self._send(reply_at, f.encode_drive_state(c.node, self._current_ma(), flags, cycle, latched_us))
 
     def _advance(self, now: float) -> None:
         if self._boot is None:

@@ -19,6 +19,7 @@ from typing import Callable
 import numpy as np
 
 from mobets.core.config import MobetsConfig
+from mobets.drivers.wheels import frames as wheel_frames
 from mobets.hardware import RobotHardware
 
 BITS_PER_BYTE = 10  # start, 8 data, stop
@@ -36,8 +37,13 @@ def dxl_cycle_bytes(protocol: int, servos: int) -> tuple[int, int]:
     return read, read + (8 + 3 * servos)
 
 
-def can_cycle_bits(dlcs: tuple[int, ...] = (1, 8, 8, 4, 4, 2, 2)) -> int:
-    """SYNC, 2 ENCODER, 2 DRIVE, 2 SETPOINT frames at 47 + 8 n bits plus worst-case stuffing."""
+# A control cycle's frames: a SYNC, and each board's ENCODER, DRIVE and SETPOINT.
+CYCLE_DLCS = (wheel_frames.Kind.SYNC.length,
+              *(wheel_frames.Kind.ENCODER.length, wheel_frames.Kind.DRIVE.length, wheel_frames.Kind.SETPOINT.length) * 2)
+
+
+def can_cycle_bits(dlcs: tuple[int, ...] = CYCLE_DLCS) -> int:
+    """The cycle's frames at 47 + 8 n bits plus worst-case stuffing (docs/wheel-protocol.md)."""
     return sum(47 + 8 * n + (34 + 8 * n - 1) // 4 for n in dlcs)
 
 
