@@ -54,7 +54,3 @@ class BoardClock:
         while window[0][0] < stamped_at - self.WINDOW_S:
             window.popleft()
         return board_s - window[0][1]
-
-    def reset(self) -> None:
-        """A board that restarted (its clock with it): learn it afresh."""
-        self.__init__()
