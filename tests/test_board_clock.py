@@ -72,10 +72,7 @@ def test_any_latch_lands_within_its_delay_past_the_least_of_the_window(offset, g
         assert got >= stamp - 2e-6  # never before the SYNC left the host
 
 
-def test_the_emulated_boards_latch_times_reach_the_host_through_their_frames(cfg):
-    """Two emulated boards on python-can's virtual bus, the host's SYNCs reaching them
-    0.1-0.9 ms after the host stamped them: each wheel's latched_at is when its board
-    latched, on the host's clock, less the least delay."""
+def _boards_rig(cfg, host_now: list):
     import uuid
 
     import can
@@ -83,22 +80,63 @@ def test_the_emulated_boards_latch_times_reach_the_host_through_their_frames(cfg
     from mobets.drivers.wheels import BusSettings, WheelBoards
     from mobets.firmware_mock.wheels import BoardConfig, BoardsOnBus, WheelBoard
 
-    wheel, channel, host_now = cfg.actuators.wheel, f"clock-{uuid.uuid4()}", [50.0]
+    wheel, channel = cfg.actuators.wheel, f"clock-{uuid.uuid4()}"
     host_bus, board_bus = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
-    boards = [WheelBoard(BoardConfig.from_actuator(n, wheel)) for n in (1, 2)]
-    bridge = BoardsOnBus(board_bus, boards)
+    bridge = BoardsOnBus(board_bus, [WheelBoard(BoardConfig.from_actuator(n, wheel)) for n in (1, 2)])
     client = WheelBoards(host_bus, wheel, BusSettings(), clock=lambda: host_now[0])
-    board_origin = 7.25  # the boards' own time base: any
+
+    def close():
+        bridge.stop()
+        host_bus.shutdown()
+        board_bus.shutdown()
+
+    return client, bridge, host_bus, close
+
+
+BOARD_ORIGIN = 7.25  # the boards' own time base: any
+
+
+def test_the_emulated_boards_latch_times_reach_the_host_through_their_frames(cfg):
+    """Two emulated boards on python-can's virtual bus, the host's SYNCs reaching them
+    0.1-0.9 ms after the host stamped them: each wheel's latched_at is when its board
+    latched, on the host's clock, less the least delay."""
+    host_now = [50.0]
+    client, bridge, _, close = _boards_rig(cfg, host_now)
     try:
-        delays = [0.1e-3, 0.9e-3, 0.4e-3, 0.7e-3, 0.2e-3]
-        for k, delay in enumerate(delays):
+        for k, delay in enumerate([0.1e-3, 0.9e-3, 0.4e-3, 0.7e-3, 0.2e-3]):
             host_now[0] = 50.0 + 0.004 * k
             client.sync()
-            bridge.poll(board_origin + host_now[0] + delay)  # the boards handle it, and latch, then
+            bridge.poll(BOARD_ORIGIN + host_now[0] + delay)  # the boards handle it, and latch, then
             reading = client.read(0.5)
             for side in ("right", "left"):
                 assert reading.states[side].latched_at == pytest.approx(host_now[0] + delay - 0.1e-3, abs=1.5e-6)
     finally:
-        bridge.stop()
-        host_bus.shutdown()
-        board_bus.shutdown()
+        close()
+
+
+def test_a_host_held_up_while_it_sends_a_sync_does_not_misplace_the_latches_after_it(cfg):
+    """The host preempted for 3 ms as its SYNC's write returns, the frame already on its
+    way (the board latches 0.2 ms after the stamp, as every cycle): a stamp taken after the
+    write would be 2.8 ms past the latch, become the least delay, and place every latch of
+    the filter's next 2 s 2.8 ms early. Taken before the write, nothing moves."""
+    host_now = [50.0]
+    client, bridge, host_bus, close = _boards_rig(cfg, host_now)
+    send = host_bus.send
+
+    def held_up(msg, timeout=None):
+        send(msg, timeout)
+        if msg.arbitration_id == 0x080 and stall[0]:
+            host_now[0] += 3e-3
+
+    stall = [False]
+    host_bus.send = held_up
+    try:
+        for k in range(30):
+            start = host_now[0] = 50.0 + 0.004 * k
+            stall[0] = k == 10
+            client.sync()
+            bridge.poll(BOARD_ORIGIN + start + 0.2e-3)
+            latched = client.read(0.5).states["right"].latched_at
+            assert latched == pytest.approx(start, abs=1.5e-6), k
+    finally:
+        close()

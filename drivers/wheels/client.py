@@ -248,8 +248,12 @@ class WheelBoards:
         self._cycle = (self._cycle + 1) & 0xFF if cycle is None else cycle & 0xFF
         self._awaited = self._cycle
         self._collect = _Collect(self._cycle)
-        self._send(f.encode_sync(self._cycle))
+        # Stamped before the write: whatever holds the host up between the two (a preempted
+        # vCPU) then only adds to the delay the boards' clocks are mapped through, whose
+        # least is taken (board_clock.py). Stamped after, one stall of 3 ms became the least
+        # delay, and every latch for the next 2 s was placed 3 ms early.
         self._synced_at = self._clock()
+        self._send(f.encode_sync(self._cycle))
         return self._cycle
 
     def take_arrived(self) -> None:
