@@ -41,7 +41,8 @@ def test_bench_times_the_cycle_and_leaves_every_motor_off(protocol, tmp_path):
     assert r.returncode == 0, r.stderr
     result = json.loads(r.stdout)
     _, cycle_bytes = dxl_cycle_bytes(protocol, 3)
-    assert result["limit_ms"] == pytest.approx(cycle_bytes * 10 / 1_000_000 * 1e3)
+    # the slower wire's: the servos' bytes at 1 Mbps, or the boards' 715 bits at 1 Mbit/s
+    assert result["limit_ms"] == pytest.approx(max(cycle_bytes * 10, can_cycle_bits()) / 1_000_000 * 1e3)
     assert result["cycles"] == 100 and result["failed_cycles"] == 0
     # the emulator models the wire time: no cycle can beat the bytes' own
     assert result["p50_ms"] >= result["limit_ms"] and result["read_p50_ms"] > 0

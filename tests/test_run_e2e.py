@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from mobets.drivers.wheels import BusSettings, WheelBoards
 from mobets.drivers.wheels.can_io import open_can_bus
-from mobets.drivers.wheels.frames import Fault
+from mobets.drivers.wheels.frames import PROTOCOL_VERSION, Fault
 
 from mobets.core.config import load_config
 from mobets.timeseries import read_csv
@@ -399,7 +399,8 @@ def _assert_what_configure_found(m: dict, stderr: str, port: str) -> None:
     robot = m["robot"]
     assert (robot["port"], robot["baud"], robot["protocol"]) == (port, 1_000_000, 2)
     assert [(s["id"], s["joint"], s["model_number"]) for s in robot["servos"]] == [(1, 1, 311), (2, 2, 311), (3, 3, 311)]
-    assert [(b["side"], b["node"], b["protocol_version"]) for b in robot["wheel_boards"]] == [("right", 1, 1), ("left", 2, 1)]
+    assert [(b["side"], b["node"], b["protocol_version"]) for b in robot["wheel_boards"]] == \
+        [("right", 1, PROTOCOL_VERSION), ("left", 2, PROTOCOL_VERSION)]
     assert f"mobets: robot: servos 1, 2, 3 (MX-64(2.0) firmware 44) at 1000000 bps on {robot['port']}" in stderr
 
 
