@@ -140,3 +140,27 @@ def test_a_host_held_up_while_it_sends_a_sync_does_not_misplace_the_latches_afte
             assert latched == pytest.approx(start, abs=1.5e-6), k
     finally:
         close()
+
+
+def test_a_board_that_restarts_is_mapped_afresh_from_its_first_heartbeat(cfg):
+    """Both boards restart and start their microsecond clocks from zero: to the host's
+    unwrapping their latches now read 15.5 ms later than the old clock would have, and the
+    least delay the filter holds would place them 15.5 ms late for 2 s. Their power-on
+    heartbeats' uptime goes back, and the host learns their clocks anew."""
+    from mobets.firmware_mock.wheels import BoardConfig, WheelBoard
+
+    host_now, booted = [50.0], BOARD_ORIGIN + 50.0 + 0.2e-3  # the first poll boots them
+    client, bridge, _, close = _boards_rig(cfg, host_now)
+    try:
+        for k in range(40):
+            start = host_now[0] = 50.0 + 0.004 * k
+            if k == 29:  # restarted 50 ms past a whole wrap of the old clock: 15.5 ms ahead of it
+                bridge.boards = [WheelBoard(BoardConfig.from_actuator(n, cfg.actuators.wheel)) for n in (1, 2)]
+                bridge.poll(booted + 0.065536 + 0.050)  # powered on: the heartbeat at uptime 0
+                client.poll(0.2)
+            client.sync()
+            bridge.poll(BOARD_ORIGIN + start + 0.2e-3)
+            reading = client.read(0.5)
+            assert reading.states["right"].latched_at == pytest.approx(start, abs=1.5e-6), k
+    finally:
+        close()

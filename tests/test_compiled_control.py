@@ -203,10 +203,10 @@ def test_eso_update_is_eso_step(z, y_offset, b_u, h, fresh):
 
 # --- the whole step against the reference step --------------------------------------------------
 
-VARIANTS = [(name, disc, phi, 2.0) for name in ("nftsm", "eso-nftsm") for disc in ("implicit", "explicit")
+VARIANTS = [(name, disc, phi, 1.0) for name in ("nftsm", "eso-nftsm") for disc in ("implicit", "explicit")
             for phi in (0.0, 0.005)]
-# and the deadbeat horizon, step by step (a whole run of each is a run of the same code)
-STEP_VARIANTS = VARIANTS + [(name, "implicit", 0.005, 1.0) for name in ("nftsm", "eso-nftsm")]
+# and a stretched horizon, step by step (a whole run of each is a run of the same code)
+STEP_VARIANTS = VARIANTS + [(name, "implicit", 0.005, 2.5) for name in ("nftsm", "eso-nftsm")]
 
 
 def variant(cfg, disc, phi, horizon_steps):

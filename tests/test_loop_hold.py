@@ -11,15 +11,16 @@ from mobets.core.model.dynamics import ReducedDynamics
 from mobets.loop.hold import HoldEnvelope
 
 
-def test_a_skip_stretches_the_hold_and_ticks_on_time_bring_it_back_over_half_a_second():
+def test_a_skip_stretches_the_horizon_to_twice_its_hold_and_ticks_on_time_bring_it_back():
     hold = HoldEnvelope(0.004)
     assert [hold.update(0) for _ in range(3)] == [1.0, 1.0, 1.0]  # on time: the one-step law
-    assert hold.update(1) == 2.0  # the tick's torque before was held two periods
-    assert hold.update(0) == pytest.approx(2.0 - 0.004 / 0.5)
-    assert hold.update(2) == 3.0  # a longer skip takes over at once
-    steps = [hold.update(0) for _ in range(int(1.0 / 0.004))]  # 1 s on time
-    assert steps[-1] == 1.0 and all(a >= b for a, b in zip(steps, steps[1:]))
-    assert steps[int(0.5 / 0.004)] > 1.0 and steps[int(1.0 / 0.004) - 1] == 1.0  # two 0.5 s ramps
+    assert hold.update(1) == 4.0  # the torque before was held two periods: twice that
+    assert hold.update(0) == pytest.approx(4.0 - 0.004 / 0.5)
+    assert hold.update(2) == 6.0  # a longer skip takes over at once
+    assert hold.update(1) == pytest.approx(6.0 - 0.004 / 0.5)  # a shorter one does not cut it
+    steps = [hold.update(0) for _ in range(int(3.0 / 0.004))]  # 3 s on time
+    assert all(a >= b for a, b in zip(steps, steps[1:]))
+    assert steps[int(2.0 / 0.004)] > 1.0 and steps[-1] == 1.0  # a period less every 0.5 s: 2.5 s
 
 
 def _variant(cfg, horizon_steps: float):

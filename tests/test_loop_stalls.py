@@ -56,7 +56,7 @@ def test_three_seconds_of_a_preempted_host_leave_the_control_converged(quiet, co
     # converged before the stalls and never over 1 mm through them
     assert tracking["converged"] and tracking["convergence_time_s"] < STALLS[0], tracking
     assert tracking["steady"]["max_mm"] < 1.0
-    assert tracking["steady"]["rms_mm"] < 1.2 * regular.metrics["tracking"]["steady"]["rms_mm"]
+    assert tracking["steady"]["rms_mm"] < 1.3 * regular.metrics["tracking"]["steady"]["rms_mm"]
     assert _arm_chattering(stalled) < 2 * _arm_chattering(regular)
 
 

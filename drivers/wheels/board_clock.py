@@ -1,6 +1,6 @@
 """When a board latched its state, on the host's clock, from the microseconds it reports.
 
-The host stamps a SYNC when its write returns; the board latches when the frame reaches
+The host stamps a SYNC just before its write; the board latches when the frame reaches
 it, after the USB adapter (or, emulated, a thread that had to wake) passed it on: 0.1 to
 1.1 ms later on this machine, and never the same twice. At a wheel's 12 rad/s each 0.3 ms
 of that spread is 4 mrad the law took for an error (measured: the wheels' e1 2.0-2.5 mrad
@@ -16,7 +16,8 @@ over the window (50 us at 25 ppm).
 
 The 16-bit count wraps every 65.536 ms; it is unwrapped with the host's time between two
 latches, so that a gap of any length (a stalled host, a board silent for a while) is
-taken whole.
+taken whole. A board that restarts (its heartbeat's uptime goes back) gets a new
+BoardClock, as every configure() does.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ class BoardClock:
 
     def latch_time(self, latched_us: int, stamped_at: float) -> float:
         """The host time of a latch the board stamped `latched_us`, for a SYNC the host
-        stamped `stamped_at` (its write's return, on the host's clock)."""
+        stamped `stamped_at` (just before its write, on the host's clock)."""
         if self._raw is None:
             self._board_us = latched_us
         else:

@@ -175,7 +175,7 @@ class WheelBoards:
         self.counters = WheelBusCounters()
         self._unwrap = {side: CounterUnwrapper() for side in SIDES}
         self._board_clocks = {side: BoardClock() for side in SIDES}
-        self._synced_at = 0.0  # the host's stamp of the last SYNC: when its write returned
+        self._synced_at = 0.0  # the host's stamp of the last SYNC, taken just before its write
         self._faults = {side: f.Fault.NONE for side in SIDES}
         self._heartbeats: dict[str, f.Heartbeat] = {}
         self._heartbeat_at: dict[str, float] = {}
@@ -197,6 +197,7 @@ class WheelBoards:
         heartbeat_ms = round(self.settings.heartbeat_s * 1000)
         self._acks.clear()
         self._heartbeats.clear()
+        self._board_clocks = {side: BoardClock() for side in SIDES}  # learnt afresh each session
 
         def missing_sides() -> tuple[str, ...]:
             return tuple(s for s in SIDES if s not in self._acks or s not in self._heartbeats)
@@ -378,6 +379,9 @@ class WheelBoards:
             if message.raised:
                 self.counters.fault_reports += 1
         elif isinstance(message, f.Heartbeat):
+            previous = self._heartbeats.get(side)
+            if previous is not None and message.uptime_ms < previous.uptime_ms:
+                self._board_clocks[side] = BoardClock()  # it restarted, and its clock with it
             self._heartbeats[side] = message
             self._heartbeat_at[side] = self._clock()
             self._faults[side] = message.faults

@@ -256,8 +256,8 @@ class ControlLoop:
             clock_now, tick_at = (t, t) if self.lockstep else (now, deadline)
             theta, theta_dot = self._latency.ahead(held, clock_now)
             law_d, law_d_dot = self._latency.reference_ahead(theta_d, theta_d_dot, ref.theta_ddot[k], clock_now, tick_at)
-        if self._hold is not None:
-            self.ctl.hold_steps = self._hold.update(skipped)
+        if self._hold is not None:  # the horizon in periods: of the step's dt, which is already the skip's
+            self.ctl.hold_steps = max(1.0, self._hold.update(skipped) / (skipped + 1))
         out = self.ctl.step(theta, theta_dot, law_d, law_d_dot, ref.theta_ddot[k], dt_tick, fresh=m.ok)
         if self._compensate:
             self._latency.torque_sent(theta, out.tau, out.f_used, ref.theta_ddot[k], dt_tick)

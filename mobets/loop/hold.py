@@ -6,8 +6,11 @@ held one period. A host that skips deadlines holds some torques two or three (a 
 vCPU preempted 1-3.8 ms at a time at 250 Hz), and then the arm's torque went from one
 limit to the other every tick. Which torque will be held long is not known when it is
 computed; that the host has lately been skipping is. So after a tick that ran whole
-periods late, the law's horizon grows to the periods that tick's torque before it was
-held, and decays back to one over DECAY_S of ticks on time: on a quiet host and in
+periods late, the law's horizon grows to twice the periods that tick's torque before it
+was held (so that a torque held as long again still does not overshoot: at once the hold
+the skip made, 1.5 times it, lost the path under a 3 s stall with NFTSM in
+tests/test_loop_stalls.py's rig), and comes back down by one period every DECAY_S of
+ticks (at 0.25 s NFTSM lost it under another stall's seed). On a quiet host and in
 lock-step (which never skips) the law is exactly the one-step law.
 """
 
@@ -15,13 +18,15 @@ from __future__ import annotations
 
 
 class HoldEnvelope:
-    DECAY_S = 0.5  # back from a hold of two periods to one
+    MARGIN = 2.0  # the horizon, in holds the skip made
+    DECAY_S = 0.5  # a period of horizon less every 0.5 s (of ticks)
 
     def __init__(self, period_s: float):
         self.steps = 1.0
         self._decay = period_s / self.DECAY_S
 
     def update(self, skipped: int) -> float:
-        """This tick's skipped periods in; the hold the law should expect, in steps, out."""
-        self.steps = max(1.0 + skipped, self.steps - self._decay, 1.0)
+        """This tick's skipped periods in; the law's horizon, in periods, out."""
+        stretched = self.MARGIN * (1.0 + skipped) if skipped else 1.0
+        self.steps = max(stretched, self.steps - self._decay, 1.0)
         return self.steps

@@ -85,10 +85,15 @@ class Controller(ABC):
 
     @hold_steps.setter
     def hold_steps(self, value: float) -> None:
-        if value != self._hold_steps:
-            self._hold_steps = value
-            self._held_gains = dataclasses.replace(self.gains, horizon_steps=self.gains.horizon_steps * value)
-            self._law["horizon_steps"] = self._held_gains.horizon_steps
+        # the compiled step reads the table (no allocation per tick); the reference step
+        # builds its gains when it runs (_gains_held)
+        self._hold_steps = value
+        self._law["horizon_steps"] = self.gains.horizon_steps * value
+
+    def _gains_held(self) -> NftsmGains:
+        if self._held_gains.horizon_steps != self.gains.horizon_steps * self._hold_steps:
+            self._held_gains = dataclasses.replace(self.gains, horizon_steps=self.gains.horizon_steps * self._hold_steps)
+        return self._held_gains
 
     def _state(self) -> list[np.ndarray]:
         """The arrays a step changes (the outputs, an observer's state)."""
@@ -108,7 +113,8 @@ class Controller(ABC):
             a[:] = b
 
     def reset(self, theta: np.ndarray, theta_dot: np.ndarray) -> None:
-        """Start from a measured state (before the first step, and after a hold)."""
+        """Start from a measured state (before the first step, and after a hold), on time."""
+        self.hold_steps = 1.0
         if self.position is not None:
             self.position.reset(theta, theta_dot)
         self._reset(theta, theta_dot)
@@ -144,7 +150,7 @@ class Controller(ABC):
         else:
             M, bias = self.dynamics.mass_matrix(theta), None
         o.f_used[:] = self._total_disturbance(M, bias)
-        accel = equivalent_acceleration(o.e1, o.e2, o.f_used, theta_d_ddot, self._held_gains,
+        accel = equivalent_acceleration(o.e1, o.e2, o.f_used, theta_d_ddot, self._gains_held(),
                                         dt if self.implicit else 0.0)
         accel += reaching_acceleration(o.s, g)
         tau = M @ accel  # eq. (21): D^-1 = M_bar_k
