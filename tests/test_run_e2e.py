@@ -355,6 +355,9 @@ def _leave_watchdog_latched(can_port: str) -> None:
         bus.shutdown()
 
 
+STANDALONE_RATE = 125
+
+
 def _run_on_a_fresh_standalone_emulator(work, out, status_file, ports_seen: list):
     """One attempt: a fresh emulator (a retried run would find the boards' latched
     WATCHDOG), its boards left latched as by a session that died, a 2 s run on its ports;
@@ -366,13 +369,15 @@ def _run_on_a_fresh_standalone_emulator(work, out, status_file, ports_seen: list
         assert ready, "the emulator printed no ports"
         ports = json.loads(emu.stdout.readline())
         ports_seen[:] = [ports]
-        # 100 Hz: the rate is not what this test is about. At 250 Hz on a 2-core machine
-        # the loop, its parent, the emulator's servers and its physics share the cores;
-        # measured: 9 % of the ticks missed, the arm 37 mrad off in the last 0.5 s (at
-        # 100 Hz: none missed, 5-9 mrad), though no process lagged past its bound.
+        # 125 Hz: the rate is not what this test is about. At 250 Hz on a 2-core machine
+        # the loop, its parent, the emulator's servers and its physics share the cores
+        # (once: 9 % of the ticks missed, the arm 37 mrad off in the last 0.5 s). Not 100 Hz
+        # either: below ~125 Hz the shipped gains chatter even in lock-step (100 Hz: the
+        # arm 3.7-6.2 mrad RMS there, and in CI's real time 20-69 mrad, twice; 125 Hz:
+        # 0.6-1.6, 250 Hz: 0.3-0.6).
         _leave_watchdog_latched(ports["can"])
         r = _run(["run", "--port", ports["dynamixel"], "--can", f"slcan:{ports['can']}", "--duration", "2",
-                  "--rate", "100", "--out", out], cwd=work)
+                  "--rate", str(STANDALONE_RATE), "--out", out], cwd=work)
     finally:
         emu.send_signal(signal.SIGINT)
         try:
@@ -387,11 +392,17 @@ def _off_real_time(out, status_file) -> str | None:
     """Why a run that completed on a machine that stalled is no measure of tracking: the
     emulator says when it fell behind its bound while the host controlled, the loop how many
     deadlines it missed."""
-    status = json.loads(status_file.read_text())
-    missed = _metrics(out)["loop"]["missed"] / max(1, _metrics(out)["loop"]["ticks"])
+    status, loop = json.loads(status_file.read_text()), _metrics(out)["loop"]
+    missed = loop["missed"] / max(1, loop["ticks"])
     if status.get("lag_bound_passed"):
         return f"was no real-time test: the emulator fell {status['lag_over_control_max_ms']:.1f} ms behind"
-    return f"was no real-time test: the loop missed {100 * missed:.0f} % of its ticks" if missed > 0.05 else None
+    if missed > 0.05:
+        return f"was no real-time test: the loop missed {100 * missed:.0f} % of its ticks"
+    # A host stalled between its reads and its writes (once: 3.6 % of the deadlines missed,
+    # but the state 15 ms old at p99 when its torque acted, at 125 Hz) controls on samples
+    # older than a period, which no law here is built for yet (docs/results.md).
+    worst = max(loop["sample_to_torque_us"][bus]["p99"] for bus in ("arm", "wheels")) / 1e3
+    return f"was no real-time test: sample to torque {worst:.1f} ms at p99" if worst > 1e3 / STANDALONE_RATE else None
 
 
 def _assert_what_configure_found(m: dict, stderr: str, port: str) -> None:
