@@ -218,8 +218,8 @@ class RobotHardware:
             w = wheels.states.get(side)
             if w is not None:
                 m.theta[k], m.theta_dot[k] = w.angle_rad, w.velocity_rad_s
-                # real time: when the board latched it, from its own clock (the SYNC's write
-                # returned up to a millisecond before it got there); lock-step: the tick's
+                # real time: when the board latched it, from its own clock (the SYNC left the
+                # host up to a millisecond before it got there); lock-step: the tick's
                 m.sampled_at[k] = self._synced_at if self.lockstep else w.latched_at
                 self._wheel_seen[k] = now
             elif now - self._wheel_seen[k] <= self.wheel_hold_s:
