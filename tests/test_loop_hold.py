@@ -1,4 +1,4 @@
-"""The hold the law expects after skipped deadlines (mobets/loop/hold.py), and the law's
+"""The hold the law expects after a host's stalls (mobets/loop/hold.py), and the law's
 horizon following it (Controller.hold_steps)."""
 
 from __future__ import annotations
@@ -11,16 +11,24 @@ from mobets.core.model.dynamics import ReducedDynamics
 from mobets.loop.hold import HoldEnvelope
 
 
-def test_a_skip_stretches_the_horizon_to_twice_its_hold_and_ticks_on_time_bring_it_back():
+def test_a_longer_hold_stretches_the_horizon_by_twice_its_excess_and_ticks_on_time_bring_it_back():
     hold = HoldEnvelope(0.004)
-    assert [hold.update(0) for _ in range(3)] == [1.0, 1.0, 1.0]  # on time: the one-step law
-    assert hold.update(1) == 4.0  # the torque before was held two periods: twice that
-    assert hold.update(0) == pytest.approx(4.0 - 0.004 / 0.5)
-    assert hold.update(2) == 6.0  # a longer skip takes over at once
-    assert hold.update(1) == pytest.approx(6.0 - 0.004 / 0.5)  # a shorter one does not cut it
-    steps = [hold.update(0) for _ in range(int(3.0 / 0.004))]  # 3 s on time
+    assert [hold.update(1.0) for _ in range(3)] == [1.0, 1.0, 1.0]  # on time: the one-step law
+    assert hold.update(2.0) == 4.0  # a skipped deadline held the torque before two periods
+    assert hold.update(1.0) == pytest.approx(4.0 - 0.004 / 0.5)
+    assert hold.update(3.0) == 7.0  # a longer skip takes over at once
+    assert hold.update(2.0) == pytest.approx(7.0 - 0.004 / 0.5)  # a shorter one does not cut it
+    steps = [hold.update(1.0) for _ in range(int(4.0 / 0.004))]  # 4 s on time
     assert all(a >= b for a, b in zip(steps, steps[1:]))
-    assert steps[int(2.0 / 0.004)] > 1.0 and steps[-1] == 1.0  # a period less every 0.5 s: 2.5 s
+    assert steps[int(2.9 / 0.004)] > 1.0 and steps[-1] == 1.0  # a period less every 0.5 s: 3 s
+
+
+def test_a_stall_inside_a_tick_stretches_the_horizon_by_its_fraction_and_an_early_write_never_shrinks_it():
+    hold = HoldEnvelope(0.008)
+    assert hold.update(1.3) == pytest.approx(1.9)  # held 30 % long: 60 % more horizon
+    hold = HoldEnvelope(0.008)
+    assert hold.update(0.7) == 1.0  # the tick after a late one: the torque before held short
+    assert hold.update(1.02) == pytest.approx(1.06)  # a quiet host's jitter: within it
 
 
 def _variant(cfg, horizon_steps: float):

@@ -71,3 +71,38 @@ def test_a_deadbeat_law_does_not_survive_the_same_stalls(quiet):
     swing = np.abs(np.diff(columns(stalled.rows)["tau"][:, 2:], axis=0)).max(axis=0)
     limits = np.array(_config().joint_torque_limits[2:])
     assert (swing > 1.9 * limits).any(), swing  # from one limit to the other within a tick
+
+
+SLOW_RATE = 125.0  # a period of 8 ms: the same stalls fall inside its ticks and skip none
+
+
+@pytest.fixture(scope="module")
+def quiet_slow():
+    cfg = _config()
+    return run_virtual(cfg, load_scenario(scenario_path(cfg)), "eso-nftsm", [], rate_hz=SLOW_RATE)
+
+
+def _stalled_slow(cfg):
+    frozen = preemptions(*STALLS, np.random.default_rng(SEED))
+    return run_virtual(cfg, load_scenario(scenario_path(cfg)), "eso-nftsm", frozen, rate_hz=SLOW_RATE)
+
+
+def test_stalls_inside_the_ticks_skip_no_deadline_and_leave_the_control_tracking(quiet_slow):
+    """A host stalled between its read and its write holds the torque before up to 1.6
+    periods without missing a deadline: the horizon follows the hold measured, not the
+    deadlines skipped. Stretched for skipped deadlines alone (as it was), the window's error
+    was 0.69 mm RMS, 3.1 times the quiet run's (2.18 mm at worst), and the arm chattered 3.2
+    times as much; now 0.28 mm (0.82 at worst) and 1.14 times."""
+    stalled = _stalled_slow(_config())
+    assert stalled.result.exit == "completed" and stalled.result.missed == 0
+    quiet_rms, _ = quiet_slow.ee_between(*STALLS)
+    rms, worst = stalled.ee_between(*STALLS)
+    assert rms < 1.8 * quiet_rms and worst < 1.0, (rms, worst, quiet_rms)
+    assert _arm_chattering(stalled) < 1.5 * _arm_chattering(quiet_slow)
+
+
+def test_without_the_hold_the_same_stalls_inside_the_ticks_throw_the_arm(quiet_slow):
+    stalled = _stalled_slow(_config(hold_aware=False))
+    assert stalled.result.missed == 0
+    assert stalled.ee_between(*STALLS)[0] > 2 * quiet_slow.ee_between(*STALLS)[0]
+    assert _arm_chattering(stalled) > 2 * _arm_chattering(quiet_slow)

@@ -159,6 +159,13 @@ class VirtualRun:
     result: object  # LoopResult
     rows: np.ndarray
     metrics: dict  # run_metrics of the path's ticks, against the true state at each deadline
+    t: np.ndarray  # the path's ticks' times
+    ee_mm: np.ndarray  # the true end effector's distance from the path at each, mm
+
+    def ee_between(self, start_s: float, end_s: float) -> tuple[float, float]:
+        """The true end-effector error's RMS and max over [start_s, end_s), mm."""
+        e = self.ee_mm[(self.t >= start_s) & (self.t < end_s)]
+        return float(np.sqrt(np.mean(e ** 2))), float(e.max())
 
 
 def run_virtual(cfg: MobetsConfig, scenario: ScenarioConfig, controller: str, frozen: list[tuple[float, float]],
@@ -176,4 +183,5 @@ def run_virtual(cfg: MobetsConfig, scenario: ScenarioConfig, controller: str, fr
         ring.close()
     on_path = rows[rows[:, 0] >= 0]
     ts = timeseries(on_path, robot.truth_table(), False, Kinematics(nominal_robot(cfg)))
-    return VirtualRun(result, rows, run_metrics(ts, cfg.metrics.convergence_threshold_mm))
+    ee_mm = 1e3 * np.linalg.norm(ts["P_e"][:, :3] - ts["P_d"][:, :3], axis=1)
+    return VirtualRun(result, rows, run_metrics(ts, cfg.metrics.convergence_threshold_mm), ts.time.copy(), ee_mm)

@@ -202,7 +202,7 @@ class ControllerConfig(Frozen):
     saturate: bool = True
     discretization: Literal["implicit", "explicit"] = "implicit"
     # the implicit e2 term's horizon in control steps (core/control/nftsm.py): 1 is the paper's
-    # law's deadbeat over the period; loop.hold_aware stretches it after skipped deadlines
+    # law's deadbeat over the period; loop.hold_aware stretches it after torques held longer
     implicit_horizon_steps: Annotated[float, Field(ge=1, le=20, allow_inf_nan=False)] = 1.0
     # 1: e1 from the raw encoder count (the paper); below 1, from a position finer than a
     # count, blended from the count and the measured velocity (core/control/position.py)
@@ -271,7 +271,7 @@ class LoopConfig(Frozen):
     approach_rate_rad_s: Annotated[float, Field(gt=0, le=6.0)] = 1.0  # peak joint rate while driving there
     # move the measurements and the reference on to when the torque acts (docs/controllers.md)
     compensate_latency: bool = True
-    # after skipped deadlines, the law's implicit horizon grows to the hold they made (loop/hold.py)
+    # after a torque held longer than a period, the law's implicit horizon grows past it (loop/hold.py)
     hold_aware: bool = True
 
 

@@ -150,6 +150,7 @@ class _Held:
     failures: int = 0  # failed reads in a row
     last_k: int = -1  # the last tick run
     last_read: float | None = None  # when the last read, good or not, returned (as last_good)
+    last_write: float | None = None  # when the last torque went out (the loop's perf_counter)
 
 
 class ControlLoop:
@@ -256,14 +257,15 @@ class ControlLoop:
             clock_now, tick_at = (t, t) if self.lockstep else (now, deadline)
             theta, theta_dot = self._latency.ahead(held, clock_now)
             law_d, law_d_dot = self._latency.reference_ahead(theta_d, theta_d_dot, ref.theta_ddot[k], clock_now, tick_at)
-        if self._hold is not None:  # the horizon in periods: of the step's dt, which is already the skip's
-            self.ctl.hold_steps = max(1.0, self._hold.update(skipped) / (skipped + 1))
+        if self._hold is not None:
+            self._expect_hold(held, t_compute, skipped)
         out = self.ctl.step(theta, theta_dot, law_d, law_d_dot, ref.theta_ddot[k], dt_tick, fresh=m.ok)
         if self._compensate:
             self._latency.torque_sent(theta, out.tau, out.f_used, ref.theta_ddot[k], dt_tick)
         t_write = clock()
         self.hw.write(t, self.dt, out.tau)
         t_publish = clock()
+        held.last_write = t_publish
         self._latency.observe(t_publish - t_compute)
         if m.ok:  # the torque acts now (lock-step: its WRITE delay into the period)
             acted = t + self._write_delay_s if self.lockstep else monotonic()
@@ -280,6 +282,14 @@ class ControlLoop:
         row[S["pose_odom"]], row[S["pose_d"]], row[S["P_d"]] = held.odometry.pose, ref.pose[k], ref.P[k]
         self.ring.push(row)
         self.stats.record(lateness, t_compute - t_read, t_write - t_compute, t_publish - t_write, clock() - t_publish)
+
+    def _expect_hold(self, held: _Held, now: float, skipped: int) -> None:
+        """The law's horizon from how long the torque in force will have been held when this
+        tick's goes out: from its write to this one's, a read-to-write latency from now."""
+        held_periods = 1.0 + skipped if held.last_write is None else \
+            (now + self._latency.latency_s - held.last_write) / self.dt
+        # in periods of the step's dt, which already spans the skipped ones
+        self.ctl.hold_steps = max(1.0, self._hold.update(held_periods) / (skipped + 1))
 
     def _take(self, m, since: float, t: float, held: _Held) -> None:
         """A good read replaces the held state; a failed one counts against the budget."""
