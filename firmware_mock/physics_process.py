@@ -3,21 +3,23 @@
 The emulated devices answer packets on threads that share one GIL. When the physics ran
 on a thread beside them it held that GIL ~40% of the time (an RK4 substep of the reduced
 dynamics costs ~130 us of Python), and a Sync Read waited ~1.3 ms for its reply. Here it
-has a core of its own. The two sides meet in two small shared-memory blocks, each guarded
-by a sequence count (a seqlock: the writer makes the count odd while it writes, a reader
-retries until it reads the same even count before and after):
+has a core of its own. The two sides meet in shared memory:
 
 - the command, written by the devices: the torque each motor produces and the holding
   friction of the unpowered ones; in real time the wheel boards run in a process of their
-  own (wheels_process.py) and write their two wheels' part to a block of their own
-  (torque, holding, enabled: WHEELS_SIZE), which overrides the command's once written;
+  own (wheels_process.py) and write their two wheels' part to a log of their own
+  (torque, holding, enabled: WHEELS_SIZE), which overrides the command's once written.
+  Both are logs of commands, each stamped with the time it was given (command_log.py);
 - the state, written by the physics after every frame: robot time, the plant's state, and
-  the total disturbance f over the frame.
+  the total disturbance f over the frame, in a block guarded by a sequence count (a
+  seqlock: the writer makes the count odd while it writes, a reader retries until it
+  reads the same even count before and after).
 
-The physics advances in frames of `frame_s` on the grid origin + k frame_s, with the
-command it reads at each frame's start; a frame it wakes up late for is caught up in
-whole frames. Each frame's lag behind the wall clock goes to a ClockBlock (clock.py). It
-writes the ground truth itself, one binary row per frame (a CSV row costs ~30 µs of
+The physics advances in frames of `frame_s` on the grid origin + k frame_s, each with the
+command in force at the frame's end on the wall clock; a frame it wakes up late for is
+caught up in whole frames, with the commands as they were then, not the latest. Each
+frame's lag behind the wall clock goes to a ClockBlock (clock.py). It writes the ground
+truth itself, one binary row per frame (a CSV row costs ~30 µs of
 formatting, more than the frame's physics); the rows become CSV when it stops. The frame
 loop runs SCHED_FIFO where permitted: the robot it plays never waits for a core.
 """
@@ -35,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 from mobets.firmware_mock.clock import ORIGIN, PID, ClockBlock, LagMeter
+from mobets.firmware_mock.command_log import CommandLog
 from mobets.core.plant import FRAME_SIZE, N, Plant
 from mobets.firmware_mock.truth import RawTruth, append_raw_rows
 
@@ -131,26 +134,25 @@ def _enter_fifo(priority: int | None) -> None:
 class _FrameLoop:
     """The child's state: the plant, the command it holds, the frame it publishes."""
 
-    def __init__(self, spec: PhysicsSpec, command: Seqlock, wheels: Seqlock, state: Seqlock, flags, truth):
+    def __init__(self, spec: PhysicsSpec, command: CommandLog, wheels: CommandLog, state: Seqlock, flags, truth):
         self.plant = Plant.from_config(spec.cfg, spec.scenario)
         self.plant.y = np.array(spec.y0, dtype=float)
         self.command, self.wheels, self.state, self.flags, self.truth = command, wheels, state, flags, truth
         self.h = spec.frame_s
         self.cmd, self.scratch = np.zeros(COMMAND_SIZE), np.zeros(COMMAND_SIZE)
-        self.wheel_cmd, self.wheel_scratch = np.zeros(WHEELS_SIZE), np.zeros(WHEELS_SIZE)
+        self.wheel_scratch = np.zeros(WHEELS_SIZE)
         self.cmd[STALL_AT] = math.inf
         self.out = np.empty(STATE_SIZE)
         self.stalled = False
 
-    def step(self, k: int) -> float:
-        """Frame k: integrate it with the command as it stands, publish the state at its end."""
-        if self.command.written() and self.command.read(self.scratch):
-            self.cmd[:] = self.scratch  # else the devices' side died mid-write: keep the last
+    def step(self, k: int, end_at: float = math.inf) -> float:
+        """Frame k: integrate it with the command in force at `end_at` (its end on the
+        monotonic clock), publish the state at its end."""
+        if self.command.read_at(end_at, self.scratch):
+            self.cmd[:] = self.scratch
         plant, cmd, out = self.plant, self.cmd, self.out
-        if self.wheels.written():  # the boards' own process commands the wheels
-            if self.wheels.read(self.wheel_scratch):  # as above: if it died mid-write, the last whole one stands
-                self.wheel_cmd[:] = self.wheel_scratch
-            cmd[:WHEELS], cmd[N:N + WHEELS] = self.wheel_cmd[:WHEELS], self.wheel_cmd[WHEELS:2 * WHEELS]
+        if self.wheels.read_at(end_at, self.wheel_scratch):  # the boards' own process commands the wheels
+            cmd[:WHEELS], cmd[N:N + WHEELS] = self.wheel_scratch[:WHEELS], self.wheel_scratch[WHEELS:2 * WHEELS]
         if not self.stalled and k * self.h >= cmd[STALL_AT]:
             self.stalled = True
             time.sleep(cmd[STALL_S])
@@ -174,12 +176,12 @@ class _FrameLoop:
                 time.sleep(max(0.0, origin + (k + 1) * h - time.monotonic()))
                 continue
             for _ in range(due):
-                t = self.step(k)
+                t = self.step(k, origin + (k + 1) * h)
                 k += 1
                 meter.frame(time.monotonic(), t)
 
 
-def _serve(spec: PhysicsSpec, command: Seqlock, wheels: Seqlock, state: Seqlock, flags) -> None:
+def _serve(spec: PhysicsSpec, command: CommandLog, wheels: CommandLog, state: Seqlock, flags) -> None:
     die_with_parent()
     # A Ctrl-C reaches the whole process group: the emulator stops the physics itself (its
     # STOP flag), after the links' last packets; a KeyboardInterrupt here printed a traceback.
@@ -213,8 +215,8 @@ class PhysicsProcess:
         self.clock = ClockBlock.create()
         self.truth_path = spec.truth_path
         spec = replace(spec, clock_name=self.clock.name)
-        self.command_block = Seqlock(ctx, COMMAND_SIZE)
-        self.wheels_block = Seqlock(ctx, WHEELS_SIZE)  # written by the wheel boards' process, if any
+        self.command_block = CommandLog(ctx, COMMAND_SIZE)
+        self.wheels_block = CommandLog(ctx, WHEELS_SIZE)  # written by the wheel boards' process, if any
         self.state_block = Seqlock(ctx, STATE_SIZE)
         # Plain shared flags, not multiprocessing Events: a child killed inside Event.wait
         # leaves the Event's condition waiting for it, and the next set() hangs.

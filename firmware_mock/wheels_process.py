@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from mobets.firmware_mock.clock import ORIGIN, ClockBlock
+from mobets.firmware_mock.command_log import CommandLog
 from mobets.firmware_mock.faults import attach_faults, parse_fault
 from mobets.firmware_mock.physics_process import (
     START_TIMEOUT_S,
@@ -62,7 +63,7 @@ class SharedPhysics:
     """The boards' side's view of the physics process: the latest frame, and the wheels'
     block to command. What EmulatedRobot asks of a physics handle in real time."""
 
-    def __init__(self, state: Seqlock, wheels: Seqlock, clock: ClockBlock, enabled: Callable[[], list[bool]]):
+    def __init__(self, state: Seqlock, wheels: CommandLog, clock: ClockBlock, enabled: Callable[[], list[bool]]):
         self._state, self._wheels, self.clock, self._enabled = state, wheels, clock, enabled
         self._out = np.zeros(WHEELS_SIZE)
 
@@ -81,7 +82,7 @@ class SharedPhysics:
         self._wheels.write(o)
 
 
-def _serve(spec: WheelsSpec, state: Seqlock, wheels: Seqlock, clock_name: str, origin_slot, flags, conn) -> None:
+def _serve(spec: WheelsSpec, state: Seqlock, wheels: CommandLog, clock_name: str, origin_slot, flags, conn) -> None:
     die_with_parent()
     # A Ctrl-C reaches the whole process group: the emulator stops this process itself
     # (the STOP flag), after its own last packets, and a traceback here would say nothing.

@@ -1,4 +1,5 @@
-"""The emulator's real-time physics process: its shared-memory seqlock, and that the
+"""The emulator's real-time physics process: its shared-memory seqlock, the torques a frame
+caught up late takes, and that the
 emulator notices when the physics is gone."""
 
 from __future__ import annotations
@@ -96,3 +97,45 @@ def test_the_commanded_torque_is_what_the_physics_integrates(cfg, scenario, tmp_
     plant.y, plant.t = y[0].copy(), float(truth["t"][-2])
     plant.advance(REALTIME_FRAME_S, tau)
     np.testing.assert_allclose(plant.y, y[1], rtol=1e-6, atol=1e-8)
+
+
+STALL_AT_S, STALL_S = 0.05, 0.04
+
+
+def test_frames_caught_up_after_a_stall_take_the_torques_as_they_were_given(cfg, scenario, tmp_path):
+    """The physics stops 40 ms at robot time 0.05 s (the `stall` fault: its process starved).
+    A new torque given 15 ms into the stall acts from then on: the frames before it, caught
+    up after it was given, still take the torque before. Caught up with the command as it
+    stood, all of the stall took the new one, up to 15 ms early."""
+    truth, origin, (first_by, given_from, given_by), before, after = _stall_run(cfg, scenario, tmp_path / "truth.csv")
+    applied = np.column_stack([truth[f"tau_{j}"] for j in ("R", "L", "1", "2", "3")])
+    ends = origin + truth["t"]  # each frame's end on the monotonic clock
+    late = (ends < given_from) & (truth["mono"] > given_by)  # frames of before, computed after
+    assert late.sum() >= 5, "the stall did not overlap the new torque"  # ~15 of them
+    old = applied[(ends > first_by + REALTIME_FRAME_S) & (ends < given_from)]
+    new = applied[ends > given_by + REALTIME_FRAME_S]
+    np.testing.assert_array_equal(old, np.broadcast_to(before, old.shape))
+    np.testing.assert_array_equal(new, np.broadcast_to(after, new.shape))
+
+
+def _stall_run(cfg, scenario, path):
+    TruthFile(path).close()
+    plant = Plant.at_start(cfg, scenario)
+    physics = PhysicsProcess(PhysicsSpec(cfg, scenario, plant.y.copy(), REALTIME_FRAME_S, path)).start()
+    before, after = np.array([0.1, -0.1, 0.0, 0.2, 0.0]), np.array([-0.1, 0.1, 0.0, -0.2, 0.0])
+    frame = np.empty(STATE_SIZE)
+    try:
+        physics.command(before, np.zeros(5))
+        first_by = time.monotonic()
+        physics.stall(STALL_AT_S, STALL_S)
+        while time.monotonic() < physics.origin + STALL_AT_S + 0.015:
+            time.sleep(0.001)
+        given_from = time.monotonic()
+        physics.command(after, np.zeros(5))
+        given_by = time.monotonic()
+        while not (physics.read(frame) and frame[0] >= STALL_AT_S + STALL_S + 0.05):
+            time.sleep(0.005)
+        origin = physics.origin
+    finally:
+        physics.stop()
+    return read_truth(path), origin, (first_by, given_from, given_by), before, after
