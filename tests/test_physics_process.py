@@ -1,6 +1,5 @@
 """The emulator's real-time physics process: its shared-memory seqlock, the torques a frame
-caught up late takes, and that the
-emulator notices when the physics is gone."""
+caught up late takes, and that the emulator notices when the physics is gone."""
 
 from __future__ import annotations
 
