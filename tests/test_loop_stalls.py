@@ -6,6 +6,8 @@ host; the law's one-step deadbeat, held over the periods the host skipped, did n
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -106,3 +108,15 @@ def test_without_the_hold_the_same_stalls_inside_the_ticks_throw_the_arm(quiet_s
     assert stalled.result.missed == 0
     assert stalled.ee_between(*STALLS)[0] > 2 * quiet_slow.ee_between(*STALLS)[0]
     assert _arm_chattering(stalled) > 2 * _arm_chattering(quiet_slow)
+
+
+def test_tuned_gains_come_through_the_stalls():
+    """configs/tuned.toml trusts the integrated velocity for the position (count_weight
+    0.057): stepped a period while its states were off the deadlines' grid, its filter
+    integrated the rate over the wrong time and the stalls' 3 s tracked 0.72-0.92 mm RMS
+    (1.6-2.2 max; 0.13 quiet). Stepped the time between the states' instants, 0.21-0.22."""
+    cfg = load_config(Path(__file__).parents[1] / "configs" / "tuned.toml")
+    stalled = run_virtual(cfg, load_scenario(scenario_path(cfg)), "eso-nftsm",
+                          preemptions(*STALLS, np.random.default_rng(SEED)))
+    rms, worst = stalled.ee_between(*STALLS)
+    assert stalled.result.missed >= 50 and rms < 0.4 and worst < 1.0, (stalled.result.missed, rms, worst)

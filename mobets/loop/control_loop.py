@@ -35,6 +35,11 @@ from mobets.signals import hold_signals
 from mobets.telemetry.ring import TelemetryRing
 
 
+# The shortest step the controller is given, in periods: two reads can return a hair apart
+# (a late tick, then one on time), and an observer stepped ~0 would take a rate from noise.
+MIN_STEP = 0.25
+
+
 class SafeStop(Exception):
     """The bus failed beyond its budget; the message is the reason, in one line."""
 
@@ -151,6 +156,7 @@ class _Held:
     last_k: int = -1  # the last tick run
     last_read: float | None = None  # when the last read, good or not, returned (as last_good)
     last_write: float | None = None  # when the last torque went out (the loop's perf_counter)
+    state_at: float | None = None  # when the last step's state was for (real time, the monotonic clock)
 
 
 class ControlLoop:
@@ -250,6 +256,8 @@ class ControlLoop:
         # that really passed, not one period.
         skipped = k - held.last_k - 1  # before the first tick too: a late start skips periods
         dt_tick = self.dt * (skipped + 1) if held.last_k >= 0 else self.dt
+        if not self.lockstep:
+            dt_tick = self._state_interval(held, now, dt_tick)
         held.last_k = k
         theta_d, theta_d_dot = self._reference(k, t, held, dt_tick)
         theta, theta_dot, law_d, law_d_dot = held.theta, held.theta_dot, theta_d, theta_d_dot
@@ -258,7 +266,7 @@ class ControlLoop:
             theta, theta_dot = self._latency.ahead(held, clock_now)
             law_d, law_d_dot = self._latency.reference_ahead(theta_d, theta_d_dot, ref.theta_ddot[k], clock_now, tick_at)
         if self._hold is not None:
-            self._expect_hold(held, t_compute, skipped)
+            self._expect_hold(held, t_compute, dt_tick)
         out = self.ctl.step(theta, theta_dot, law_d, law_d_dot, ref.theta_ddot[k], dt_tick, fresh=m.ok)
         if self._compensate:
             self._latency.torque_sent(theta, out.tau, out.f_used, ref.theta_ddot[k], dt_tick)
@@ -283,13 +291,26 @@ class ControlLoop:
         self.ring.push(row)
         self.stats.record(lateness, t_compute - t_read, t_write - t_compute, t_publish - t_write, clock() - t_publish)
 
-    def _expect_hold(self, held: _Held, now: float, skipped: int) -> None:
+    def _state_interval(self, held: _Held, now: float, by_deadlines: float) -> float:
+        """In real time, the time between the instants this tick's state and the last one's
+        are for: the reads' returns, moved on by the read-to-write latency when the law sees
+        the state as its torque will act. A host stalled inside a tick moves them off the
+        deadlines' grid without skipping one, and the observer, the position filter and the
+        pose feedback, stepped a period, integrated a rate over the wrong time (tuned gains,
+        which trust the integrated velocity, went 0.13 -> 0.72-0.92 mm RMS through this
+        VM's stalls; on these intervals 0.21-0.23)."""
+        state_at = now + (self._latency.latency_s if self._compensate else 0.0)
+        interval = by_deadlines if held.state_at is None else max(state_at - held.state_at, MIN_STEP * self.dt)
+        held.state_at = state_at
+        return interval
+
+    def _expect_hold(self, held: _Held, now: float, dt_step: float) -> None:
         """The law's horizon from how long the torque in force will have been held when this
         tick's goes out: from its write to this one's, a read-to-write latency from now."""
-        held_periods = 1.0 + skipped if held.last_write is None else \
+        held_periods = dt_step / self.dt if held.last_write is None else \
             (now + self._latency.latency_s - held.last_write) / self.dt
-        # in periods of the step's dt, which already spans the skipped ones
-        self.ctl.hold_steps = max(1.0, self._hold.update(held_periods) / (skipped + 1))
+        # in units of the step's dt, whatever time it spans
+        self.ctl.hold_steps = max(1.0, self._hold.update(held_periods) * self.dt / dt_step)
 
     def _take(self, m, since: float, t: float, held: _Held) -> None:
         """A good read replaces the held state; a failed one counts against the budget."""
