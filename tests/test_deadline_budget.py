@@ -86,7 +86,9 @@ def test_a_run_whose_host_stalled_past_the_budget_ends_as_an_overrun_with_its_fi
     assert rc == 8, stderr
     _assert_no_traceback(stderr)
     m = _metrics(out)
-    assert m["exit"] == "overrun" and m["exit_code"] == 8 and m["loop"]["missed"] >= 7
+    # 30 ms at 250 Hz passes 7 deadlines; a stop that began while the loop slept toward the
+    # next one ends on the seventh's tick, which runs (here once: 6 missed)
+    assert m["exit"] == "overrun" and m["exit_code"] == 8 and m["loop"]["missed"] >= int(STALL_S * 250) - 1
     line = [ln for ln in stderr.splitlines() if ln.startswith("mobets: overrun: ")]
     assert line == [f"mobets: overrun: {m['exit_reason']}"], stderr
     assert f"the host missed {m['loop']['missed']} of " in m["exit_reason"]

@@ -7,9 +7,15 @@ says "completed" only in the sense that its reference ran out. Past
 `loop.max_missed_fraction` of its deadlines it ends as "overrun" (exit 8), its files
 written as any run's: the emulator's verdict on its own lag (exit 5) has a twin on the host.
 Lock-step has no deadlines, and a run that ended otherwise keeps its own outcome.
+
+The budget is over the whole run; the worst second of it is told beside (worst_window):
+a run that skipped 4.7 % of its deadlines, a fifth of them in its last second, lost the
+path there and is within the budget.
 """
 
 from __future__ import annotations
+
+import numpy as np
 
 
 def missed_fraction(result: dict) -> float:
@@ -30,3 +36,21 @@ def judge_deadlines(result: dict, max_missed_fraction: float, lockstep: bool) ->
               f"({100 * share:.1f} %; loop.max_missed_fraction = {100 * max_missed_fraction:g} %): the run tracked "
               "the host's stalls, not the controller; give the loop a quieter host or a lower --rate")
     return {**result, "exit": "overrun", "exit_reason": reason}
+
+
+WINDOW_S = 1.0  # the stretch the worst of a run is told over
+
+
+def worst_window(t: np.ndarray, skipped: np.ndarray, window_s: float = WINDOW_S) -> dict | None:
+    """The stretch of window_s from a tick that skipped the most deadlines, as
+    {"from_s", "missed", "deadlines"}: a run under the budget overall can have lost a
+    second of its path to the host all the same. None without ticks. A tick's `skipped`
+    are the periods just before it, counted with it."""
+    if len(t) == 0:
+        return None
+    missed = np.concatenate(([0.0], np.cumsum(np.nan_to_num(skipped))))
+    start = np.arange(len(t))
+    end = np.searchsorted(t, t + window_s, side="left")
+    in_window = missed[end] - missed[start]
+    i = int(np.argmax(in_window))
+    return {"from_s": float(t[i]), "missed": int(in_window[i]), "deadlines": int(end[i] - i + in_window[i])}

@@ -11,6 +11,7 @@ from mobets.core.config import MobetsConfig
 from mobets.exits import Exit, exit_for
 from mobets.loop.rows import columns, loop_health
 from mobets.metrics import run_metrics
+from mobets.run.deadlines import worst_window
 from mobets.run.request import RunRequest
 from mobets.timeseries import Timeseries
 
@@ -106,6 +107,7 @@ def metrics(cfg: MobetsConfig, req: RunRequest, result: dict, ts: Timeseries | N
         "achieved_rate_hz": ticks / wall if wall else None,
         "telemetry_dropped": dropped,
         "deactivate_errors": result.get("deactivate_errors", []),
+        "worst_second": worst_window(ts.time, ts["loop"][:, 2]) if ts is not None and not req.lockstep else None,
     }
     m["bus"] = result.get("bus", {})
     if result.get("robot") is not None:
@@ -133,7 +135,10 @@ def loop_line(m: dict) -> str:
     late = loop["lateness_us"] or {}
     fmt = lambda x: "n/a" if x is None else f"{x:.0f}"  # noqa: E731
     rate = loop["achieved_rate_hz"]
-    return (f"  loop: {loop['ticks']} ticks at {rate:.1f} Hz, {loop['missed']} missed, lateness p50/p99/max "
+    worst = loop.get("worst_second") or {}
+    burst = f" (worst second {worst['missed']} of {worst['deadlines']}, from t = {worst['from_s']:.1f} s)" \
+        if worst.get("missed") else ""
+    return (f"  loop: {loop['ticks']} ticks at {rate:.1f} Hz, {loop['missed']} missed{burst}, lateness p50/p99/max "
             f"{fmt(late.get('p50'))}/{fmt(late.get('p99'))}/{fmt(late.get('max'))} us, "
             f"CPU {loop['cpu_percent'] or 0:.0f} %, telemetry dropped {loop['telemetry_dropped']}"
             if rate else "  loop: did not run")
