@@ -24,6 +24,7 @@ import time
 import can
 import numpy as np
 
+from mobets import log
 from mobets.core.config import ConfigError, MobetsConfig
 from mobets.drivers.dynamixel.mx64 import Mx64Arm
 from mobets.drivers.dynamixel.port import TransportPortHandler
@@ -268,6 +269,12 @@ class RobotHardware:
         return errors
 
     def close(self) -> None:
+        """Closes the ports; an active robot is deactivated first (every motor off), so a
+        caller that only closes (the lab's jog and bench did) does not leave the wheel
+        boards driving until their 50 ms watchdog."""
+        if self.state is Lifecycle.ACTIVE:
+            for error in self.deactivate():
+                log.get().warning(f"closing: {error}")
         if self.arm is not None:
             try:
                 self.arm.close()

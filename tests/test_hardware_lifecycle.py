@@ -32,3 +32,33 @@ def test_the_ways_out_run_from_any_state(hardware):
     assert hardware.state is Lifecycle.FINALIZED
     with pytest.raises(HardwareStateError, match=r"configure\(\) needs it unconfigured, but it is finalized"):
         hardware.configure()
+
+
+class _Motors:
+    """Stands in for the arm and the wheel boards: records what was asked of them."""
+
+    def __init__(self):
+        self.asked: list[str] = []
+
+    def write_torque(self, right: float, left: float) -> None:
+        self.asked.append(f"torque {right} {left}")
+
+    def disable(self) -> None:
+        self.asked.append("disable")
+
+    def deactivate(self) -> None:
+        self.asked.append("torque off")
+
+    def close(self) -> None:
+        self.asked.append("close")
+
+
+def test_closing_an_active_robot_turns_every_motor_off_first(hardware):
+    """A caller that only closes (the lab's jog and bench did) left the wheel boards
+    enabled until their own 50 ms watchdog; close() deactivates an active robot first."""
+    hardware.arm, hardware.wheels = _Motors(), _Motors()
+    hardware.state = Lifecycle.ACTIVE
+    hardware.close()
+    assert hardware.wheels.asked == ["torque 0.0 0.0", "disable"]
+    assert hardware.arm.asked == ["torque off", "close"]
+    assert hardware.state is Lifecycle.FINALIZED
