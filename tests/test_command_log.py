@@ -5,6 +5,7 @@ half-written one."""
 from __future__ import annotations
 
 import multiprocessing as mp
+import time
 
 import numpy as np
 from hypothesis import given, settings
@@ -69,7 +70,8 @@ def test_a_reader_in_another_process_never_takes_a_half_written_command():
     out, latest, reads, torn = np.empty(64), 0.0, 0, 0
     try:
         go.set()
-        while proc.is_alive() or reads == 0:
+        give_up = time.monotonic() + 60.0  # a writer that died before its first write
+        while (proc.is_alive() or reads == 0) and time.monotonic() < give_up:
             if not log.written():
                 continue
             log.read(out)

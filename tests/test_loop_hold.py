@@ -23,12 +23,13 @@ def test_a_longer_hold_stretches_the_horizon_by_twice_its_excess_and_ticks_on_ti
     assert steps[int(2.9 / 0.004)] > 1.0 and steps[-1] == 1.0  # a period less every 0.5 s: 3 s
 
 
-def test_a_stall_inside_a_tick_stretches_the_horizon_by_its_fraction_and_an_early_write_never_shrinks_it():
+def test_a_stall_inside_a_tick_stretches_the_horizon_by_its_fraction_and_jitter_or_an_early_write_do_not():
     hold = HoldEnvelope(0.008)
     assert hold.update(1.3) == pytest.approx(1.9)  # held 30 % long: 60 % more horizon
     hold = HoldEnvelope(0.008)
     assert hold.update(0.7) == 1.0  # the tick after a late one: the torque before held short
-    assert hold.update(1.02) == pytest.approx(1.06)  # a quiet host's jitter: within it
+    assert hold.update(1.08) == 1.0  # a quiet host's jitter: the one-step law
+    assert hold.update(1.12) == pytest.approx(1.36)  # past the tolerance, the whole excess counts
 
 
 def _variant(cfg, horizon_steps: float):

@@ -255,9 +255,8 @@ class ControlLoop:
         # After skipped periods the observer and the discrete law must step the time
         # that really passed, not one period.
         skipped = k - held.last_k - 1  # before the first tick too: a late start skips periods
-        dt_tick = self.dt * (skipped + 1) if held.last_k >= 0 else self.dt
-        if not self.lockstep:
-            dt_tick = self._state_interval(held, now, dt_tick)
+        by_deadlines = self.dt * (skipped + 1) if held.last_k >= 0 else self.dt
+        dt_tick = by_deadlines if self.lockstep else self._state_interval(held, now, by_deadlines)
         held.last_k = k
         theta_d, theta_d_dot = self._reference(k, t, held, dt_tick)
         theta, theta_dot, law_d, law_d_dot = held.theta, held.theta_dot, theta_d, theta_d_dot
@@ -267,6 +266,8 @@ class ControlLoop:
             law_d, law_d_dot = self._latency.reference_ahead(theta_d, theta_d_dot, ref.theta_ddot[k], clock_now, tick_at)
         if self._hold is not None:
             self._expect_hold(held, t_compute, dt_tick)
+        elif not self.lockstep:  # loop.hold_aware = false: the horizon the deadlines say, whatever the step
+            self.ctl.hold_steps = by_deadlines / dt_tick
         out = self.ctl.step(theta, theta_dot, law_d, law_d_dot, ref.theta_ddot[k], dt_tick, fresh=m.ok)
         if self._compensate:
             self._latency.torque_sent(theta, out.tau, out.f_used, ref.theta_ddot[k], dt_tick)

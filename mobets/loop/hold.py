@@ -14,9 +14,10 @@ held as long again, or longer, still does not overshoot; at one skipped deadline
 periods: at 1.5 times the hold NFTSM lost the path under a 3 s stall in
 tests/test_loop_stalls.py's rig, and at three times the excess the 125 Hz stalls of six
 more seeds tracked worse than at two), and comes back down by one period every DECAY_S of
-ticks (at 0.25 s NFTSM lost it under another stall's seed). On a quiet host the horizon is
-the one-step law's within the write's jitter, and lock-step (which holds every torque a
-period exactly) runs the one-step law to the bit.
+ticks (at 0.25 s NFTSM lost it under another stall's seed). A hold within TOLERANCE of a
+period (a quiet host's jitter) leaves the one-step law, and lock-step (which holds every
+torque a period exactly) runs it to the bit. After a long stall the horizon is long and
+comes down slowly: 30 ms at 250 Hz gives 23.5 periods, back to one in about 11 s.
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ from __future__ import annotations
 
 class HoldEnvelope:
     MARGIN = 2.0  # the horizon over the hold seen, in that hold's excess over a period
+    # A hold this little over a period is a quiet host's jitter (its reads and wake-ups
+    # move 0.1-0.4 ms), which overshoots by as little: the one-step law stays.
+    TOLERANCE = 0.1
     DECAY_S = 0.5  # a period of horizon less every 0.5 s (of ticks)
 
     def __init__(self, period_s: float):
@@ -32,6 +36,7 @@ class HoldEnvelope:
 
     def update(self, held_periods: float) -> float:
         """How many periods the torque before was held in; the law's horizon, in periods, out."""
-        stretched = held_periods + self.MARGIN * (held_periods - 1.0)
+        excess = held_periods - 1.0
+        stretched = held_periods + self.MARGIN * excess if excess > self.TOLERANCE else 1.0
         self.steps = max(stretched, self.steps - self._decay, 1.0)
         return self.steps

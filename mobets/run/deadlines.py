@@ -41,16 +41,18 @@ def judge_deadlines(result: dict, max_missed_fraction: float, lockstep: bool) ->
 WINDOW_S = 1.0  # the stretch the worst of a run is told over
 
 
-def worst_window(t: np.ndarray, skipped: np.ndarray, window_s: float = WINDOW_S) -> dict | None:
-    """The stretch of window_s from a tick that skipped the most deadlines, as
+def worst_window(t: np.ndarray, skipped: np.ndarray, period_s: float, window_s: float = WINDOW_S) -> dict | None:
+    """The stretch of window_s, from a deadline, that skipped the most deadlines, as
     {"from_s", "missed", "deadlines"}: a run under the budget overall can have lost a
-    second of its path to the host all the same. None without ticks. A tick's `skipped`
-    are the periods just before it, counted with it."""
+    second of its path to the host all the same. The skipped deadlines are put back on the
+    grid: a tick's `skipped` are the periods just before it. None without ticks."""
     if len(t) == 0:
         return None
-    missed = np.concatenate(([0.0], np.cumsum(np.nan_to_num(skipped))))
-    start = np.arange(len(t))
-    end = np.searchsorted(t, t + window_s, side="left")
-    in_window = missed[end] - missed[start]
-    i = int(np.argmax(in_window))
-    return {"from_s": float(t[i]), "missed": int(in_window[i]), "deadlines": int(end[i] - i + in_window[i])}
+    counts = np.nan_to_num(skipped).astype(int)
+    back = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)  # 0, 1, .. per tick
+    missed_at = np.sort(np.repeat(t, counts) - period_s * (back + 1))
+    starts = np.union1d(t, missed_at)
+    missed = np.searchsorted(missed_at, starts + window_s - 1e-9 * period_s) - np.searchsorted(missed_at, starts)
+    i = int(np.argmax(missed))
+    ran = np.searchsorted(t, starts[i] + window_s - 1e-9 * period_s) - np.searchsorted(t, starts[i])
+    return {"from_s": float(starts[i]), "missed": int(missed[i]), "deadlines": int(ran + missed[i])}

@@ -11,7 +11,6 @@ from mobets.core.config import MobetsConfig
 from mobets.exits import Exit, exit_for
 from mobets.loop.rows import columns, loop_health
 from mobets.metrics import run_metrics
-from mobets.run.deadlines import worst_window
 from mobets.run.request import RunRequest
 from mobets.timeseries import Timeseries
 
@@ -107,7 +106,6 @@ def metrics(cfg: MobetsConfig, req: RunRequest, result: dict, ts: Timeseries | N
         "achieved_rate_hz": ticks / wall if wall else None,
         "telemetry_dropped": dropped,
         "deactivate_errors": result.get("deactivate_errors", []),
-        "worst_second": worst_window(ts.time, ts["loop"][:, 2]) if ts is not None and not req.lockstep else None,
     }
     m["bus"] = result.get("bus", {})
     if result.get("robot") is not None:

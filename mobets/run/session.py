@@ -29,7 +29,7 @@ from mobets.loop.rows import WIDTH
 from mobets import log
 from mobets.outputs import prepare_out_dir, write_metrics, write_run
 from mobets.provenance import add_devices, write_provenance
-from mobets.run.deadlines import judge_deadlines
+from mobets.run.deadlines import judge_deadlines, worst_window
 from mobets.run.drain import Drain
 from mobets.run.emulator_process import EmulatorProcess, links, truth_of
 from mobets.run.partial import PartialRun
@@ -212,6 +212,9 @@ class RunSession:
         ts_path = timeseries(rows[on_path], truth, req.lockstep, kin) if on_path.any() else None
         m = metrics(cfg, req, result, ts_path, truth, self.dropped, self.status)
         m["loop"]["approach_s"] = float(-rows[0, 0]) if len(rows) and rows[0, 0] < 0 else 0.0
+        # over every tick, the approach's too (the total counts them): lock-step has no deadlines
+        m["loop"]["worst_second"] = worst_window(ts.time, ts["loop"][:, 2], 1.0 / req.rate_hz) \
+            if ts is not None and not req.lockstep else None
         m["cpu_percent_by_process"] = self.cpu.percent()
         # The run's files first: nothing the viewer does afterwards can lose them.
         if ts is not None:
