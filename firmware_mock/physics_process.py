@@ -139,7 +139,7 @@ class _FrameLoop:
         self.plant.y = np.array(spec.y0, dtype=float)
         self.command, self.wheels, self.state, self.flags, self.truth = command, wheels, state, flags, truth
         self.h = spec.frame_s
-        self.cmd, self.scratch = np.zeros(COMMAND_SIZE), np.zeros(COMMAND_SIZE)
+        self.cmd = np.zeros(COMMAND_SIZE)
         self.wheel_scratch = np.zeros(WHEELS_SIZE)
         self.cmd[STALL_AT] = math.inf
         self.out = np.empty(STATE_SIZE)
@@ -148,8 +148,9 @@ class _FrameLoop:
     def step(self, k: int, end_at: float = math.inf) -> float:
         """Frame k: integrate it with the command in force at `end_at` (its end on the
         monotonic clock), publish the state at its end."""
-        if self.command.read_at(end_at, self.scratch):
-            self.cmd[:] = self.scratch
+        # a log's read leaves its output as it was when nothing was written, and whole
+        # otherwise (command_log.py): the command is read straight into the one held
+        self.command.read_at(end_at, self.cmd)
         plant, cmd, out = self.plant, self.cmd, self.out
         if self.wheels.read_at(end_at, self.wheel_scratch):  # the boards' own process commands the wheels
             cmd[:WHEELS], cmd[N:N + WHEELS] = self.wheel_scratch[:WHEELS], self.wheel_scratch[WHEELS:2 * WHEELS]
