@@ -267,6 +267,8 @@ class LoopConfig(Frozen):
     # a real-time run that skipped more of its deadlines ends as an overrun (exit 8): it
     # tracked the host's stalls, not the controller (mobets/run/deadlines.py)
     max_missed_fraction: Annotated[float, Field(ge=0, le=1)] = 0.05
+    # ... or more of a second's: a burst the whole run's budget hides (the worst second)
+    max_missed_fraction_second: Annotated[float, Field(ge=0, le=1)] = 0.10
     start_tolerance_rad: Annotated[float, Field(gt=0, le=6.3)] = 0.3  # farther from theta_d(0): drive there first
     approach_rate_rad_s: Annotated[float, Field(gt=0, le=6.0)] = 1.0  # peak joint rate while driving there
     # move the measurements and the reference on to when the torque acts (docs/controllers.md)

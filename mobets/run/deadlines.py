@@ -8,14 +8,18 @@ says "completed" only in the sense that its reference ran out. Past
 written as any run's: the emulator's verdict on its own lag (exit 5) has a twin on the host.
 Lock-step has no deadlines, and a run that ended otherwise keeps its own outcome.
 
-The budget is over the whole run; the worst second of it is told beside (worst_window):
-a run that skipped 4.7 % of its deadlines, a fifth of them in its last second, lost the
-path there and is within the budget.
+A budget over the whole run hides a burst: a run that skipped 4.7 % of its deadlines, a
+fifth of them in its last second, lost the path there. So the worst second of it
+(worst_window) has a budget of its own, `loop.max_missed_fraction_second`: on the virtual
+host, stalls that skipped a tenth of a second's deadlines took the end effector 7 to 17 mm
+off the path within it.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from mobets.core.config import LoopConfig
 
 
 def missed_fraction(result: dict) -> float:
@@ -24,18 +28,30 @@ def missed_fraction(result: dict) -> float:
     return missed / (missed + ticks) if missed + ticks else 0.0
 
 
-def judge_deadlines(result: dict, max_missed_fraction: float, lockstep: bool) -> dict:
-    """The loop's result as it stands, or, for a completed real-time run past the budget,
-    ended as "overrun" with the one line that says so."""
+def judge_deadlines(result: dict, loop: LoopConfig, lockstep: bool, worst_second: dict | None = None) -> dict:
+    """The loop's result as it stands, or, for a completed real-time run past either budget
+    (the whole run's, its worst second's: worst_window's figure), ended as "overrun" with
+    the one line that says so."""
     if lockstep or result["exit"] != "completed":
         return result
     share = missed_fraction(result)
-    if share <= max_missed_fraction:
+    if share > loop.max_missed_fraction:
+        missed = result["missed"]
+        where = (f"{missed} of {missed + result['ticks']} deadlines ({100 * share:.1f} %; "
+                 f"loop.max_missed_fraction = {100 * loop.max_missed_fraction:g} %): the run tracked")
+    elif worst_second and (burst := _share(worst_second)) > loop.max_missed_fraction_second:
+        where = (f"{worst_second['missed']} of {worst_second['deadlines']} deadlines in the second from "
+                 f"t = {worst_second['from_s']:.1f} s ({100 * burst:.1f} %; loop.max_missed_fraction_second = "
+                 f"{100 * loop.max_missed_fraction_second:g} %): the run tracked there")
+    else:
         return result
-    reason = (f"the host missed {result['missed']} of {result['missed'] + result['ticks']} deadlines "
-              f"({100 * share:.1f} %; loop.max_missed_fraction = {100 * max_missed_fraction:g} %): the run tracked "
-              "the host's stalls, not the controller; give the loop a quieter host or a lower --rate")
+    reason = (f"the host missed {where} the host's stalls, not the controller; give the loop a quieter host "
+              "or a lower --rate")
     return {**result, "exit": "overrun", "exit_reason": reason}
+
+
+def _share(window: dict) -> float:
+    return window["missed"] / window["deadlines"] if window["deadlines"] else 0.0
 
 
 WINDOW_S = 1.0  # the stretch the worst of a run is told over

@@ -25,7 +25,7 @@ from mobets.loop.failure import LoopFailure
 from mobets.loop.monitor import LoopMonitor
 from mobets.loop.process import LoopHandle, start_loop
 from mobets.loop.spec import LoopSpec
-from mobets.loop.rows import WIDTH
+from mobets.loop.rows import WIDTH, columns
 from mobets import log
 from mobets.outputs import prepare_out_dir, write_metrics, write_run
 from mobets.provenance import add_devices, write_provenance
@@ -177,9 +177,16 @@ class RunSession:
         if lag is not None and len(rows):
             self.status["realtime_lag_ms"] = lag = lag_over_control(lag, truth, float(rows[0, 1]),
                                                                     float(rows[-1, 1]) + 1.0 / self.req.rate_hz)
-        result = judge_deadlines(self._judge_lag(drain.result, lag), self.cfg.loop.max_missed_fraction,
-                                 self.req.lockstep)
-        return self._write(result, rows, truth)
+        worst = self._worst_second(rows)
+        result = judge_deadlines(self._judge_lag(drain.result, lag), self.cfg.loop, self.req.lockstep, worst)
+        return self._write(result, rows, truth, worst)
+
+    def _worst_second(self, rows: np.ndarray) -> dict | None:
+        """Over every tick, the approach's too (the total counts them); lock-step has no deadlines."""
+        if self.req.lockstep or not len(rows):
+            return None
+        c = columns(rows)
+        return worst_window(c["t"][:, 0], c["skipped"][:, 0], 1.0 / self.req.rate_hz)
 
     def _judge_lag(self, result: dict, lag: dict | None) -> dict:
         """An emulator that fell behind the wall clock voids the run's real-time result: it
@@ -200,7 +207,7 @@ class RunSession:
                                          "loop": {"ticks": 0}})
         return failure.exit_code
 
-    def _write(self, result: dict, rows: np.ndarray, truth: dict | None) -> int:
+    def _write(self, result: dict, rows: np.ndarray, truth: dict | None, worst_second: dict | None) -> int:
         """The run's files, its summary at the terminal, the recording closed; the exit code."""
         from mobets.core.model import nominal_robot  # pinocchio: not before the emulator and the loop are started
         from mobets.core.model.kinematics import Kinematics
@@ -212,9 +219,7 @@ class RunSession:
         ts_path = timeseries(rows[on_path], truth, req.lockstep, kin) if on_path.any() else None
         m = metrics(cfg, req, result, ts_path, truth, self.dropped, self.status)
         m["loop"]["approach_s"] = float(-rows[0, 0]) if len(rows) and rows[0, 0] < 0 else 0.0
-        # over every tick, the approach's too (the total counts them): lock-step has no deadlines
-        m["loop"]["worst_second"] = worst_window(ts.time, ts["loop"][:, 2], 1.0 / req.rate_hz) \
-            if ts is not None and not req.lockstep else None
+        m["loop"]["worst_second"] = worst_second
         m["cpu_percent_by_process"] = self.cpu.percent()
         # The run's files first: nothing the viewer does afterwards can lose them.
         if ts is not None:
