@@ -42,6 +42,7 @@ from mobets.core.plant import FRAME_SIZE, N, Plant
 from mobets.firmware_mock.truth import RawTruth, append_raw_rows
 
 from mobets.core.config import MobetsConfig, ScenarioConfig
+from mobets.core.process_exit import skip_final_collection
 
 STATE_SIZE = FRAME_SIZE  # the state block holds one frame: t, y = [theta, theta_dot, pose], f, tau
 # torque, holding, and a stall: at robot time STALL_AT the process stops for STALL_S (a
@@ -206,6 +207,7 @@ def _serve(spec: PhysicsSpec, command: CommandLog, wheels: CommandLog, state: Se
             truth.close()
         if block is not None:
             block.close()
+        skip_final_collection()  # the emulator's stop waits for this process's end
 
 
 class PhysicsProcess:

@@ -45,6 +45,7 @@ from mobets.firmware_mock.realtime import RealtimeClock
 from mobets.firmware_mock.robot import EmulatedRobot
 
 from mobets.core.config import MobetsConfig, ScenarioConfig
+from mobets.core.process_exit import skip_final_collection
 
 STOP = 0  # the flag's slot
 POLL_S = 0.05  # how often the child looks at its link and its parent
@@ -110,6 +111,7 @@ def _serve(spec: WheelsSpec, state: Seqlock, wheels: CommandLog, clock_name: str
         with robot.lock:
             robot.clock.publish_torques()
         clock.close()
+        skip_final_collection()  # the emulator's stop waits for this process's end
 
 
 class WheelsProcess:

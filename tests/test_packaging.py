@@ -75,7 +75,7 @@ def test_an_installed_wheel_runs_outside_the_source_tree(wheel, tmp_path):
                             "print(c.DEFAULT_CONFIG)"], cwd=work, env=env, capture_output=True, text=True, check=True)
     package, config = where.stdout.split()
     assert Path(package).is_relative_to(site) and Path(config).is_relative_to(site)
-    run = subprocess.run([sys.executable, "-c", "from mobets.cli import main; main()", "run", "--emulate", "--lockstep",
+    run = subprocess.run([sys.executable, "-c", "from mobets.cli import console_main; console_main()", "run", "--emulate", "--lockstep",
                           "--duration", "1", "--out", str(work / "run")],
                          cwd=work, env=env, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]

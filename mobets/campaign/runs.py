@@ -86,7 +86,7 @@ def _lockstep(spec: RunSpec, folder: Path, root: Path) -> dict:
     log_path = root / LOGS_DIR / f"{spec.run_id}.log"
     log_path.parent.mkdir(parents=True, exist_ok=True)
     with log_path.open("w") as log:
-        done = subprocess.run([sys.executable, "-c", "from mobets.cli import main; main()", *lockstep_argv(spec, folder)],
+        done = subprocess.run([sys.executable, "-c", "from mobets.cli import console_main; console_main()", *lockstep_argv(spec, folder)],
                               stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, timeout=LOCKSTEP_TIMEOUT_S)
     try:
         return json.loads((folder / METRICS_FILE).read_text())

@@ -11,6 +11,7 @@ from mobets.cli.commands import emulate, report, run, simulate, urdf
 from mobets.cli.campaign import sweep, tune
 from mobets.cli.lab import bench, check, jog, ports, scan, setup
 from mobets.core.config import ConfigError
+from mobets.core.process_exit import skip_final_collection
 from mobets.drivers.dynamixel.errors import DynamixelError
 from mobets.drivers.transport import TransportError
 from mobets.drivers.wheels.errors import WheelBusError
@@ -85,3 +86,12 @@ def main(argv: list[str] | None = None) -> None:
             raise
         say.error(f"{type(e).__name__}: {e} (set MOBETS_DEBUG=1 for the traceback)", extra={"label": "internal error"})
         sys.exit(EXIT_FAILURE)
+
+
+def console_main() -> None:
+    """The `mobets` script: main(), and an exit without the last garbage collection
+    (core/process_exit.py). Not main(): a test calls that in a process that goes on."""
+    try:
+        main()
+    finally:
+        skip_final_collection()

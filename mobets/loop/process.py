@@ -13,6 +13,7 @@ import multiprocessing as mp
 import os
 from dataclasses import dataclass
 
+from mobets.core.process_exit import skip_final_collection
 from mobets.loop.spec import Links, LoopSpec
 
 
@@ -43,7 +44,10 @@ class LoopHandle:
 def _child_main(*args) -> None:
     from mobets.loop.child import run_child  # imported in the child alone: the parent never needs it
 
-    run_child(*args)
+    try:
+        run_child(*args)
+    finally:
+        skip_final_collection()  # the run waits for this process's end
 
 
 def start_loop(spec: LoopSpec) -> LoopHandle:
