@@ -10,7 +10,9 @@ e-manual's units, not from mobets.drivers.dynamixel.units, so a wrong conversion
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
+from unittest import mock
 
 import pytest
 from dynamixel_sdk import COMM_RX_TIMEOUT
@@ -301,6 +303,43 @@ def test_deactivate_after_an_interrupted_transaction_disables_every_servo(make_r
     assert not any(d.torque_enabled for d in rig.devices.values())
     assert all(goal_raw(d) == 0 for d in rig.devices.values())
     assert rig.arm.state is Lifecycle.INACTIVE
+
+
+@PROTOCOLS
+def test_deactivate_after_a_finished_transaction_does_not_listen_to_a_quiet_line(make_rig, protocol):
+    """A run that ended on its own leaves no transaction open: the torque off goes out at
+    once, without first listening to the line for a status's timeout (a quarter second
+    at this rig's margin, as at the end of every lock-step run)."""
+    rig = make_rig(protocol)
+    rig.arm.configure()
+    rig.arm.activate()
+    rig.arm.read()
+    transport = rig.arm.port.transport
+    with mock.patch.object(transport, "read", wraps=transport.read) as read:
+        assert rig.arm.port.abandon_transaction() == 0
+    read.assert_not_called()
+    rig.arm.deactivate()
+    assert not any(d.torque_enabled for d in rig.devices.values())
+
+
+@PROTOCOLS
+def test_a_late_status_left_on_the_line_is_dropped_before_the_torque_off(make_rig, protocol):
+    """A read that timed out (the SDK marks the port free) and whose status came after:
+    the bytes wait on the line, and the torque off's confirmations must not be read
+    from them."""
+    rig = make_rig(protocol)
+    rig.arm.configure()
+    rig.arm.activate()
+    ph, port = rig.arm.tx.ph, rig.arm.port
+    address = table_for(protocol)["Present Position"].address
+    assert ph.readTx(port, 1, address, 4 if protocol == 2 else 2) == 0
+    port.is_using = False  # what the SDK's timeout leaves
+    give_up = time.monotonic() + 5.0
+    while not port.getBytesAvailable() and time.monotonic() < give_up:
+        time.sleep(0.001)
+    assert port.abandon_transaction() > 0 and not port.getBytesAvailable()
+    rig.arm.deactivate()  # raises if any servo did not confirm
+    assert not any(d.torque_enabled for d in rig.devices.values())
 
 
 @PROTOCOLS

@@ -89,7 +89,13 @@ class TransportPortHandler(PortHandler):
         (every later call, the torque off included, returns COMM_PORT_BUSY) and the reply
         still on its way (it would pass for the answer to the next instruction). So: the
         flag down, then the line read and dropped until it has been quiet for one status's
-        timeout, at most max_wait_s. Returns the bytes dropped."""
+        timeout, at most max_wait_s. Returns the bytes dropped.
+
+        With no transaction open and nothing on the line (a run that ended on its own),
+        it returns at once: the quiet wait would hold every torque off back by a status's
+        timeout (50 ms on the robot, a quarter second in lock-step)."""
+        if not self.is_using and not self._framer.pending and not self.transport.in_waiting:
+            return 0
         self.is_using = False
         dropped = self._framer.pending
         self._framer.reset()
