@@ -15,13 +15,15 @@ class Exit(IntEnum):
     NOT_READY = 6  # a lab command found the robot not ready: no servo found, a check failed, a write not read back
     INCOMPLETE = 7  # mobets sweep: some runs did not finish (their rows say why); the same command again runs them
     OVERRUN = 8  # mobets run in real time: the host missed more deadlines than loop.max_missed_fraction
+    OFF_LOCKSTEP = 9  # mobets run --against-lockstep: real time tracked worse than its lock-step twin
     INTERRUPTED = 130  # Ctrl-C, as a shell reports SIGINT
 
 
 # A finished run's outcome (metrics.json `exit`, which the loop sets) and its exit code.
 # "stopped": the parent asked the loop to stop, which only its emulator-lag watch does.
 OUTCOME_EXIT = {"completed": Exit.OK, "safe_stop": Exit.SAFE_STOP, "emulator_lag": Exit.EMULATOR_LAG,
-                "stopped": Exit.EMULATOR_LAG, "overrun": Exit.OVERRUN, "interrupted": Exit.INTERRUPTED}
+                "stopped": Exit.EMULATOR_LAG, "overrun": Exit.OVERRUN, "off_lockstep": Exit.OFF_LOCKSTEP,
+                "interrupted": Exit.INTERRUPTED}
 
 
 def exit_for(outcome: str) -> Exit:

@@ -50,10 +50,13 @@ def simulate(config_path, scenario_file, controller, duration, rate, out_dir, vi
 @controller_option
 @run_options("run", "loop.rate_hz on a serial bus; lower over XBee", "runs/<time>-<mode>-<controller>")
 @emulation_options(within_run=True)
+@click.option("--against-lockstep", is_flag=True,
+              help="With --emulate in real time: run it once more in lock-step, with the delays this run measured, "
+                   "and judge this run's tracking by it (exit 9 past loop.max_rms_over_lockstep).")
 @viewer_option
 @set_option
 def run(config_path, emulate, port, can_spec, scenario_file, controller, duration, rate, out_dir, lockstep, faults,
-        servos, protocol, link, no_wire_time, latency_ms, viewer, overrides):
+        servos, protocol, link, no_wire_time, latency_ms, against_lockstep, viewer, overrides):
     """Run the hard-timed control loop on the emulator (--emulate) or on the robot (--port)."""
     from mobets.outputs import default_out_dir
     from mobets.run.request import RunRequest, default_rate
@@ -65,6 +68,9 @@ def run(config_path, emulate, port, can_spec, scenario_file, controller, duratio
         raise click.UsageError("--lockstep, --fault, --servo, --scenario and --no-wire-time need --emulate")
     if latency_ms is not None and not lockstep:
         raise click.UsageError("--latency-ms needs --lockstep: a real-time run has delays of its own")
+    if against_lockstep and (not emulate or lockstep):
+        raise click.UsageError("--against-lockstep needs --emulate in real time (without --lockstep): "
+                               "it judges a real-time run by its lock-step twin")
     if port is not None and can_spec is None:
         raise click.UsageError("--port needs --can IFACE:CHANNEL for the wheel boards, e.g. --can slcan:/dev/ttyACM0")
     cfg = load_config(config_path, overrides)
@@ -76,7 +82,8 @@ def run(config_path, emulate, port, can_spec, scenario_file, controller, duratio
     emulation = emulation_request(click.get_current_context().params, rate) if emulate else None
     req = RunRequest(controller=controller, duration_s=duration or cfg.trajectory.duration_s, rate_hz=rate,
                      out_dir=out_dir or default_out_dir(mode, controller), port=port, can=can_spec, emulation=emulation,
-                     scenario_name=scenario.name if scenario is not None else None, viewer=viewer, scenario=scenario)
+                     scenario_name=scenario.name if scenario is not None else None, viewer=viewer, scenario=scenario,
+                     against_lockstep=against_lockstep)
     sys.exit(run_loop(cfg, req))
 
 

@@ -269,6 +269,9 @@ class LoopConfig(Frozen):
     max_missed_fraction: Annotated[float, Field(ge=0, le=1)] = 0.05
     # ... or more of a second's: a burst the whole run's budget hides (the worst second)
     max_missed_fraction_second: Annotated[float, Field(ge=0, le=1)] = 0.10
+    # --against-lockstep: real time's RMS after convergence at most this many times its
+    # lock-step twin's, or the run ends off lock-step (exit 9; mobets/run/lockstep_twin.py)
+    max_rms_over_lockstep: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 1.5
     start_tolerance_rad: Annotated[float, Field(gt=0, le=6.3)] = 0.3  # farther from theta_d(0): drive there first
     approach_rate_rad_s: Annotated[float, Field(gt=0, le=6.0)] = 1.0  # peak joint rate while driving there
     # move the measurements and the reference on to when the torque acts (docs/controllers.md)

@@ -31,6 +31,7 @@ class RunRequest:
     scenario_name: str | None = None
     viewer: ViewerSpec = ViewerSpec("none")
     scenario: ScenarioConfig | None = None  # --emulate: the emulated robot's, for the run folder
+    against_lockstep: bool = False  # real time: judged against its lock-step twin (run/lockstep_twin.py)
 
     @property
     def emulate(self) -> bool:

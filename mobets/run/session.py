@@ -32,6 +32,7 @@ from mobets.provenance import add_devices, write_provenance
 from mobets.run.deadlines import judge_deadlines, worst_window
 from mobets.run.drain import Drain
 from mobets.run.emulator_process import EmulatorProcess, links, truth_of
+from mobets.run.lockstep_twin import against_line, compare, off_reason, run_twin, twin_request
 from mobets.run.partial import PartialRun
 from mobets.run.request import RunRequest
 from mobets.run.results import delays_line, emulator_line, header, loop_line, metrics, timeseries
@@ -42,7 +43,8 @@ from mobets.telemetry.ring import TelemetryRing
 from mobets.timeseries import Timeseries
 
 # A run that ran but did not work says why in one line, under its kind.
-ERROR_LABELS = {Exit.EMULATOR_LAG: "emulator lag", Exit.SAFE_STOP: "safe stop", Exit.OVERRUN: "overrun"}
+ERROR_LABELS = {Exit.EMULATOR_LAG: "emulator lag", Exit.SAFE_STOP: "safe stop", Exit.OVERRUN: "overrun",
+                Exit.OFF_LOCKSTEP: "off lock-step"}
 RING_SECONDS = 2.0  # the consumer may fall this far behind before the loop drops rows
 TELEMETRY_NICE = 10
 
@@ -228,11 +230,35 @@ class RunSession:
             write_metrics(req.out_dir, m)
         add_devices(req.out_dir, m.get("robot"))
         self._report(m, result)
+        if self.req.against_lockstep and result["exit"] == "completed" and "tracking" in m:
+            result = self._against_lockstep(m, result)
         self._close_recording(m, ts if truth is not None else None)
         code = exit_for(result["exit"])
         if (kind := ERROR_LABELS.get(code)) is not None:
             log.get().error(result["exit_reason"], extra={"label": kind})
         return code
+
+    def _against_lockstep(self, m: dict, result: dict) -> dict:
+        """The run once more in lock-step, with the delays this one measured; the
+        comparison in metrics.json and at the terminal, and the result ended off
+        lock-step when real time tracked worse (run/lockstep_twin.py)."""
+        delays = m["loop"].get("delays_ms")
+        latency = twin_request(self.req.emulation, delays, self.req.rate_hz).latency_ms
+        log.get().info(f"the same run in lock-step, to judge this one by (--latency-ms "
+                       f"{','.join(f'{x:.2f}' for x in latency) if latency else 'none'})")
+        try:
+            with sigterm_as_interrupt():  # the twin ends as an interrupted run, and this one goes on to its files
+                twin = run_twin(self.req, delays)
+        except KeyboardInterrupt:
+            twin = {"exit": "interrupted", "exit_reason": "the lock-step twin was interrupted"}
+        comparison = compare(m, twin, self.cfg.loop, latency)
+        m["against_lockstep"] = comparison
+        print(against_line(comparison))
+        if comparison["verdict"] == "off":
+            result = {**result, "exit": "off_lockstep", "exit_reason": off_reason(comparison)}
+            m.update(exit=result["exit"], exit_reason=result["exit_reason"], exit_code=int(exit_for(result["exit"])))
+        write_metrics(self.req.out_dir, m)
+        return result
 
     def _report(self, m: dict, result: dict) -> None:
         if "tracking" in m:

@@ -1,0 +1,139 @@
+"""A real-time run judged by its lock-step twin (mobets/run/lockstep_twin.py): the twin is
+the same run, asked for whole, in lock-step with the delays the real-time run measured;
+real time must converge where the twin does and track within loop.max_rms_over_lockstep
+times its RMS after convergence, or the run ends off lock-step, exit 9."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from hypothesis import given, strategies as st
+
+from mobets.cli import cli
+from mobets.cli.options import emulation_request
+from mobets.core.config import LoopConfig
+from mobets.emulation import EmulationRequest
+from mobets.exits import Exit, exit_for
+from mobets.run.lockstep_twin import against_line, compare, off_reason, twin_argv, twin_request
+from mobets.run.request import RunRequest
+from run_rig import _assert_no_traceback, _metrics, _realtime_run, _run
+
+LOOP = LoopConfig(rate_hz=250)
+DELAYS = {"read": 0.0, "write": 1.84, "wheels": 0.13}
+
+
+def _request(**emulation) -> RunRequest:
+    asked = EmulationRequest(config_path=Path("lab.toml"), scenario_path=Path("configs/scenarios/heavy.toml"),
+                             overrides=("controller.boundary_layer=0.01",), protocol=1, faults=("drop:bus=can,p=0.01",),
+                             rate_hz=250.0, **emulation)
+    return RunRequest(controller="nftsm", duration_s=3.0, rate_hz=250.0, out_dir=Path("/tmp/rt"), emulation=asked,
+                      against_lockstep=True)
+
+
+def test_the_twin_is_the_same_emulation_in_lockstep_with_the_delays_measured():
+    asked = _request().emulation
+    twin = twin_request(asked, DELAYS, 250.0)
+    assert twin.lockstep and twin.latency_ms == (0.0, 1.84, 0.13)
+    assert twin == EmulationRequest(**{**asked.__dict__, "lockstep": True, "latency_ms": (0.0, 1.84, 0.13)})
+    # lock-step plays delays within a period only (4 ms at 250 Hz): longer ones are not played
+    assert twin_request(asked, {"read": 0.0, "write": 4.5, "wheels": 0.1}, 250.0).latency_ms is None
+    assert twin_request(asked, None, 250.0).latency_ms is None
+
+
+def test_the_twins_command_line_asks_for_the_twin_whole():
+    req = _request()
+    command = cli.commands["run"]
+    argv = twin_argv(req, DELAYS)
+    assert argv[0] == "run"
+    with command.make_context("run", argv[1:]) as ctx:
+        params = ctx.params
+    assert params["emulate"] and params["lockstep"] and not params["against_lockstep"]
+    assert params["controller"] == "nftsm" and params["duration"] == 3.0
+    assert params["out_dir"] == Path("/tmp/rt/lockstep") and params["viewer"].mode == "none"
+    assert emulation_request(params, params["rate"]) == twin_request(req.emulation, DELAYS, 250.0)
+
+
+def _tracked(rms_after: float | None, converged: bool = True, exit: str = "completed") -> dict:
+    steady = {"from_s": 1.2, "rms_mm": rms_after, "max_mm": 0.4} if rms_after is not None else None
+    return {"exit": exit, "tracking": {"converged": converged, "ee_rms_mm_after_convergence": rms_after,
+                                       "steady": steady}}
+
+
+def test_real_time_within_the_budget_of_its_twin_is_kept():
+    c = compare(_tracked(0.208), _tracked(0.169), LOOP, (0.0, 1.84, 0.13))
+    assert c["verdict"] == "within" and c["ratio"] == pytest.approx(0.208 / 0.169)
+    assert c["latency_ms"] == [0.0, 1.84, 0.13] and c["dir"] == "lockstep"
+    assert against_line(c) == ("  against lock-step: real time 0.208 mm RMS after convergence, steady 0.208 / "
+                               "0.400 max; lock-step 0.169 mm RMS after convergence, steady 0.169 / 0.400 max "
+                               "(x1.23); in lockstep/")
+
+
+def test_real_time_past_the_budget_or_unconverged_where_the_twin_converged_is_off():
+    off = compare(_tracked(0.94), _tracked(0.19), LOOP, None)
+    assert off["verdict"] == "off" and exit_for("off_lockstep") is Exit.OFF_LOCKSTEP == 9
+    assert off_reason(off).startswith("real time tracked 0.940 mm RMS after convergence, 4.95x its lock-step twin's "
+                                      "0.190 mm (loop.max_rms_over_lockstep = 1.5) with the same delays")
+    lost = compare(_tracked(None, converged=False), _tracked(0.19), LOOP, None)
+    assert lost["verdict"] == "off" and lost["ratio"] is None
+    assert off_reason(lost).startswith("real time never converged, where its lock-step twin did (0.190 mm")
+    # neither converged: the controller's, not the machine's
+    assert compare(_tracked(None, False), _tracked(None, False), LOOP, None)["verdict"] == "within"
+
+
+def test_a_twin_that_did_not_complete_judges_nothing():
+    for twin in ({"exit": "no_metrics", "exit_reason": "the lock-step twin wrote no metrics (exit 4: ...)"},
+                 _tracked(0.19, exit="safe_stop"), {"exit": "interrupted", "exit_reason": "interrupted"}):
+        c = compare(_tracked(5.0, converged=False), twin, LOOP, None)
+        assert c["verdict"] == "no_twin"
+        assert against_line(c) == f"  against lock-step: no comparison ({twin.get('exit_reason')})"
+
+
+@given(st.floats(0.01, 100), st.floats(0.01, 100), st.floats(0.01, 100), st.floats(0.1, 10))
+def test_a_worse_real_time_never_mends_the_verdict(rms, more, twin_rms, budget):
+    loop = LOOP.model_copy(update={"max_rms_over_lockstep": budget})
+    before = compare(_tracked(rms), _tracked(twin_rms), loop, None)["verdict"]
+    after = compare(_tracked(rms + more), _tracked(twin_rms), loop, None)["verdict"]
+    assert not (before == "off" and after == "within")
+    assert compare(_tracked(twin_rms), _tracked(twin_rms), loop, None)["verdict"] == ("within" if budget >= 1 else "off")
+
+
+# --- end to end: the real stack over ptys, both runs ---------------------------------------
+
+CASES = {  # the budget, the exit, the outcome
+    "within": ([], 0, "completed"),
+    "off": (["--set", "loop.max_rms_over_lockstep=0.01"], 9, "off_lockstep"),
+}
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_a_real_time_run_is_judged_by_its_lockstep_twin(tmp_path, case):
+    """2 s at 250 Hz in real time, then the same in lock-step with its delays, in
+    <out>/lockstep/. Within the budget it completes; under an impossible one (a hundredth
+    of the twin's RMS) it ends off lock-step, exit 9, in one line, its files written."""
+    settings, code, outcome = CASES[case]
+    out = tmp_path / "rt"
+    r = _realtime_run(["run", "--emulate", "--viewer", "none", "--rate", "250", "--duration", "2",
+                       "--against-lockstep", *settings], out, Path.cwd())
+    assert r.returncode == code, r.stderr
+    _assert_no_traceback(r.stderr)
+    m = _metrics(out)
+    c = m["against_lockstep"]
+    twin = _metrics(out / "lockstep")
+    assert twin["lockstep"] and twin["exit"] == "completed" and twin["duration_s"] == 2.0
+    assert c["lockstep"]["rms_after_mm"] == twin["tracking"]["ee_rms_mm_after_convergence"]
+    assert c["realtime"]["rms_after_mm"] == m["tracking"]["ee_rms_mm_after_convergence"]
+    delays = m["loop"]["delays_ms"]
+    assert c["latency_ms"] == pytest.approx([delays["read"], delays["write"], delays["wheels"]])
+    assert m["exit"] == outcome and m["exit_code"] == code
+    assert "  against lock-step: real time " in r.stdout
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("mobets: off lock-step: ")]
+    assert lines == ([f"mobets: off lock-step: {m['exit_reason']}"] if case == "off" else []), r.stderr
+    assert m["emulator"]["torque_on_at_exit"] == []
+
+
+def test_against_lockstep_needs_a_real_time_emulated_run(tmp_path):
+    for extra in (["--emulate", "--lockstep"], ["--port", "/dev/null", "--can", "slcan:/dev/null"]):
+        r = _run(["run", *extra, "--against-lockstep", "--out", tmp_path / "x"], cwd=Path.cwd())
+        assert r.returncode == 2 and "--against-lockstep needs --emulate in real time" in r.stderr, r.stderr
+        _assert_no_traceback(r.stderr)
