@@ -211,7 +211,7 @@ def test_too_long_without_a_good_read_ends_in_a_safe_stop(rig, lockstep):
     assert res.exit_reason.startswith("no good read for "), res.exit_reason
     assert "ms at t = " in res.exit_reason and "servo(s) 2 did not answer" in res.exit_reason
     ms = float(res.exit_reason.split("no good read for ")[1].split(" ms")[0])
-    assert ms > 20.0
+    assert ms >= 20.0  # past the budget: the figure is rounded to a tenth of a ms (20.04 reads 20.0)
     assert "hung or starved host" not in res.exit_reason  # the loop kept reading: the devices went quiet
     r.assert_shut_down()
     assert 0 < r.hw.calls["read"] - 40 < 100  # it did not wait for the consecutive budget
