@@ -323,6 +323,24 @@ def test_deactivate_after_a_finished_transaction_does_not_listen_to_a_quiet_line
 
 
 @PROTOCOLS
+def test_after_a_read_that_timed_out_the_line_is_listened_to_before_the_torque_off(make_rig, protocol):
+    """The servos' statuses lost (or late, still on their way): the SDK frees the port at
+    its timeout, and the torque off must not take a late status for its confirmation."""
+    rig = make_rig(protocol)
+    rig.arm.configure()
+    rig.arm.activate()
+    ph, port = rig.arm.tx.ph, rig.arm.port
+    address = table_for(protocol)["Present Position"].address
+    rig.dropper.drop_next = 1
+    _, result, _ = (ph.read4ByteTxRx if protocol == 2 else ph.read2ByteTxRx)(port, 1, address)
+    assert result == COMM_RX_TIMEOUT and not port.is_using
+    transport = port.transport
+    with mock.patch.object(transport, "read", wraps=transport.read) as read:
+        port.abandon_transaction()
+    read.assert_called()
+
+
+@PROTOCOLS
 def test_a_late_status_left_on_the_line_is_dropped_before_the_torque_off(make_rig, protocol):
     """A read that timed out (the SDK marks the port free) and whose status came after:
     the bytes wait on the line, and the torque off's confirmations must not be read

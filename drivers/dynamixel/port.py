@@ -91,10 +91,12 @@ class TransportPortHandler(PortHandler):
         flag down, then the line read and dropped until it has been quiet for one status's
         timeout, at most max_wait_s. Returns the bytes dropped.
 
-        With no transaction open and nothing on the line (a run that ended on its own),
-        it returns at once: the quiet wait would hold every torque off back by a status's
-        timeout (50 ms on the robot, a quarter second in lock-step)."""
-        if not self.is_using and not self._framer.pending and not self.transport.in_waiting:
+        With no transaction open, the last one answered in time and nothing on the line
+        (a run that ended on its own), it returns at once: the quiet wait would hold every
+        torque off back by a status's timeout (50 ms on the robot, a quarter second in
+        lock-step). After a status that timed out (the SDK frees the port then), the
+        status may still be on its way, and is waited for."""
+        if not (self.is_using or self._fired or self._framer.pending or self.transport.in_waiting):
             return 0
         self.is_using = False
         dropped = self._framer.pending
