@@ -7,7 +7,8 @@
 - the loop's process: the first signal stops the loop, the rest are ignored, so that a
   second Ctrl-C cannot cut the deactivation short (`interrupt_once`, `hold_signals`); and
   its parent's death is a SIGTERM too (`terminate_with_parent`);
-- `mobets emulate`: either signal sets an event that ends the serving (`stop_event`).
+- `mobets emulate`: either signal sets an event that ends the serving (`stop_event`); as
+  `mobets run`'s child, its parent's death is a SIGTERM too (`terminate_with_parent`).
 
 The device side (firmware_mock) imports nothing of the app; its children handle theirs
 where they start (wheels_process.py, physics_process.py).
@@ -68,9 +69,10 @@ def install_interrupt_once() -> None:
 
 
 def terminate_with_parent(parent_pid: int) -> None:
-    """The loop's process gets a SIGTERM when its parent dies (a SIGKILL of `mobets run`
-    alone): it stops and switches the motors off, rather than drive the trajectory to its
-    end with nobody watching. Linux only; elsewhere the devices' watchdogs remain."""
+    """A SIGTERM when the parent dies (a SIGKILL of `mobets run` alone). The loop's process
+    stops and switches the motors off, rather than drive the trajectory to its end with
+    nobody watching; the emulator `run` started stops serving. Linux only; elsewhere the
+    devices' watchdogs remain."""
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)

@@ -168,3 +168,46 @@ def test_the_emulator_killed_mid_run_is_a_safe_stop_with_the_run_written(work):
 
 
 # -- bad input --------------------------------------------------------------------------------
+
+
+PARENT = """
+import subprocess, sys, time
+emulator = subprocess.Popen([sys.argv[1], "emulate", "--host-watches", "--print-ports", "--lockstep"],
+                            stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, start_new_session=True, text=True)
+print(emulator.pid, emulator.stdout.readline().strip(), flush=True)
+time.sleep(120)
+"""
+
+
+def _gone(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return any(line.startswith("State:") and "Z" in line.split()[1] for line in f)  # a zombie has ended
+    except FileNotFoundError:
+        return True
+
+
+def test_the_emulator_of_a_run_killed_with_sigkill_stops_serving(work):
+    """`mobets run --emulate` starts its emulator in a session of its own (a terminal's
+    Ctrl-C must reach the loop first), where it serves until told to stop: a run killed
+    outright left it serving for ever. Its parent's death is a SIGTERM to it now."""
+    import subprocess
+    import sys
+
+    from run_rig import MOBETS
+
+    parent = subprocess.Popen([sys.executable, "-c", PARENT, str(MOBETS)], stdout=subprocess.PIPE, text=True)
+    emulator = None
+    try:
+        emulator = int(parent.stdout.readline().split()[0])  # printed once its ports are up
+        parent.kill()
+        parent.wait()
+        give_up = time.monotonic() + 30.0
+        while not _gone(emulator) and time.monotonic() < give_up:
+            time.sleep(0.05)
+        assert _gone(emulator), "the emulator served on after its run was killed"
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+        if emulator is not None and not _gone(emulator):
+            os.kill(emulator, signal.SIGKILL)

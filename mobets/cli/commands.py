@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -18,7 +19,7 @@ from mobets.cli.options import (
     viewer_option,
 )
 from mobets.core.config import DEFAULT_CONFIG, ConfigError, load_config, load_scenario, scenario_path
-from mobets.signals import sigterm_as_interrupt
+from mobets.signals import sigterm_as_interrupt, terminate_with_parent
 
 
 @click.command(short_help="Simulate the closed loop in one process.")
@@ -112,6 +113,10 @@ def emulate(config_path, scenario_file, protocol, link, faults, servos, lockstep
     if latency_ms is not None and not lockstep:
         raise click.UsageError("--latency-ms needs --lockstep: in real time the delays are the machine's own")
     request = emulation_request(click.get_current_context().params, rate)
+    if host_watches:
+        # `mobets run`'s child, in a session of its own: it serves until told, so a run
+        # killed (SIGKILL, a twin's SIGTERM at its start) would leave it serving for ever
+        terminate_with_parent(os.getppid())
     sys.exit(run_emulate(cfg, scenario, request, truth_path, print_ports, status_path, own_watch=not host_watches))
 
 
