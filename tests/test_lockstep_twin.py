@@ -15,7 +15,7 @@ from mobets.cli.options import emulation_request
 from mobets.core.config import LoopConfig
 from mobets.emulation import EmulationRequest
 from mobets.exits import Exit, exit_for
-from mobets.run.lockstep_twin import against_line, compare, off_reason, twin_argv, twin_request
+from mobets.run.lockstep_twin import against_line, compare, off_reason, playable, twin_argv, twin_request, unplayable
 from mobets.run.request import RunRequest
 from run_rig import _assert_no_traceback, _metrics, _realtime_run, _run
 
@@ -33,31 +33,38 @@ def _request(**emulation) -> RunRequest:
 
 def test_the_twin_is_the_same_emulation_in_lockstep_with_the_delays_measured():
     asked = _request().emulation
-    twin = twin_request(asked, DELAYS, 250.0)
-    assert twin.lockstep and twin.latency_ms == (0.0, 1.84, 0.13)
+    latency = playable(DELAYS, 250.0)
+    assert latency == (0.0, 1.84, 0.13)
+    twin = twin_request(asked, latency)
     assert twin == EmulationRequest(**{**asked.__dict__, "lockstep": True, "latency_ms": (0.0, 1.84, 0.13)})
-    # lock-step plays delays within a period only (4 ms at 250 Hz): longer ones are not played
-    assert twin_request(asked, {"read": 0.0, "write": 4.5, "wheels": 0.1}, 250.0).latency_ms is None
-    assert twin_request(asked, None, 250.0).latency_ms is None
+    # lock-step plays delays within a period only (4 ms at 250 Hz): a run with longer ones has no twin
+    assert playable({"read": 0.0, "write": 4.5, "wheels": 0.1}, 250.0) is None
+    assert playable({"read": 0.0, "write": 1.0, "wheels": 4.2}, 250.0) is None
+    assert playable(None, 250.0) is None
+    c = unplayable({"read": 0.0, "write": 4.5, "wheels": 0.1}, 250.0, LOOP)
+    assert c["verdict"] == "no_twin" and against_line(c) == (
+        "  against lock-step: no comparison (its servos' state was 4.50 ms old when its torque acted, its boards' "
+        "4.60 ms, and lock-step plays delays within a period (4.00 ms) only)")
 
 
 def test_the_twins_command_line_asks_for_the_twin_whole():
     req = _request()
     command = cli.commands["run"]
-    argv = twin_argv(req, DELAYS)
+    argv = twin_argv(req, playable(DELAYS, 250.0))
     assert argv[0] == "run"
     with command.make_context("run", argv[1:]) as ctx:
         params = ctx.params
     assert params["emulate"] and params["lockstep"] and not params["against_lockstep"]
     assert params["controller"] == "nftsm" and params["duration"] == 3.0
     assert params["out_dir"] == Path("/tmp/rt/lockstep") and params["viewer"].mode == "none"
-    assert emulation_request(params, params["rate"]) == twin_request(req.emulation, DELAYS, 250.0)
+    assert emulation_request(params, params["rate"]) == twin_request(req.emulation, (0.0, 1.84, 0.13))
 
 
-def _tracked(rms_after: float | None, converged: bool = True, exit: str = "completed") -> dict:
-    steady = {"from_s": 1.2, "rms_mm": rms_after, "max_mm": 0.4} if rms_after is not None else None
-    return {"exit": exit, "tracking": {"converged": converged, "ee_rms_mm_after_convergence": rms_after,
-                                       "steady": steady}}
+def _tracked(rms: float, converged: bool = True, exit: str = "completed") -> dict:
+    """metrics.json's tracking as metrics.py writes it: unconverged, "after convergence"
+    is the whole run's RMS, and there is no steady stretch."""
+    steady = {"from_s": 1.2, "rms_mm": rms, "max_mm": 0.4} if converged else None
+    return {"exit": exit, "tracking": {"converged": converged, "ee_rms_mm_after_convergence": rms, "steady": steady}}
 
 
 def test_real_time_within_the_budget_of_its_twin_is_kept():
@@ -74,11 +81,14 @@ def test_real_time_past_the_budget_or_unconverged_where_the_twin_converged_is_of
     assert off["verdict"] == "off" and exit_for("off_lockstep") is Exit.OFF_LOCKSTEP == 9
     assert off_reason(off).startswith("real time tracked 0.940 mm RMS after convergence, 4.95x its lock-step twin's "
                                       "0.190 mm (loop.max_rms_over_lockstep = 1.5) with the same delays")
-    lost = compare(_tracked(None, converged=False), _tracked(0.19), LOOP, None)
+    lost = compare(_tracked(3.2, converged=False), _tracked(0.19), LOOP, None)
     assert lost["verdict"] == "off" and lost["ratio"] is None
     assert off_reason(lost).startswith("real time never converged, where its lock-step twin did (0.190 mm")
-    # neither converged: the controller's, not the machine's
-    assert compare(_tracked(None, False), _tracked(None, False), LOOP, None)["verdict"] == "within"
+    assert "real time never converged; lock-step 0.190 mm" in against_line(lost)
+    # the twin did not converge either: the controller could not, whatever the host did
+    for rt in (_tracked(30.0, False), _tracked(0.5)):
+        neither = compare(rt, _tracked(12.0, False), LOOP, None)
+        assert neither["verdict"] == "within" and neither["ratio"] is None
 
 
 def test_a_twin_that_did_not_complete_judges_nothing():
@@ -100,8 +110,8 @@ def test_a_worse_real_time_never_mends_the_verdict(rms, more, twin_rms, budget):
 
 # --- end to end: the real stack over ptys, both runs ---------------------------------------
 
-CASES = {  # the budget, the exit, the outcome
-    "within": ([], 0, "completed"),
+CASES = {  # the budget (wide: a loaded host's tracking is no finding of this test), the exit, the outcome
+    "within": (["--set", "loop.max_rms_over_lockstep=1000"], 0, "completed"),
     "off": (["--set", "loop.max_rms_over_lockstep=0.01"], 9, "off_lockstep"),
 }
 
@@ -110,7 +120,9 @@ CASES = {  # the budget, the exit, the outcome
 def test_a_real_time_run_is_judged_by_its_lockstep_twin(tmp_path, case):
     """2 s at 250 Hz in real time, then the same in lock-step with its delays, in
     <out>/lockstep/. Within the budget it completes; under an impossible one (a hundredth
-    of the twin's RMS) it ends off lock-step, exit 9, in one line, its files written."""
+    of the twin's RMS) it ends off lock-step, exit 9, in one line, its files written.
+    (A host too loaded to converge ends off lock-step under any budget: as an overrun or
+    an emulator's lag, it is run again.)"""
     settings, code, outcome = CASES[case]
     out = tmp_path / "rt"
     r = _realtime_run(["run", "--emulate", "--viewer", "none", "--rate", "250", "--duration", "2",

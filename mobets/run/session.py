@@ -32,7 +32,7 @@ from mobets.provenance import add_devices, write_provenance
 from mobets.run.deadlines import judge_deadlines, worst_window
 from mobets.run.drain import Drain
 from mobets.run.emulator_process import EmulatorProcess, links, truth_of
-from mobets.run.lockstep_twin import against_line, compare, off_reason, run_twin, twin_request
+from mobets.run.lockstep_twin import against_line, compare, off_reason, playable, run_twin, unplayable
 from mobets.run.partial import PartialRun
 from mobets.run.request import RunRequest
 from mobets.run.results import delays_line, emulator_line, header, loop_line, metrics, timeseries
@@ -230,9 +230,11 @@ class RunSession:
             write_metrics(req.out_dir, m)
         add_devices(req.out_dir, m.get("robot"))
         self._report(m, result)
-        if self.req.against_lockstep and result["exit"] == "completed" and "tracking" in m:
-            result = self._against_lockstep(m, result)
-        self._close_recording(m, ts if truth is not None else None)
+        try:
+            if self.req.against_lockstep and result["exit"] == "completed" and "tracking" in m:
+                result = self._against_lockstep(m, result)
+        finally:  # whatever the twin did, the recording is closed
+            self._close_recording(m, ts if truth is not None else None, hold=result["exit"] != "interrupted")
         code = exit_for(result["exit"])
         if (kind := ERROR_LABELS.get(code)) is not None:
             log.get().error(result["exit_reason"], extra={"label": kind})
@@ -241,22 +243,29 @@ class RunSession:
     def _against_lockstep(self, m: dict, result: dict) -> dict:
         """The run once more in lock-step, with the delays this one measured; the
         comparison in metrics.json and at the terminal, and the result ended off
-        lock-step when real time tracked worse (run/lockstep_twin.py)."""
+        lock-step when real time tracked worse (run/lockstep_twin.py). Interrupted, the
+        run ends as interrupted (exit 130), its files and the twin's written."""
         delays = m["loop"].get("delays_ms")
-        latency = twin_request(self.req.emulation, delays, self.req.rate_hz).latency_ms
-        log.get().info(f"the same run in lock-step, to judge this one by (--latency-ms "
-                       f"{','.join(f'{x:.2f}' for x in latency) if latency else 'none'})")
-        try:
-            with sigterm_as_interrupt():  # the twin ends as an interrupted run, and this one goes on to its files
-                twin = run_twin(self.req, delays)
-        except KeyboardInterrupt:
-            twin = {"exit": "interrupted", "exit_reason": "the lock-step twin was interrupted"}
-        comparison = compare(m, twin, self.cfg.loop, latency)
+        latency = playable(delays, self.req.rate_hz)
+        if latency is None:
+            comparison = unplayable(delays, self.req.rate_hz, self.cfg.loop)
+        else:
+            log.get().info(f"the same run in lock-step, to judge this one by (--latency-ms "
+                           f"{','.join(f'{x:.2f}' for x in latency)})")
+            try:
+                with sigterm_as_interrupt():  # the twin ends as an interrupted run, and this one goes on to its files
+                    twin = run_twin(self.req, latency)
+            except KeyboardInterrupt:
+                twin = {"exit": "interrupted", "exit_reason": "the lock-step twin was interrupted"}
+                result = {**result, "exit": "interrupted", "exit_reason": "interrupted while its lock-step twin ran"}
+            comparison = compare(m, twin, self.cfg.loop, latency)
         m["against_lockstep"] = comparison
         print(against_line(comparison))
-        if comparison["verdict"] == "off":
+        if comparison["verdict"] == "no_twin":
+            log.get().warning(f"no lock-step judgement of this run: {comparison['reason']}")
+        elif comparison["verdict"] == "off" and result["exit"] == "completed":
             result = {**result, "exit": "off_lockstep", "exit_reason": off_reason(comparison)}
-            m.update(exit=result["exit"], exit_reason=result["exit_reason"], exit_code=int(exit_for(result["exit"])))
+        m.update(exit=result["exit"], exit_reason=result["exit_reason"], exit_code=int(exit_for(result["exit"])))
         write_metrics(self.req.out_dir, m)
         return result
 
@@ -272,13 +281,15 @@ class RunSession:
         for e in result.get("deactivate_errors", []):
             log.get().warning(f"switching the motors off: {e}")
 
-    def _close_recording(self, m: dict, truth_ts: Timeseries | None) -> None:
+    def _close_recording(self, m: dict, truth_ts: Timeseries | None, hold: bool = True) -> None:
+        """hold=False: no serving on after the run (a person already interrupted it)."""
         telemetry, out_dir = self.telemetry, self.req.out_dir
         try:
             with sigterm_as_interrupt():  # the loop's forwarding is over
                 if telemetry is not None and truth_ts is not None:
                     telemetry.log_truth(truth_ts)  # what the live stream could not know: the true state and f
-                hold_serving(telemetry)
+                if hold:
+                    hold_serving(telemetry)
         except KeyboardInterrupt:
             pass  # the run is written; only the recording's last part is at stake, and close() is next
         try:
