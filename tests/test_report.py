@@ -301,6 +301,18 @@ def test_table_marks_missing_values_and_puts_units_in_the_row_names():
     # The run with a loop section brings the section; the bus section stays out.
     assert "### Loop (mobets run)" in md and "### Servo bus" not in md
     assert "- B: interrupted at t = 1.2 s" in md
+    assert "### Against lock-step" not in md and "verdict" not in md
+
+
+def test_a_run_judged_against_lockstep_brings_the_comparison():
+    judged = {**FULL, "loop": {**FULL["loop"], "worst_second": {"from_s": 2.0, "missed": 7, "deadlines": 500}},
+              "against_lockstep": {"verdict": "within", "ratio": 1.1094, "lockstep": {"rms_after_mm": 0.1916}}}
+    md = markdown_table(["A", "B"], [judged, FULL])
+    assert "### Against lock-step (mobets run --against-lockstep)" in md
+    assert table_row(md, "verdict") == ["within", MISSING]
+    assert table_row(md, "lock-step twin's RMS error after convergence (mm)") == ["0.192", MISSING]
+    assert table_row(md, "real time over lock-step (ratio)") == ["1.11", MISSING]
+    assert table_row(md, "deadlines missed in the worst second") == ["7", MISSING]
 
 
 def test_cells_escape_the_markdown_table_and_count_integers():

@@ -82,7 +82,14 @@ SECTIONS: tuple[Section, ...] = (
         Row("wheel sample to torque", "µs", ("loop", "sample_to_torque_us", "wheels"), ".0f", parts=_PERCENTILES),
         Row("telemetry dropped", "rows", ("loop", "telemetry_dropped"), "d"),
         Row("approach to the start", "s", ("loop", "approach_s"), ".2f"),
+        Row("deadlines missed in the worst second", "", ("loop", "worst_second", "missed"), "d", null="n/a"),
     ), only_if="loop"),
+    Section("Against lock-step (mobets run --against-lockstep)", (
+        Row("verdict", "", ("against_lockstep", "verdict"), "s"),
+        Row("lock-step twin's RMS error after convergence", "mm", ("against_lockstep", "lockstep", "rms_after_mm"),
+            null="never converged"),
+        Row("real time over lock-step", "ratio", ("against_lockstep", "ratio"), ".2f", null="n/a"),
+    ), only_if="against_lockstep"),
     Section("Servo bus (mobets run)", (
         Row("transactions", "", ("bus", "transactions"), "d"),
         Row("retries", "", ("bus", "retries"), "d"),
