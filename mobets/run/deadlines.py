@@ -12,7 +12,7 @@ A budget over the whole run hides a burst: a run that skipped 4.7 % of its deadl
 fifth of them in its last second, lost the path there. So the worst second of it
 (worst_window) has a budget of its own, `loop.max_missed_fraction_second`: on the virtual
 host, stalls that skipped a tenth of a second's deadlines, three periods at a time or
-more, took the end effector 7 to 17 mm off the path within it (one at a time they cost
+more, took the end effector 7 to 17 mm off the path within it (one or two at a time they cost
 little: the count is the host's health, and the lock-step twin, run/lockstep_twin.py,
 says what the tracking was worth).
 """
