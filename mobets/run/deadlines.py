@@ -24,6 +24,9 @@ import numpy as np
 from mobets.core.config import LoopConfig
 
 
+REMEDY = "give the loop a quieter host or a lower --rate"  # a run the machine's timing voided
+
+
 def missed_fraction(result: dict) -> float:
     """The share of the run's deadlines it skipped: those missed over those run or missed."""
     missed, ticks = result.get("missed", 0), result.get("ticks", 0)
@@ -47,8 +50,7 @@ def judge_deadlines(result: dict, loop: LoopConfig, lockstep: bool, worst_second
                  f"{100 * loop.max_missed_fraction_second:g} %): the run tracked there")
     else:
         return result
-    reason = (f"the host missed {where} the host's stalls, not the controller; give the loop a quieter host "
-              "or a lower --rate")
+    reason = f"the host missed {where} the host's stalls, not the controller; {REMEDY}"
     return {**result, "exit": "overrun", "exit_reason": reason}
 
 

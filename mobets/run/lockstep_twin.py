@@ -25,6 +25,7 @@ from pathlib import Path
 from mobets.core.config import LoopConfig
 from mobets.emulation import EmulationRequest
 from mobets.outputs import METRICS_FILE
+from mobets.run.deadlines import REMEDY
 from mobets.run.request import RunRequest
 
 TWIN_DIR = "lockstep"
@@ -81,7 +82,8 @@ def run_twin(req: RunRequest, latency_ms: tuple[float, float, float]) -> dict:
         return json.loads((folder / METRICS_FILE).read_text())
     except (OSError, ValueError):
         last = (err.strip().splitlines() or ["it said nothing"])[-1]
-        return {"exit": "no_metrics", "exit_reason": f"the lock-step twin wrote no metrics (exit {proc.returncode}: {last})"}
+        reason = f"the lock-step twin wrote no metrics (exit {proc.returncode}: {last})"
+        return {"exit": "no_metrics", "exit_reason": reason}
 
 
 def _end(proc: subprocess.Popen) -> None:
@@ -144,8 +146,7 @@ def off_reason(c: dict) -> str:
     else:
         what = (f"tracked {rt['rms_after_mm']:.3f} mm RMS after convergence, {c['ratio']:.2f}x its lock-step twin's "
                 f"{ls['rms_after_mm']:.3f} mm (loop.max_rms_over_lockstep = {c['max_rms_over_lockstep']:g})")
-    return (f"real time {what} with the same delays: the run tracked the machine's timing, not the controller; "
-            "give the loop a quieter host or a lower --rate")
+    return f"real time {what} with the same delays: the run tracked the machine's timing, not the controller; {REMEDY}"
 
 
 def against_line(c: dict) -> str:
@@ -157,8 +158,9 @@ def against_line(c: dict) -> str:
         if not side["converged"]:
             return "never converged"
         steady = side.get("steady") or {}
-        tail = f", steady {steady['rms_mm']:.3f} / {steady['max_mm']:.3f} max" if steady.get("rms_mm") is not None else ""
+        tail = "" if steady.get("rms_mm") is None else f", steady {steady['rms_mm']:.3f} / {steady['max_mm']:.3f} max"
         return f"{side['rms_after_mm']:.3f} mm RMS after convergence{tail}"
 
     ratio = f" (x{c['ratio']:.2f})" if c.get("ratio") is not None else ""
-    return f"  against lock-step: real time {figure(c['realtime'])}; lock-step {figure(c['lockstep'])}{ratio}; in {c['dir']}/"
+    return (f"  against lock-step: real time {figure(c['realtime'])}; lock-step {figure(c['lockstep'])}{ratio}; "
+            f"in {c['dir']}/")

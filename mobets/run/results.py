@@ -11,6 +11,7 @@ from mobets.core.config import MobetsConfig
 from mobets.exits import Exit, exit_for
 from mobets.loop.rows import columns, loop_health
 from mobets.metrics import run_metrics
+from mobets.run.lockstep_twin import playable
 from mobets.run.request import RunRequest
 from mobets.timeseries import Timeseries
 
@@ -123,7 +124,7 @@ def delays_line(delays: dict, rate_hz: float) -> str:
     """What the run's samples were worth when its torques acted, and how to replay that."""
     write, wheels = delays["write"], delays["wheels"]
     line = f"  delays: the servos' state {write:.2f} ms old when its torque acted, the boards' {write + wheels:.2f} ms"
-    if max(write, wheels) < 1e3 / rate_hz:  # lock-step plays delays within a period
+    if playable(delays, rate_hz) is not None:
         line += f"; to replay them: --lockstep --rate {rate_hz:g} --latency-ms 0,{write:.2f},{wheels:.2f}"
     return line
 
