@@ -38,7 +38,10 @@ class EmulatorOptions:
     rate_hz: float | None = None  # lock-step period; None: loop.rate_hz
     truth_path: Path | None = None
     xbee: XbeeLinkConfig = XbeeLinkConfig()
-    wire_time: bool = True  # False: the servos' replies leave at once (no wire time at the baud)
+    # False: the servos' replies leave at once (no wire time at the baud). Lock-step never
+    # times either bus: its plant waits for the host, so wire time there only waits the wall
+    # clock out; a real-time loop's delays reach it as `delays` instead.
+    wire_time: bool = True
     fifo_priority: int | None = None  # SCHED_FIFO for the pty servers (real time), if permitted
     physics_fifo_priority: int | None = None  # and for the physics' frame loop
     delays: Delays = Delays()  # lock-step: a real-time loop's delays, played every cycle
@@ -66,8 +69,10 @@ class Emulator:
         clocking = lockstep(1.0 / rate, options.delays) if options.lockstep else RealtimeClock
         self.robot = EmulatedRobot(cfg, scenario, clocking, truth=self.truth, protocol=options.protocol,
                                    servo_variants=variants)
-        if not options.wire_time:
+        if not options.wire_time or options.lockstep:
             self.robot.dynamixel.timing_baud = math.inf
+        if options.lockstep:
+            self.robot.can.bus.timed = False
         stalls = [f for f in faults if f.kind == "stall"]
         if stalls and (options.lockstep or len(stalls) > 1):
             raise FaultSpecError("--fault stall: one stall, and in real time only (lock-step has no clock to fall behind)")

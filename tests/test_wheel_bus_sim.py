@@ -58,6 +58,33 @@ def test_lowest_identifier_wins_and_frames_take_their_bit_time():
     assert out[1].start == out[0].end and out[2].start == out[1].end
 
 
+class Answerer(Recorder):
+    """Answers 0x100 with 0x101, 1 ms after the frame ends (a slow board's processing)."""
+
+    def receive(self, frame, now):
+        super().receive(frame, now)
+        return [(now + 1e-3, (0x101, frame[1]))] if frame[0] == 0x100 else []
+
+
+def _carried(timed: bool) -> list:
+    bus = SimulatedBus([Answerer()], bitrate=500_000)
+    bus.timed = timed
+    bus.queue(BusFrame(0x300, b"\x01\x02"), 0.0)
+    bus.queue(BusFrame(0x100, b"\x07"), 0.0)
+    bus.queue(BusFrame(0x050, b"\x01"), 1e-6)  # ready while 0x100 is on a timed wire
+    return bus.run()
+
+
+def test_an_untimed_bus_keeps_the_order_and_the_answers_and_drops_the_time():
+    timed, untimed = _carried(True), _carried(False)
+    order = lambda out: [(d.frame.arbitration_id, d.source) for d in out]  # noqa: E731
+    assert order(timed) == [(0x100, -1), (0x050, -1), (0x300, -1), (0x101, 0)]
+    assert timed[3].start == pytest.approx(timed[0].end + 1e-3)  # the answer waited out the node's delay
+    # untimed, 0x050 is not ready yet when 0x100 ends at once, and the answer is ready then
+    assert order(untimed) == [(0x100, -1), (0x101, 0), (0x300, -1), (0x050, -1)]
+    assert [(d.start, d.end) for d in untimed] == [(0.0, 0.0)] * 3 + [(1e-6, 1e-6)]
+
+
 def test_btr_registers_give_python_cans_bitrates():
     assert btr_bitrate(0x00, 0x14) == 1_000_000  # can.BitTiming(8 MHz, brp 1, tseg1 5, tseg2 2)
     assert btr_bitrate(0xC0, 0x3A) == 500_000  # can.BitTiming.from_sample_point(8 MHz, 500k, 75 %)

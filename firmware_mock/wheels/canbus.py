@@ -10,6 +10,9 @@ and return every delivery with its (future) time, because the caller (an SLCAN a
 behind a pty) schedules output ahead. Frames queued before one run arbitrate exactly; a
 frame queued after a run waits for those already carried, even if its identifier is lower. No error frames, no
 bus-off: the emulated nodes never corrupt a frame.
+
+Untimed (`timed = False`, as lock-step runs it), a frame takes no time and a node's answer
+is ready as the frame it answers ends: the order and arbitration stay, the bit times go.
 """
 
 from __future__ import annotations
@@ -232,6 +235,7 @@ class SimulatedBus:
             raise ValueError("bitrate must be > 0")
         self.nodes = list(nodes)
         self.bitrate = float(bitrate)
+        self.timed = True  # False: frames take no time, answers are ready at once (lock-step)
         self.free_at = float("-inf")
         self.frames_carried = 0
         self.bits_carried = 0
@@ -271,7 +275,7 @@ class SimulatedBus:
             self._pending.remove(winner)
             _, _, _, frame, source = winner
             bits = frame_bits(frame)
-            end = start + bits / self.bitrate
+            end = start + bits / self.bitrate if self.timed else start
             self.free_at = end
             self.frames_carried += 1
             self.bits_carried += bits
@@ -281,5 +285,5 @@ class SimulatedBus:
             for index, node in enumerate(self.nodes):
                 if index != source:
                     for when, raw in node.receive((frame.arbitration_id, frame.data), end):
-                        self.queue(BusFrame(*raw), when, index)
+                        self.queue(BusFrame(*raw), when if self.timed else end, index)
         return out

@@ -83,7 +83,8 @@ def emulation_options(within_run: bool):
         click.option("--lockstep", is_flag=True,
                      help=f"{emulated}one physics period per control cycle, so that a run is reproducible."),
         click.option("--no-wire-time", is_flag=True,
-                     help=f"{emulated}the servos' replies leave at once, without the wire time at the baud (benchmarks)."),
+                     help=f"{emulated}the servos' replies leave at once, without the wire time at the baud "
+                          "(benchmarks; lock-step never times the buses)."),
         latency_option,
     ]
 
