@@ -61,9 +61,13 @@ class PtyLink:
                 self._seq += 1
 
     def _flush_due(self, now: float) -> None:
+        # All that is due in one write: a Sync Read's statuses are due together in lock-step,
+        # and each write is a system call here and a wake-up and a read on the host's side.
+        due = []
         while self._pending and self._pending[0][0] <= now:
-            _, _, data = heapq.heappop(self._pending)
-            os.write(self.master, data)
+            due.append(heapq.heappop(self._pending)[2])
+        if due:
+            os.write(self.master, b"".join(due))
 
     def serve(self) -> None:
         """Serve until stop(); run it on a thread of its own (see start)."""
