@@ -1,163 +1,42 @@
-"""The host MX-64 driver (drivers.dynamixel.mx64) against emulated servos over real ptys.
+"""The host MX-64 driver (drivers.dynamixel.mx64) against emulated servos over real ptys:
+configure, read, write, hardware errors, and the replies a stalled or noisy line leaves.
 
-Every lifecycle test runs on both firmwares: P2 (model 311, Sync Read at 126, Goal Current)
-and P1 (model 310, Bulk Read at 36, Goal Torque). The servos are firmware_mock's Mx64s on
-a DynamixelBus served by PtyLink; the driver reaches them through TransportPortHandler on
-a pty:// URL, exactly as it would a U2D2. Expected values are computed here from the
+Every test runs on both firmwares: P2 (model 311, Sync Read at 126, Goal Current) and P1
+(model 310, Bulk Read at 36, Goal Torque), and on both of mx64_rig's links (a pty, as a
+U2D2 is reached, and an in-process null modem). Expected values are computed here from the
 e-manual's units, not from mobets.drivers.dynamixel.units, so a wrong conversion fails.
+The lifecycle's ways out are in test_mx64_lifecycle.py.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
-from unittest import mock
 
 import pytest
 from dynamixel_sdk import COMM_RX_TIMEOUT
-from mobets.drivers.dynamixel import PacketTiming, TransportPortHandler
-from mobets.drivers.dynamixel.errors import (
-    CommunicationError,
-    ConfigurationError,
-    DeviceError,
-    LifecycleError,
-    ServoErrors,
-)
+from mobets.drivers.dynamixel import TransportPortHandler
+from mobets.drivers.dynamixel.errors import CommunicationError, ConfigurationError, DeviceError
 from mobets.drivers.dynamixel.mx64 import Lifecycle, Mx64Arm
-from mobets.drivers.dynamixel.tables import HardwareError, table_for
+from mobets.drivers.dynamixel.tables import HardwareError
 from mobets.drivers.protocol import dxl1, dxl2
-from mobets.drivers.transport.null_modem import NullModem
-from mobets.firmware_mock.dynamixel import DynamixelBus, Mx64
+from mobets.firmware_mock.dynamixel import Mx64
 from mobets.firmware_mock.emulator import Emulator, EmulatorOptions
-from mobets.firmware_mock.pty_link import PtyLink
+from mx64_rig import (  # noqa: F401 (make_rig is a fixture)
+    ACTUATOR,
+    BAUD,
+    KT,
+    LIMIT_A,
+    PROTOCOLS,
+    RAD_PER_COUNT,
+    RPM,
+    TIMING,
+    OtherModel,
+    goal_raw,
+    make_rig,
+)
 
-from mobets.core.config import DynamixelBusConfig, load_config
-
-BAUD = 1_000_000
-# This VM stalls for tens of ms at times; a stall must not turn into a lost reply. Each
-# deliberately missing reply costs about this long.
-TIMING = PacketTiming(margin_s=0.1)
-ZEROS, DIRECTIONS = (2048, 1000, 3000), (1, -1, 1)
-ACTUATOR = load_config().actuators.arm  # kt 1.46 N m/A, 4.1 A, 4096 counts, 0.229 rpm
-KT, LIMIT_A = 1.46, 4.1
-RAD_PER_COUNT = 2 * math.pi / 4096
-RPM = 2 * math.pi / 60
-PROTOCOLS = pytest.mark.parametrize("protocol", [2, 1], ids=["P2", "P1"])
-
-
-class Dropper:
-    """An endpoint wrapper that loses the next `drop_next` replies, or every `every`-th, as
-    a noisy wire would; or holds the next `late_next` back by `late_s`, as a stalled host would."""
-
-    STALLED_GAP_S = 0.002  # between the replies a stalled device sends once it runs again
-
-    def __init__(self, inner):
-        self.inner = inner
-        self.drop_next = 0
-        self.every = 0
-        self.late_next, self.late_s = 0, 0.0
-        self.stray_next: bytes | None = None  # sent just before the next reply, as a late one would be
-        self._held_until = 0.0
-        self.replies = 0
-        self.dropped = 0
-
-    def receive(self, data: bytes, now: float):
-        kept = []
-        for when, reply in self.inner.receive(data, now):
-            self.replies += 1
-            if self.drop_next > 0 or (self.every and self.replies % self.every == 0):
-                self.drop_next = max(0, self.drop_next - 1)
-                self.dropped += 1
-                continue
-            if self.late_next > 0:
-                self.late_next -= 1
-                when += self.late_s
-                self._held_until = when
-            elif when < self._held_until + self.STALLED_GAP_S:  # a stalled device answers in order
-                when = self._held_until = self._held_until + self.STALLED_GAP_S
-            if self.stray_next is not None:
-                kept.append((when, self.stray_next))
-                self.stray_next = None
-            kept.append((when, reply))
-        return kept
-
-    def tick(self, now: float):
-        return self.inner.tick(now)
-
-
-class OtherModel(Mx64):
-    """A servo that answers a ping (P2) and a Model Number read (P1) with another model."""
-
-    def __init__(self, protocol: int, id: int, model: int):
-        self._model = model
-        super().__init__(protocol, id, BAUD)
-        self.memory[0:2] = model.to_bytes(2, "little")
-
-    @property
-    def model_number(self) -> int:
-        return self._model
-
-
-class ModemLink:
-    """The in-process twin of a started PtyLink: a null modem, no pty and no thread."""
-
-    error = None
-
-    def __init__(self, endpoint):
-        self.modem = NullModem(endpoint)
-        self.url = self.modem.url
-
-    def stop(self) -> None:
-        self.modem.close()
-
-
-@dataclass
-class Rig:
-    devices: dict[int, Mx64]
-    bus: DynamixelBus
-    dropper: Dropper
-    link: PtyLink | ModemLink
-    arm: Mx64Arm
-
-    def silence(self, servo_id: int) -> None:
-        with self.bus.lock:
-            self.bus.devices.remove(self.devices[servo_id])
-
-
-@pytest.fixture(params=["pty", "null"])
-def make_rig(request):
-    """The servos behind a pty (the bytes through the kernel, as on a U2D2) or an in-process
-    null modem (the same bytes, no pty and no thread): every test runs on both."""
-    made: list[Rig] = []
-
-    def make(protocol: int, devices: list[Mx64] | None = None, *, retries: int = 2, **arm_options) -> Rig:
-        devices = devices if devices is not None else [Mx64(protocol, i, BAUD) for i in (1, 2, 3)]
-        bus = DynamixelBus(protocol, devices, BAUD)
-        dropper = Dropper(bus)
-        if request.param == "pty":
-            link = PtyLink(dropper).start()
-            url = "pty://" + link.path
-        else:
-            link = ModemLink(dropper)
-            url = link.url
-        port = TransportPortHandler.from_url(url, BAUD, float(protocol), TIMING)
-        cfg = DynamixelBusConfig(protocol=protocol, baud=BAUD, ids=(1, 2, 3), zero_counts=ZEROS,
-                                 directions=DIRECTIONS)
-        arm = Mx64Arm(port, cfg, ACTUATOR, retries=retries, retry_budget_s=5.0, **arm_options)
-        rig = Rig({d.id: d for d in devices}, bus, dropper, link, arm)
-        made.append(rig)
-        return rig
-
-    yield make
-    for rig in made:
-        rig.arm.close()
-        rig.link.stop()
-        assert rig.link.error is None
-
-
-def goal_raw(device: Mx64) -> int:
-    return device.goal_current_raw if device.protocol == 2 else device.value("Goal Torque")
+from mobets.core.config import DynamixelBusConfig
 
 
 # --- configure -----------------------------------------------------------------------------
@@ -221,155 +100,6 @@ def test_configure_refuses_a_port_of_the_other_protocol():
     with pytest.raises(ConfigurationError, match="Protocol 1.0"):
         arm.configure()
     assert not port.is_open
-
-
-# --- lifecycle -----------------------------------------------------------------------------
-
-
-@PROTOCOLS
-def test_activate_and_deactivate_switch_every_servo(make_rig, protocol):
-    rig = make_rig(protocol)
-    with pytest.raises(LifecycleError):
-        rig.arm.read()
-    rig.arm.configure()
-    with pytest.raises(LifecycleError):
-        rig.arm.write((0.0, 0.0, 0.0))
-
-    rig.arm.activate()
-    assert rig.arm.state is Lifecycle.ACTIVE
-    assert all(d.torque_enabled for d in rig.devices.values())
-    assert all(goal_raw(d) == 0 for d in rig.devices.values())
-    if protocol == 1:
-        assert all(d.value("Torque Ctrl Mode Enable") == 1 for d in rig.devices.values())
-
-    rig.arm.write((1.0, 1.0, 1.0))
-    rig.arm.deactivate()
-    assert rig.arm.state is Lifecycle.INACTIVE
-    assert not any(d.torque_enabled for d in rig.devices.values())
-    assert all(goal_raw(d) == 0 for d in rig.devices.values())
-
-
-@PROTOCOLS
-def test_deactivate_disables_the_others_when_one_servo_is_silent(make_rig, protocol):
-    rig = make_rig(protocol)
-    rig.arm.configure()
-    rig.arm.activate()
-    rig.silence(2)
-
-    with pytest.raises(ServoErrors) as err:
-        rig.arm.deactivate()
-
-    assert list(err.value.errors) == [2]
-    assert isinstance(err.value.errors[2], CommunicationError)
-    assert "servo 2 (joint 2)" in str(err.value) and "torque is off on servo(s) 1, 3" in str(err.value)
-    assert [rig.devices[i].torque_enabled for i in (1, 2, 3)] == [False, True, False]
-    assert rig.arm.state is Lifecycle.INACTIVE
-
-
-@PROTOCOLS
-def test_deactivate_broadcasts_torque_off_when_no_servo_confirms(make_rig, protocol):
-    """Their replies lost (a broken return line, a bus garbled by a late status): no servo
-    can confirm its torque off, and the broadcast, which needs no reply, still takes."""
-    rig = make_rig(protocol, retries=1)
-    rig.arm.configure()
-    rig.arm.activate()
-    assert all(d.torque_enabled for d in rig.devices.values())
-    rig.dropper.drop_next = 10**6
-
-    with pytest.raises(ServoErrors) as err:
-        rig.arm.deactivate()
-
-    assert sorted(err.value.errors) == [1, 2, 3]
-    assert "no servo confirmed torque off" in str(err.value) and "broadcast torque off" in str(err.value)
-    assert not any(d.torque_enabled for d in rig.devices.values())
-    assert rig.arm.state is Lifecycle.INACTIVE
-
-
-@PROTOCOLS
-def test_deactivate_after_an_interrupted_transaction_disables_every_servo(make_rig, protocol):
-    """A Ctrl-C between the SDK's txPacket and rxPacket leaves the port marked busy and a
-    status on its way. The torque off must still reach, and be confirmed by, every servo."""
-    rig = make_rig(protocol)
-    rig.arm.configure()
-    rig.arm.activate()
-    ph, port = rig.arm.tx.ph, rig.arm.port
-    # What the interrupt leaves behind: a read of Present Position sent, its reply unread.
-    address = table_for(protocol)["Present Position"].address
-    read = ph.readTx(port, 1, address, 4 if protocol == 2 else 2)
-    assert read == 0 and port.is_using
-
-    rig.arm.deactivate()  # raises if any servo did not confirm
-
-    assert not any(d.torque_enabled for d in rig.devices.values())
-    assert all(goal_raw(d) == 0 for d in rig.devices.values())
-    assert rig.arm.state is Lifecycle.INACTIVE
-
-
-@PROTOCOLS
-def test_deactivate_after_a_finished_transaction_does_not_listen_to_a_quiet_line(make_rig, protocol):
-    """A run that ended on its own leaves no transaction open: the torque off goes out at
-    once, without first listening to the line for a status's timeout (a quarter second
-    at this rig's margin, as at the end of every lock-step run)."""
-    rig = make_rig(protocol)
-    rig.arm.configure()
-    rig.arm.activate()
-    rig.arm.read()
-    transport = rig.arm.port.transport
-    with mock.patch.object(transport, "read", wraps=transport.read) as read:
-        assert rig.arm.port.abandon_transaction() == 0
-    read.assert_not_called()
-    rig.arm.deactivate()
-    assert not any(d.torque_enabled for d in rig.devices.values())
-
-
-@PROTOCOLS
-def test_after_a_read_that_timed_out_the_line_is_listened_to_before_the_torque_off(make_rig, protocol):
-    """The servos' statuses lost (or late, still on their way): the SDK frees the port at
-    its timeout, and the torque off must not take a late status for its confirmation."""
-    rig = make_rig(protocol)
-    rig.arm.configure()
-    rig.arm.activate()
-    ph, port = rig.arm.tx.ph, rig.arm.port
-    address = table_for(protocol)["Present Position"].address
-    rig.dropper.drop_next = 1
-    _, result, _ = (ph.read4ByteTxRx if protocol == 2 else ph.read2ByteTxRx)(port, 1, address)
-    assert result == COMM_RX_TIMEOUT and not port.is_using
-    transport = port.transport
-    with mock.patch.object(transport, "read", wraps=transport.read) as read:
-        port.abandon_transaction()
-    read.assert_called()
-
-
-@PROTOCOLS
-def test_a_late_status_left_on_the_line_is_dropped_before_the_torque_off(make_rig, protocol):
-    """A read that timed out (the SDK marks the port free) and whose status came after:
-    the bytes wait on the line, and the torque off's confirmations must not be read
-    from them."""
-    rig = make_rig(protocol)
-    rig.arm.configure()
-    rig.arm.activate()
-    ph, port = rig.arm.tx.ph, rig.arm.port
-    address = table_for(protocol)["Present Position"].address
-    assert ph.readTx(port, 1, address, 4 if protocol == 2 else 2) == 0
-    port.is_using = False  # what the SDK's timeout leaves
-    give_up = time.monotonic() + 5.0
-    while not port.getBytesAvailable() and time.monotonic() < give_up:
-        time.sleep(0.001)
-    assert port.abandon_transaction() > 0 and not port.getBytesAvailable()
-    rig.arm.deactivate()  # raises if any servo did not confirm
-    assert not any(d.torque_enabled for d in rig.devices.values())
-
-
-@PROTOCOLS
-def test_close_switches_torque_off_and_ends_the_lifecycle(make_rig, protocol):
-    rig = make_rig(protocol)
-    rig.arm.configure()
-    rig.arm.activate()
-    rig.arm.close()
-    assert not any(d.torque_enabled for d in rig.devices.values())
-    assert rig.arm.state is Lifecycle.FINALIZED and not rig.arm.port.is_open
-    with pytest.raises(LifecycleError):
-        rig.arm.read()
 
 
 # --- read ----------------------------------------------------------------------------------
