@@ -1,9 +1,10 @@
 """The emulator's shortcuts give what the plain computation gives.
 
 The device side answers every packet of a 500 Hz loop, so it keeps what it derived until
-its inputs move: CAN frame lengths computed a byte at a time, servo settings and the
-current they command by settings_version, the bus roster, sensor updates that change
-nothing, and torques that nothing changed. Each test here drives a shortcut and the
+its inputs move: CAN frame lengths computed a byte at a time, servo settings by
+config_version (the setpoints a loop writes every cycle read through) and the current
+they command by settings_version, the bus roster, sensor updates that change nothing,
+and torques that nothing changed. Each test here drives a shortcut and the
 reference side by side (or checks the invariant the shortcut relies on).
 """
 

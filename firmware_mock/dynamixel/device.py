@@ -39,6 +39,9 @@ RDT_UNIT_S = 2e-6
 BUS_WATCHDOG_UNIT_S = 0.020
 # What a tripped Bus Watchdog makes read-only, until Bus Watchdog(98) is written 0.
 GOAL_VALUES = frozenset({"Goal PWM", "Goal Current", "Goal Velocity", "Goal Position"})
+# The commands a host writes every control cycle (both firmwares' names): they move
+# settings_version but not config_version, so what derives from the rest stays cached.
+SETPOINTS = GOAL_VALUES | {"Goal Torque", "Moving Speed"}
 TICK_MODULO = 32768  # Realtime Tick counts milliseconds, 0..32767
 
 
@@ -111,7 +114,11 @@ class Mx64:
         # shutdown); sensor updates and the tick leave it. What the motor does follows from
         # those registers alone, so a reader may keep what it derived until this moves.
         self.settings_version = 0
-        self._settings: dict[str, int] = {}  # decoded writable items, as of _settings_at
+        # ... and this one whenever one other than the SETPOINTS may have: a loop's Goal
+        # Current write every cycle leaves the limits, modes and offsets the firmware's
+        # checks read after every packet and sensor update.
+        self.config_version = 0
+        self._settings: dict[str, int] = {}  # decoded writable items but setpoints, as of _settings_at
         self._settings_at = 0
         for item in self.table.items:
             self._put(item, item.initial)
@@ -176,16 +183,20 @@ class Mx64:
     def value(self, name: str) -> int:
         """The decoded value of a control table item, by its e-manual name."""
         item = self._named[name]
-        if item.access is not Access.RW:
+        if item.access is not Access.RW or name in SETPOINTS:
             return self._get(item)
-        # Writable items change only with settings_version: the firmware's checks after
-        # every sensor update and packet read the same few limits again and again.
-        if self._settings_at != self.settings_version:
-            self._settings.clear()
-            self._settings_at = self.settings_version
-        value = self._settings.get(name)
+        # The other writable items change only with config_version: the firmware's checks
+        # after every sensor update and packet read the same few limits again and again.
+        # Another thread may read too (a watch asks torque_enabled while the pty's thread
+        # serves): a version gets a new dict, never a cleared one, and memory is read only
+        # after the dict is in hand, so no entry is older than its dict's version.
+        version = self.config_version
+        if self._settings_at != version:
+            self._settings, self._settings_at = {}, version
+        settings = self._settings
+        value = settings.get(name)
         if value is None:
-            value = self._settings[name] = self._get(item)
+            value = settings[name] = self._get(item)
         return value
 
     @property
@@ -245,7 +256,7 @@ class Mx64:
         # The same values onto the same registers and faults leave every byte as it is: a
         # servo at rest is sensed after every physics frame.
         inputs = (position_counts, velocity_units, current_units, voltage, temperature, load_units,
-                  self.settings_version, self._turn_offset, self._injected, self._latched)
+                  self.config_version, self._turn_offset, self._injected, self._latched)
         if inputs == self._sensed_from:
             return
         self._present = Present(position_counts, velocity_units, current_units, voltage, temperature,
@@ -253,11 +264,11 @@ class Mx64:
         self._encode_present()
         # The checks see only temperature, voltage, the limits and the fault bits; a moving
         # servo's position, velocity and current leave them as they were.
-        if (voltage, temperature, self.settings_version, self._injected, self._latched) != self._checked_from:
+        if (voltage, temperature, self.config_version, self._injected, self._latched) != self._checked_from:
             self._sense()
             self._apply_hardware()
-            self._checked_from = (voltage, temperature, self.settings_version, self._injected, self._latched)
-        self._sensed_from = inputs[:6] + (self.settings_version, self._turn_offset, self._injected,
+            self._checked_from = (voltage, temperature, self.config_version, self._injected, self._latched)
+        self._sensed_from = inputs[:6] + (self.config_version, self._turn_offset, self._injected,
                                            self._latched)  # as they stand after the checks
 
     def inject_hardware_error(self, bits: int) -> None:
@@ -341,6 +352,8 @@ class Mx64:
         if fault is None and commit:
             self.memory[:] = staged
             self.settings_version += 1
+            if any(item.name not in SETPOINTS for item in items):
+                self.config_version += 1
             if not _ENCODING_ITEMS[self.protocol].isdisjoint(item.name for item in items):
                 self._encode_present()  # Homing Offset and the P1 mode change what is reported
             self._apply_hardware()
@@ -532,6 +545,8 @@ class Mx64:
         raw = item.encode(value).to_bytes(item.size, "little")
         if item.access is Access.RW and self.memory[item.address:item.end] != raw:
             self.settings_version += 1
+            if item.name not in SETPOINTS:
+                self.config_version += 1
         self.memory[item.address:item.end] = raw
 
     def _put_clipped(self, name: str, value: int) -> None:
