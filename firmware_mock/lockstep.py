@@ -30,7 +30,8 @@ from mobets.firmware_mock.robot import Coupled, EmulatedRobot
 
 LOCKSTEP_WAIT_S = 1.0  # past this a bus stops waiting for the other (a host using only one)
 BOARDS_POLL_S = 0.0002  # a servos' read waiting for the boards' side looks this often
-# ... for their replies due this soon: the wire time of a cycle's frames, not a delay fault's
+# ... for their replies due this soon: lock-step times no wire, so at once, or a short
+# delay fault's (a longer one's are not waited for)
 BOARDS_DUE_S = 0.002
 
 
