@@ -238,7 +238,6 @@ class SimulatedBus:
         self.timed = True  # False: frames take no time, answers are ready at once (lock-step)
         self.free_at = float("-inf")
         self.frames_carried = 0
-        self.bits_carried = 0
         self._pending: list[tuple[float, tuple[int, ...], int, BusFrame, int]] = []
         self._seq = 0
 
@@ -274,11 +273,10 @@ class SimulatedBus:
             start, winner = self._arbitrate()
             self._pending.remove(winner)
             _, _, _, frame, source = winner
-            bits = frame_bits(frame)
-            end = start + bits / self.bitrate if self.timed else start
+            # untimed, a frame's length (its CRC and stuffing worked out) is of no use
+            end = start + frame_bits(frame) / self.bitrate if self.timed else start
             self.free_at = end
             self.frames_carried += 1
-            self.bits_carried += bits
             out.append(Delivery(start, end, frame, source))
             if frame.extended or frame.remote:
                 continue  # the boards only understand standard data frames
