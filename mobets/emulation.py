@@ -32,7 +32,7 @@ class EmulationRequest:
     faults: tuple[str, ...] = ()
     lockstep: bool = False
     rate_hz: float | None = None  # the control rate (lock-step's period); None: loop.rate_hz
-    wire_time: bool = True  # False: the servos' replies leave at once (benchmarks)
+    wire_time: bool = True  # False: the servos' replies leave at once (benchmarks; lock-step never times them)
     latency_ms: tuple[float, ...] | None = None  # lock-step: READ,WRITE[,WHEELS] of a real-time loop
     servos: tuple[str, ...] = ()  # --servo: servos that differ from the configuration, or spares
 
