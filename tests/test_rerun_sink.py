@@ -320,7 +320,9 @@ def test_a_viewer_that_is_not_there_is_reported_and_the_rrd_is_still_complete(tm
 def test_a_viewer_that_goes_away_mid_run_does_not_make_close_raise(tmp_path, cfg, sim_ts):
     port = _free_port()
     server = rr.RecordingStream("viewer-stand-in")  # a gRPC proxy, as a viewer hosts one
-    server.set_sinks(rr.GrpcServerSink(bind_ip="127.0.0.1", port=port))
+    # renamed in rerun 0.47; found as rerun_sink.py finds it
+    server_sink = getattr(rr, "RelayServerSink", None) or rr.GrpcServerSink
+    server.set_sinks(server_sink(bind_ip="127.0.0.1", port=port))
     rows = ring_rows(sim_ts)
     sink = RerunTelemetry(tmp_path, parse_viewer(f"connect=rerun+http://127.0.0.1:{port}/proxy"),
                           run_name="test-lost-viewer", cfg=cfg, rate_hz=cfg.loop.rate_hz)
