@@ -24,20 +24,17 @@ import argparse
 import json
 import signal
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from startup import CYCLES_TARGET, MOBETS, wall_s  # bench/, beside this script
 
 from mobets.core.config import load_config
 from mobets.hardware import RobotHardware
 from mobets.lab.bench import time_cycles
 from mobets.loop.cpu import cpu_seconds
-
-MOBETS = str(Path(sys.executable).parent / "mobets")
-TARGET_CYCLES_S = 2500.0
 
 
 def bus_cycle(rate_hz: float, cycles: int) -> dict[str, float]:
@@ -69,10 +66,8 @@ def bus_cycle(rate_hz: float, cycles: int) -> dict[str, float]:
 def whole_run(rate_hz: float, seconds: float) -> dict[str, float]:
     """`mobets run --emulate --lockstep`: cycles per second, and its loop's CPU per cycle (ms)."""
     with tempfile.TemporaryDirectory() as out:
-        done = subprocess.run([MOBETS, "run", "--emulate", "--lockstep", "--rate", repr(rate_hz), "--duration",
-                               repr(seconds), "--viewer", "none", "--out", out], capture_output=True, text=True)
-        if done.returncode != 0:
-            raise SystemExit(f"mobets run failed ({done.returncode}): {done.stderr.strip()[-300:]}")
+        wall_s(["run", "--emulate", "--lockstep", "--rate", repr(rate_hz), "--duration", repr(seconds),
+                "--viewer", "none"], Path(out))
         loop = json.loads((Path(out) / "metrics.json").read_text())["loop"]
     rate = float(loop["achieved_rate_hz"])
     return {"cycles_s": rate, "loop_cpu": float(loop["cpu_percent"]) / 100.0 / rate * 1e3}
@@ -84,8 +79,8 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=500.0)
     ap.add_argument("--runs", type=int, default=3)
     a = ap.parse_args()
-    target_ms = 1e3 / TARGET_CYCLES_S
-    print(f"target: {TARGET_CYCLES_S:.0f} cycles per second, {target_ms:.2f} ms a cycle\n")
+    target_ms = 1e3 / CYCLES_TARGET
+    print(f"target: {CYCLES_TARGET:.0f} cycles per second, {target_ms:.2f} ms a cycle\n")
     print("| run | bus cycle wall p50 ms | host CPU ms | emulator CPU ms | host + emulator ms | "
           "`mobets run` cycles/s | its loop CPU ms | rate if the emulator cost nothing | "
           "if the host's bus cycle cost nothing |")
