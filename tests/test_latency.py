@@ -110,12 +110,14 @@ def _replayable(metrics: dict) -> str | None:
     (a torque held over two periods), whose sample-to-torque interval spread over more than
     a quarter of a period (p99 against p50), or whose emulator lagged a quarter of a period
     behind the wall clock had timing no constant delay reproduces: under CI's load one
-    such run tracked 0.265 mm against its replay's 0.175 with only 0.9 % of its ticks missed."""
+    such run tracked 0.265 mm against its replay's 0.175 with only 0.9 % of its ticks
+    missed, and another 0.50 mm against 0.17 with 4 of 997 (0.4 %): a missed deadline at
+    all is a freeze of a period or more, which is what lock-step cannot play."""
     loop, lag = metrics["loop"], (metrics.get("emulator") or {}).get("realtime_lag_ms") or {}
     arm, quarter_us = loop["sample_to_torque_us"]["arm"], 0.25 * PERIOD * 1e6
     if metrics["exit"] != "completed":
         return f"exit {metrics['exit']}"
-    if loop["missed"] > 0.01 * loop["ticks"]:
+    if loop["missed"] > 0:
         return f"{loop['missed']} of {loop['ticks']} deadlines missed"
     if arm["p99"] - arm["p50"] > quarter_us:
         return f"sample to torque p50 {arm['p50'] / 1e3:.2f} ms, p99 {arm['p99'] / 1e3:.2f} ms"
