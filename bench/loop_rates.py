@@ -30,16 +30,17 @@ PROCESSES = ("loop", "emulator", "wheels", "physics", "parent")
 
 def one(rate: float, duration: float | None, lockstep: bool, wire_time: bool, controller: str = "eso-nftsm",
         link: str = "serial", scenario: str | None = None) -> dict:
-    out = Path(tempfile.mkdtemp(prefix="mobets-bench-"))
     exe = Path(sys.executable).parent / "mobets"
-    args = [str(exe), "run", "--emulate", "--viewer", "none", "--rate", str(rate), "--out", str(out),
-            "--controller", controller, "--link", link]
-    args += ["--duration", str(duration)] if duration else []
-    args += ["--scenario", scenario] if scenario else []
-    args += ["--lockstep"] if lockstep else []
-    args += [] if wire_time else ["--no-wire-time"]
-    proc = subprocess.run(args, check=False, capture_output=True, text=True)
-    m = json.loads((out / "metrics.json").read_text())
+    # A campaign runs dozens of these: each run's folder goes once its metrics are read.
+    with tempfile.TemporaryDirectory(prefix="mobets-bench-") as out:
+        args = [str(exe), "run", "--emulate", "--viewer", "none", "--rate", str(rate), "--out", out,
+                "--controller", controller, "--link", link]
+        args += ["--duration", str(duration)] if duration else []
+        args += ["--scenario", scenario] if scenario else []
+        args += ["--lockstep"] if lockstep else []
+        args += [] if wire_time else ["--no-wire-time"]
+        proc = subprocess.run(args, check=False, capture_output=True, text=True)
+        m = json.loads((Path(out) / "metrics.json").read_text())
     return {"rate": rate, "lockstep": lockstep, "code": proc.returncode, "label": f"{controller}, {link}", **m}
 
 

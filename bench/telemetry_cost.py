@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import shutil
 import sys
 import tempfile
 import time
@@ -90,6 +91,7 @@ def one(mode: str, seconds: float, rate: float) -> dict:
     if telemetry is not None:
         result = telemetry.close()
         extra = {"rrd_mb": Path(result["rrd"]).stat().st_size / 1e6, "viewer_dropped": result["dropped_rows"]}
+        shutil.rmtree(out, ignore_errors=True)
     cpu = (time.process_time() - cpu0) / (time.monotonic() - wall0)
     ring.close()
     return {"mode": mode, "p50": float(np.percentile(costs, 50)), "p99": float(np.percentile(costs, 99)),

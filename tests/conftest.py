@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import tempfile
 
 import pytest
@@ -14,8 +16,11 @@ os.environ.setdefault("CI", "1")
 os.environ.pop("FORCE_RERUN_ANALYTICS", None)
 # The references the runs build are kept for this session's processes alone: a test never
 # reads one that another checkout or an earlier session left (mobets.reference_cache).
+# The session that makes the folder removes it when it ends (a machine that runs the suite
+# all day would otherwise keep one per session).
 if "MOBETS_CACHE_DIR" not in os.environ:
     os.environ["MOBETS_CACHE_DIR"] = tempfile.mkdtemp(prefix="mobets-cache-")
+    atexit.register(shutil.rmtree, os.environ["MOBETS_CACHE_DIR"], True)
 
 from mobets.core.config import load_config, load_scenario, scenario_path
 from mobets.core.model import nominal_robot, true_robot

@@ -34,11 +34,11 @@ ALIGNED = "initial_offset.theta_rad=[0.5,-0.5,0.05,-0.05,0.05]"
 
 def lockstep(rate: float, *args: str) -> tuple[np.ndarray, np.ndarray]:
     """(t, |P_e - P_d| in mm) of one lock-step run."""
-    out = Path(tempfile.mkdtemp(prefix="mobets-figure-"))
     exe = Path(sys.executable).parent / "mobets"
-    subprocess.run([str(exe), "run", "--emulate", "--lockstep", "--viewer", "none", "--rate", str(rate),
-                    "--out", str(out), *args], check=True, capture_output=True)
-    ts = read_csv(out / "timeseries.csv")
+    with tempfile.TemporaryDirectory(prefix="mobets-figure-") as out:
+        subprocess.run([str(exe), "run", "--emulate", "--lockstep", "--viewer", "none", "--rate", str(rate),
+                        "--out", out, *args], check=True, capture_output=True)
+        ts = read_csv(Path(out) / "timeseries.csv")
     return ts.time, 1e3 * np.linalg.norm(ts["P_e"][:, :3] - ts["P_d"][:, :3], axis=1)
 
 
