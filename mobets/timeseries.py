@@ -10,7 +10,7 @@ import numpy as np
 JOINTS = ("R", "L", "1", "2", "3")
 POSE = ("X", "Y", "Z", "phi")
 PLATFORM = ("x", "y", "phi")
-LOOP = ("lateness_s", "fresh", "skipped")
+LOOP = ("lateness_s", "fresh", "skipped", "hold")
 
 # name -> per-element suffixes; every run writes these columns in this order.
 FIELDS: dict[str, tuple[str, ...]] = {
@@ -28,7 +28,8 @@ FIELDS: dict[str, tuple[str, ...]] = {
     "pose": PLATFORM,         # platform x_v, y_v, phi_v
     "pose_d": PLATFORM,
     "loop": LOOP,             # the loop's tick: wake-up lateness (s), fresh read (1) or held (0),
-                              # periods skipped just before it (missed deadlines); NaN in simulate
+                              # periods skipped just before it (missed deadlines), how long the
+                              # torque before its own was in force (periods); NaN in simulate
 }
 # Each field's unit, per element (theta's wheels and joints are all angles).
 _ANGLES, _RATES = ("rad",) * 5, ("rad/s",) * 5
@@ -37,12 +38,12 @@ UNITS: dict[str, tuple[str, ...]] = {
     "tau": ("N m",) * 5, "x3_hat": ("rad/s^2",) * 5, "f": ("rad/s^2",) * 5,  # f: an acceleration (eq. 11)
     "P_e": ("m", "m", "m", "rad"), "P_d": ("m", "m", "m", "rad"),
     "pose": ("m", "m", "rad"), "pose_d": ("m", "m", "rad"),
-    "loop": ("s", "1 = fresh", "periods"),
+    "loop": ("s", "1 = fresh", "periods", "periods"),
 }
 UNITS_PREFIX = "# units: "  # the file's first line; numpy's loadtxt/genfromtxt and pandas (comment="#") skip it
 assert all(len(UNITS[k]) == len(v) for k, v in FIELDS.items()), "a unit per column"
 # Columns that runs written before them lack; read back as NaN ("not known").
-ADDED_LATER = frozenset({"loop_skipped"})
+ADDED_LATER = frozenset({"loop_skipped", "loop_hold"})
 
 
 @dataclass

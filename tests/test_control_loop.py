@@ -123,6 +123,14 @@ def test_lockstep_run_completes_and_reproduces_the_in_process_simulation(cfg, sc
         assert np.isnan(c["x3_hat"]).all()
 
 
+def test_in_lockstep_every_torque_is_held_its_period(rig):
+    """The plant steps a period per setpoint, however long the host took: each row's hold is 1."""
+    r = rig(50)
+    r.hw.slow_reads = {10: 2.5 * DT}
+    assert r.run().exit == "completed"
+    np.testing.assert_array_equal(columns(r.rows)["hold"][:, 0], 1.0)
+
+
 def test_odometry_in_the_rows_follows_the_wheels(cfg, scenario, rig, robot):
     """The loop's odometry against what it did not compute: the plant's own platform pose
     (integrated by its dynamics, the rolling constraint inside the pinocchio model), and
@@ -250,6 +258,11 @@ def test_each_row_says_how_many_periods_were_skipped_before_it(rig):
     # n-th tick runs late, so at least 2 after the first slow read and 1 after the second.
     assert 3 <= skipped.sum() <= res.missed
     assert skipped[31] >= 2  # the row after the 3.5-period read
+    # and how long the torque before it was in force: the slow read's own tick held the one
+    # before it over its period and the read (4.5 periods, 3.5), the skipping tick after it less
+    hold = c["hold"][:, 0]
+    assert np.isnan(hold[0])
+    assert hold[30] >= 4.0 and hold[80] >= 3.0, (hold[30], hold[80])
 
 
 def test_a_stop_request_ends_the_run_at_the_next_tick_with_every_motor_off(rig):

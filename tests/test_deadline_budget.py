@@ -9,12 +9,13 @@ import signal
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import given, strategies as st
 
 from mobets.core.config import LoopConfig
 from mobets.exits import Exit, exit_for
-from mobets.run.deadlines import judge_deadlines, missed_fraction
+from mobets.run.deadlines import hold_summary, judge_deadlines, missed_fraction
 from run_rig import ATTEMPTS, _act_mid_run, _assert_no_traceback, _loop_process, _metrics, _timing_trouble
 
 
@@ -27,6 +28,15 @@ def _result(ticks: int, missed: int, exit: str = "completed") -> dict:
 
 def _budget(whole: float, second: float = 1.0) -> LoopConfig:
     return LOOP.model_copy(update={"max_missed_fraction": whole, "max_missed_fraction_second": second})
+
+
+def test_the_holds_are_told_in_periods_with_how_many_were_long_and_where_the_longest_ended():
+    """The first row has no torque before it (NaN); a hold past 1.5 periods is long."""
+    t = np.arange(8) * 0.004
+    s = hold_summary(t, np.array([np.nan, 1.0, 1.02, 0.98, 1.7, 0.3, 1.0, 2.4]))
+    assert s["p50"] == 1.0 and 1.7 < s["p99"] < 2.4 and s["max"] == 2.4
+    assert s["long"] == 2 and s["long_over"] == 1.5 and s["longest_ended_at_s"] == pytest.approx(0.028)
+    assert hold_summary(t, np.full(8, np.nan)) is None  # lock-step's and simulate's rows have none
 
 
 def test_the_budget_is_a_share_of_every_deadline_run_or_skipped():

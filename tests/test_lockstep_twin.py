@@ -81,6 +81,12 @@ def test_real_time_past_the_budget_or_unconverged_where_the_twin_converged_is_of
     assert off["verdict"] == "off" and exit_for("off_lockstep") is Exit.OFF_LOCKSTEP == 9
     assert off_reason(off).startswith("real time tracked 0.940 mm RMS after convergence, 4.95x its lock-step twin's "
                                       "0.190 mm (loop.max_rms_over_lockstep = 1.5) with the same delays")
+    stalled = {**_tracked(0.94), "loop": {"holds": {"p50": 1.0, "p99": 1.4, "max": 1.63, "long": 12,
+                                                    "long_over": 1.5, "longest_ended_at_s": 2.344}}}
+    assert off_reason(compare(stalled, _tracked(0.19), LOOP, None)).startswith(
+        "real time tracked 0.940 mm RMS after convergence, 4.95x its lock-step twin's 0.190 mm "
+        "(loop.max_rms_over_lockstep = 1.5) with the same delays, and the host held 12 of its torques past 1.5 "
+        "periods (the longest 1.63, to t = 2.34 s): the run tracked the machine's timing")
     lost = compare(_tracked(3.2, converged=False), _tracked(0.19), LOOP, None)
     assert lost["verdict"] == "off" and lost["ratio"] is None
     assert off_reason(lost).startswith("real time never converged, where its lock-step twin did (0.190 mm")

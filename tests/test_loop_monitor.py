@@ -18,7 +18,7 @@ RATE = 500.0
 
 
 def rows_for(ticks, *, after: int | None = None, mono0: float = 100.0, fresh=None, lateness=None,
-             e1=0.0) -> np.ndarray:
+             e1=0.0, hold=None) -> np.ndarray:
     """Rows for these ticks; `after` is the tick of the row before them (None: the first)."""
     ticks = np.asarray(ticks, dtype=float)
     r = np.zeros((len(ticks), WIDTH))
@@ -29,6 +29,8 @@ def rows_for(ticks, *, after: int | None = None, mono0: float = 100.0, fresh=Non
     r[:, SLICES["fresh"]] = 1.0 if fresh is None else np.asarray(fresh, dtype=float)[:, None]
     r[:, SLICES["lateness"]] = 0.0 if lateness is None else np.asarray(lateness, dtype=float)[:, None]
     r[:, SLICES["e1"]] = e1
+    # a torque is held over its deadlines on time; `hold` says otherwise
+    r[:, SLICES["hold"]] = (ticks - before)[:, None] if hold is None else np.asarray(hold, dtype=float)[:, None]
     return r
 
 
@@ -88,3 +90,17 @@ def test_warnings_are_throttled_and_count_what_happened_since_the_last():
     assert "t = 0.03 to 0.05 s" in later
     assert m.warning(now=20.0) is None  # all said: nothing new since
     assert m.missed == 8 and m.held == 1
+
+
+def test_a_torque_held_long_without_a_missed_deadline_is_warned_of_as_a_stall_inside_a_tick():
+    """A host stalled between a tick's read and its write holds the torque before past its
+    period and skips nothing: the count of missed deadlines cannot see it; the holds can.
+    A long hold across skipped deadlines is told once, as those deadlines."""
+    m = LoopMonitor(RATE, 10_000)
+    m.feed(rows_for(np.arange(0, 6), hold=[np.nan, 1.0, 1.49, 1.62, 0.4, 1.0]))  # one past 1.5
+    first = m.warning(now=0.0)
+    assert first is not None and "1 torque(s) held past 1.5 periods without a missed deadline" in first
+    assert "deadline(s) missed" not in first and m.missed == 0
+    m.feed(rows_for([9, 10], after=5))  # three skipped: their torque's 4-period hold is theirs to tell
+    later = m.warning(now=10.0)
+    assert later is not None and "3 deadline(s) missed" in later and "torque(s) held" not in later

@@ -13,6 +13,7 @@ import pytest
 
 from mobets.core.config import load_config, load_scenario, scenario_path
 from mobets.loop.rows import columns
+from mobets.run.deadlines import hold_summary
 from virtual_host import VirtualClock, preemptions, run_virtual
 
 STALLS = (1.5, 4.5)  # s from the loop's start, inside a 6 s run converged by 0.2 s
@@ -120,3 +121,26 @@ def test_tuned_gains_come_through_the_stalls():
                           preemptions(*STALLS, np.random.default_rng(SEED)))
     rms, worst = stalled.ee_between(*STALLS)
     assert stalled.result.missed >= 50 and rms < 0.4 and worst < 1.0, (stalled.result.missed, rms, worst)
+
+
+def test_the_rows_measure_the_holds_that_no_missed_deadline_shows(quiet_slow):
+    """The same stalls at 125 Hz skip no deadline, so the deadlines' count says the host was
+    healthy; each row's `hold` (the torque before it, write to write) shows the stalls: past
+    1.5 periods within them, a period exactly on the quiet host and outside them."""
+    stalled = _stalled_slow(_config())
+    assert stalled.result.missed == 0
+    for run in (quiet_slow, stalled):
+        c = columns(run.rows)
+        t, hold = c["t"][:, 0], c["hold"][:, 0]
+        outside = (t < STALLS[0]) | (t > STALLS[1] + 1.0 / SLOW_RATE)
+        np.testing.assert_allclose(hold[1:][outside[1:]], 1.0, atol=1e-3)
+        assert np.isnan(hold[0])  # the first torque had none before it
+        summary = hold_summary(t, hold)
+        assert summary["max"] == np.nanmax(hold) and summary["long_over"] == 1.5
+        if run is quiet_slow:
+            assert summary["long"] == 0 and summary["max"] < 1.001
+        else:
+            long = t[hold > 1.5]
+            assert summary["long"] == len(long) >= 3 and 1.6 < summary["max"] < 2.0, summary
+            assert STALLS[0] < long.min() and long.max() <= STALLS[1] + 1.0 / SLOW_RATE
+            assert STALLS[0] < summary["longest_ended_at_s"] < STALLS[1]

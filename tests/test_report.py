@@ -174,7 +174,7 @@ def test_panels_without_data_say_so(plotted):
 
     _, data = plotted
     fig = time_figure(spec("extra_loop_health"), data)  # simulate leaves the loop columns NaN
-    assert len(fig.axes) == len(spec("extra_loop_health").panels) == 3
+    assert len(fig.axes) == len(spec("extra_loop_health").panels) == 4
     for ax in fig.axes:
         assert not ax.lines
         assert [t.get_text() for t in ax.texts] == [NO_DATA]

@@ -51,6 +51,7 @@ def ring_rows(ts, t_offset: float = 0.0) -> np.ndarray:
     rows[:, s["lateness"]] = 1e-5 * (1 + np.arange(n) % 7)[:, None]
     rows[:, s["fresh"]] = (np.arange(n) % 5 != 0)[:, None]
     rows[:, s["skipped"]] = (np.arange(n) % 11 == 3)[:, None]
+    rows[:, s["hold"]] = 1.0 + 0.3 * (np.arange(n) % 7 == 2)[:, None]  # a stall inside a tick now and then
     for name in ("theta_meas", "theta_d", "e1", "e2", "s", "tau", "x3_hat", "pose_d", "P_d"):
         rows[:, s[name]] = ts[name]
     rows[:, s["pose_odom"]] = ts["pose"]
@@ -108,7 +109,7 @@ def test_a_simulated_timeseries_lands_in_the_rrd_with_every_series_and_the_robot
     cols = layout.all_columns(ts)
     known = {s.entity for s in layout.all_series() if np.isfinite(cols[s.column][:, s.index]).any()}
     assert {s.entity for s in layout.all_series()} - known == {"plots/loop/lateness_s", "plots/loop/fresh",
-                                                                "plots/loop/skipped"}
+                                                                "plots/loop/skipped", "plots/loop/hold"}
     assert known <= set(data), sorted(known - set(data))
     assert not {e for e in data if e.startswith("plots/loop")}, "simulate has no loop: nothing is drawn for it"
     for e in ("plots/P_e/X", "plots/theta/3", "plots/ee_error/Z", "plots/x3_hat/R", "plots/f/1", "plots/tau/L"):
@@ -158,6 +159,7 @@ def test_ring_rows_give_the_same_plots_with_P_e_from_forward_kinematics(tmp_path
     np.testing.assert_allclose(scalars(data, "plots/loop/lateness_s"), 1e6 * c["lateness"][:, 0])
     np.testing.assert_allclose(scalars(data, "plots/loop/fresh"), c["fresh"][:, 0])
     np.testing.assert_allclose(scalars(data, "plots/loop/skipped"), c["skipped"][:, 0])
+    np.testing.assert_allclose(scalars(data, "plots/loop/hold"), c["hold"][:, 0])
     assert c["skipped"].sum() > 0
     np.testing.assert_allclose(scalars(data, "plots/joint_error/2"), 1e3 * (c["theta_d"][:, 3] - c["theta_meas"][:, 3]))
     assert np.array_equal(data["robot/base_link"]["tick"], ticks[decimated(ticks, rate)])

@@ -274,15 +274,31 @@ class ControlLoop:
         t_write = clock()
         self.hw.write(t, self.dt, out.tau)
         t_publish = clock()
-        held.last_write = t_publish
+        held_periods = self._held_periods(held, t_publish, by_deadlines)
         self._latency.observe(t_publish - t_compute)
         if m.ok:  # the torque acts now (lock-step: its WRITE delay into the period)
             acted = t + self._write_delay_s if self.lockstep else monotonic()
             self.stats.record_ages(acted - held.sampled_at[2], acted - min(held.sampled_at[0], held.sampled_at[1]))
-        row, S = self._row, SLICES
         # The tick's own time on the monotonic clock: in real time its deadline, the time the
         # reference is for (the read returns a millisecond or two later, the robot moving on).
-        row[0], row[1], row[2], row[3], row[4] = t, now if self.lockstep else deadline, lateness, float(m.ok), skipped
+        self._publish(k, t, now if self.lockstep else deadline, lateness, float(m.ok), skipped, held_periods,
+                      held, theta_d, out)
+        self.stats.record(lateness, t_compute - t_read, t_write - t_compute, t_publish - t_write, clock() - t_publish)
+
+    def _held_periods(self, held: _Held, written_at: float, by_deadlines: float) -> float:
+        """How long the torque before this tick's was in force, in periods: from its write to
+        this one's (NaN before the first). In lock-step the plant steps a period per setpoint,
+        so each torque is held over its deadlines exactly."""
+        last, held.last_write = held.last_write, written_at
+        if self.lockstep:
+            return by_deadlines / self.dt
+        return (written_at - last) / self.dt if last is not None else np.nan
+
+    def _publish(self, k: int, t: float, mono: float, lateness: float, fresh: float, skipped: int,
+                 held_periods: float, held: _Held, theta_d: np.ndarray, out) -> None:
+        """The tick's row into the telemetry ring (never blocks): in place, no allocation."""
+        row, S, ref = self._row, SLICES, self.ref
+        row[0], row[1], row[2], row[3], row[4], row[5] = t, mono, lateness, fresh, skipped, held_periods
         row[S["theta_meas"]] = held.theta
         row[S["theta_dot_meas"]] = held.theta_dot
         row[S["theta_d"]] = theta_d
@@ -290,7 +306,6 @@ class ControlLoop:
         row[S["tau"]], row[S["x3_hat"]] = out.tau, out.x3_hat
         row[S["pose_odom"]], row[S["pose_d"]], row[S["P_d"]] = held.odometry.pose, ref.pose[k], ref.P[k]
         self.ring.push(row)
-        self.stats.record(lateness, t_compute - t_read, t_write - t_compute, t_publish - t_write, clock() - t_publish)
 
     def _state_interval(self, held: _Held, now: float, by_deadlines: float) -> float:
         """In real time, the time between the instants this tick's state and the last one's

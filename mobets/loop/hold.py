@@ -22,6 +22,13 @@ comes down slowly: 30 ms at 250 Hz gives 23.5 periods, back to one in about 11 s
 
 from __future__ import annotations
 
+# Past this many periods a torque's hold is the host's doing, not its jitter: a quiet host's
+# reads and wake-ups move a hold by 0.1-0.4 ms (under a tenth of a period at 250 Hz), and
+# a tick late by more than half a period is a stall. Held this long, the one-step law
+# overshoots by half (HoldEnvelope), and at 125 Hz such holds lost the path with not one
+# deadline missed, which the deadlines' count cannot see.
+LONG_HOLD = 1.5
+
 
 class HoldEnvelope:
     MARGIN = 2.0  # the horizon over the hold seen, in that hold's excess over a period

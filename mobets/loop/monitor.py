@@ -2,8 +2,9 @@
 about missed deadlines and held reads.
 
 It reads the telemetry rows in the parent process, so the loop itself never formats or
-prints anything: each row says how many periods were skipped before it, and whether its
-read was fresh or the last good state was held.
+prints anything: each row says how many periods were skipped before it, how long the
+torque before its own was in force, and whether its read was fresh or the last good
+state was held.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from collections import deque
 
 import numpy as np
 
+from mobets.loop.hold import LONG_HOLD
 from mobets.loop.rows import SLICES
 
 RATE_WINDOW_S = 1.0  # the progress line's rate: ticks over about the last second
@@ -29,6 +31,7 @@ class LoopMonitor:
         self._recent: deque[tuple[float, int]] = deque()  # (monotonic, ticks so far)
         self._pending_missed = 0  # since the last warning
         self._pending_held = 0
+        self._pending_long = 0  # torques held past LONG_HOLD periods by ticks that skipped nothing
         self._pending_late = 0.0
         self._pending_longest = 0  # the most periods skipped in a row
         self._next_warning = -np.inf
@@ -48,6 +51,9 @@ class LoopMonitor:
         self.held += held
         self._pending_missed += skipped
         self._pending_held += held
+        # a skipped deadline is told as one already; a long hold without one is a stall inside a tick
+        in_time = rows[:, SLICES["skipped"]][:, 0] == 0
+        self._pending_long += int((rows[in_time, SLICES["hold"]][:, 0] > LONG_HOLD).sum())
         self._pending_late = max(self._pending_late, float(rows[:, SLICES["lateness"]].max()))
         self.t = float(rows[-1, SLICES["t"]][0])
         self.e1_max = float(np.abs(rows[-1, SLICES["e1"]]).max())
@@ -73,17 +79,20 @@ class LoopMonitor:
     def warning(self, now: float) -> str | None:
         """One line when deadlines were missed or reads held since the last one, at most
         every warn_every_s of `now` (a monotonic time)."""
-        if not (self._pending_missed or self._pending_held) or now < self._next_warning:
+        if not (self._pending_missed or self._pending_held or self._pending_long) or now < self._next_warning:
             return None
         parts = []
         if self._pending_missed:
             parts.append(f"{self._pending_missed} deadline(s) missed (up to {self._pending_longest} in a row; "
                          f"worst wake-up lateness {1e3 * self._pending_late:.1f} ms): this machine does not "
                          f"keep up with {self.rate_hz:g} Hz; try a lower --rate")
+        if self._pending_long:
+            parts.append(f"{self._pending_long} torque(s) held past {LONG_HOLD:g} periods without a missed deadline "
+                         f"(the host stalled inside a tick)")
         if self._pending_held:
             parts.append(f"{self._pending_held} read(s) failed and the last good state was held")
         line = (f"mobets: warning: t = {self._window_from:.2f} to {self.t:.2f} s: " + "; ".join(parts))
-        self._pending_missed = self._pending_held = self._pending_longest = 0
+        self._pending_missed = self._pending_held = self._pending_longest = self._pending_long = 0
         self._pending_late = 0.0
         self._next_warning = now + self.warn_every_s
         self._window_from = self.t

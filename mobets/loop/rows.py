@@ -12,6 +12,8 @@ FIELDS: dict[str, int] = {
     "lateness": 1,     # wake-up past the deadline, s
     "fresh": 1,        # 1 if this tick's read succeeded, 0 if the last good state was held
     "skipped": 1,      # periods skipped just before this tick: its missed deadlines
+    "hold": 1,         # how long the torque before this tick's was in force, in periods: from its
+                       # write to this one's (real time, the loop's clock; lock-step: skipped + 1)
     "theta_meas": 5,
     "theta_dot_meas": 5,
     "theta_d": 5,
@@ -38,4 +40,4 @@ def columns(rows: np.ndarray) -> dict[str, np.ndarray]:
 
 def loop_health(c: dict[str, np.ndarray]) -> np.ndarray:
     """The timeseries' `loop` column (mobets/timeseries.py LOOP) from columns(rows)."""
-    return np.column_stack([c["lateness"][:, 0], c["fresh"][:, 0], c["skipped"][:, 0]])
+    return np.column_stack([c["lateness"][:, 0], c["fresh"][:, 0], c["skipped"][:, 0], c["hold"][:, 0]])

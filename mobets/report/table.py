@@ -12,6 +12,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from mobets.loop.hold import LONG_HOLD
 from mobets.timeseries import JOINTS
 
 MISSING = "—"
@@ -83,6 +84,8 @@ SECTIONS: tuple[Section, ...] = (
         Row("telemetry dropped", "rows", ("loop", "telemetry_dropped"), "d"),
         Row("approach to the start", "s", ("loop", "approach_s"), ".2f"),
         Row("deadlines missed in the worst second", "", ("loop", "worst_second", "missed"), "d", null="n/a"),
+        Row(f"torques held past {LONG_HOLD:g} periods", "", ("loop", "holds", "long"), "d", null="n/a"),
+        Row("longest torque hold", "periods", ("loop", "holds", "max"), ".2f", null="n/a"),
     ), only_if="loop"),
     Section("Against lock-step (mobets run --against-lockstep)", (
         Row("verdict", "", ("against_lockstep", "verdict"), "s"),

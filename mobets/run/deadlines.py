@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from mobets.core.config import LoopConfig
+from mobets.loop.hold import LONG_HOLD
 
 
 REMEDY = "give the loop a quieter host or a lower --rate"  # a run the machine's timing voided
@@ -56,6 +57,19 @@ def judge_deadlines(result: dict, loop: LoopConfig, lockstep: bool, worst_second
 
 def _share(window: dict) -> float:
     return window["missed"] / window["deadlines"] if window["deadlines"] else 0.0
+
+
+def hold_summary(t: np.ndarray, held: np.ndarray) -> dict | None:
+    """How long the run's torques were in force, in periods (the rows' `hold`): p50, p99 and
+    max, how many were held past LONG_HOLD, and the tick that ended the longest. None
+    without a measured hold (lock-step's are its deadlines, simulate's unknown)."""
+    known = np.isfinite(held)
+    if not known.any():
+        return None
+    h = held[known]
+    longest = int(np.argmax(h))
+    return {"p50": float(np.percentile(h, 50)), "p99": float(np.percentile(h, 99)), "max": float(h[longest]),
+            "long": int((h > LONG_HOLD).sum()), "long_over": LONG_HOLD, "longest_ended_at_s": float(t[known][longest])}
 
 
 WINDOW_S = 1.0  # the stretch the worst of a run is told over

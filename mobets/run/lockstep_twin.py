@@ -106,7 +106,7 @@ def _side(m: dict) -> dict:
     converged = bool(tracking.get("converged"))
     # unconverged, metrics.py's "after convergence" is the whole run's: not a figure to compare
     return {"converged": converged, "rms_after_mm": tracking.get("ee_rms_mm_after_convergence") if converged else None,
-            "steady": tracking.get("steady")}
+            "steady": tracking.get("steady"), "holds": (m.get("loop") or {}).get("holds")}
 
 
 def compare(realtime: dict, twin: dict, loop: LoopConfig, latency_ms: tuple[float, ...] | None) -> dict:
@@ -146,7 +146,16 @@ def off_reason(c: dict) -> str:
     else:
         what = (f"tracked {rt['rms_after_mm']:.3f} mm RMS after convergence, {c['ratio']:.2f}x its lock-step twin's "
                 f"{ls['rms_after_mm']:.3f} mm (loop.max_rms_over_lockstep = {c['max_rms_over_lockstep']:g})")
-    return f"real time {what} with the same delays: the run tracked the machine's timing, not the controller; {REMEDY}"
+    return (f"real time {what} with the same delays{_long_holds(rt.get('holds'))}: the run tracked the machine's "
+            f"timing, not the controller; {REMEDY}")
+
+
+def _long_holds(holds: dict | None) -> str:
+    """What the host did that lock-step's constant delays do not: torques held long."""
+    if not holds or not holds["long"]:
+        return ""
+    return (f", and the host held {holds['long']} of its torques past {holds['long_over']:g} periods (the longest "
+            f"{holds['max']:.2f}, to t = {holds['longest_ended_at_s']:.2f} s)")
 
 
 def against_line(c: dict) -> str:

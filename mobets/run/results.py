@@ -138,9 +138,18 @@ def loop_line(m: dict) -> str:
     burst = f" (worst second {worst['missed']} of {worst['deadlines']}, from t = {worst['from_s']:.1f} s)" \
         if worst.get("missed") else ""
     return (f"  loop: {loop['ticks']} ticks at {rate:.1f} Hz, {loop['missed']} missed{burst}, lateness p50/p99/max "
-            f"{fmt(late.get('p50'))}/{fmt(late.get('p99'))}/{fmt(late.get('max'))} us, "
+            f"{fmt(late.get('p50'))}/{fmt(late.get('p99'))}/{fmt(late.get('max'))} us,{holds_text(loop.get('holds'))} "
             f"CPU {loop['cpu_percent'] or 0:.0f} %, telemetry dropped {loop['telemetry_dropped']}"
             if rate else "  loop: did not run")
+
+
+def holds_text(holds: dict | None) -> str:
+    """How long the torques were in force, for the loop's line ("" without a measure)."""
+    if not holds:
+        return ""
+    longest = f", the longest {holds['max']:.2f} (to t = {holds['longest_ended_at_s']:.2f} s)" if holds["long"] else ""
+    return (f" torques held p50/p99 {holds['p50']:.2f}/{holds['p99']:.2f} periods, {holds['long']} past "
+            f"{holds['long_over']:g}{longest},")
 
 
 def emulator_line(m: dict) -> str | None:

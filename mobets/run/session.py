@@ -29,7 +29,7 @@ from mobets.loop.rows import WIDTH, columns
 from mobets import log
 from mobets.outputs import prepare_out_dir, write_metrics, write_run
 from mobets.provenance import add_devices, write_provenance
-from mobets.run.deadlines import judge_deadlines, worst_window
+from mobets.run.deadlines import hold_summary, judge_deadlines, worst_window
 from mobets.run.drain import Drain
 from mobets.run.emulator_process import EmulatorProcess, links, truth_of
 from mobets.run.lockstep_twin import against_line, compare, off_reason, playable, run_twin, unplayable
@@ -190,6 +190,13 @@ class RunSession:
         c = columns(rows)
         return worst_window(c["t"][:, 0], c["skipped"][:, 0], 1.0 / self.req.rate_hz)
 
+    def _holds(self, rows: np.ndarray) -> dict | None:
+        """How long the torques were in force; lock-step holds each its deadlines exactly."""
+        if self.req.lockstep or not len(rows):
+            return None
+        c = columns(rows)
+        return hold_summary(c["t"][:, 0], c["hold"][:, 0])
+
     def _judge_lag(self, result: dict, lag: dict | None) -> dict:
         """An emulator that fell behind the wall clock voids the run's real-time result: it
         ends as "emulator_lag" (unless a person interrupted it), whatever the loop saw."""
@@ -222,6 +229,7 @@ class RunSession:
         m = metrics(cfg, req, result, ts_path, truth, self.dropped, self.status)
         m["loop"]["approach_s"] = float(-rows[0, 0]) if len(rows) and rows[0, 0] < 0 else 0.0
         m["loop"]["worst_second"] = worst_second
+        m["loop"]["holds"] = self._holds(rows)
         m["cpu_percent_by_process"] = self.cpu.percent()
         # The run's files first: nothing the viewer does afterwards can lose them.
         if ts is not None:

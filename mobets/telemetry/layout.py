@@ -103,6 +103,7 @@ FIGURES: tuple[Figure, ...] = (
     Figure("extra_loop_health", "Control loop health", (
         Panel("deadline lateness", "us", (Series("lateness", "loop", 0, 1e6),)),
         Panel("missed deadlines", "periods skipped", (Series("skipped", "loop", 2),)),
+        Panel("torque held", "periods", (Series("hold", "loop", 3),)),
         Panel("bus: fresh reads", "1 = fresh, 0 = failed, held", (Series("fresh", "loop", 1),)),
     )),
 )
