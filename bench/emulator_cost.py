@@ -21,7 +21,8 @@ import pstats
 import threading
 import time
 
-from mobets.core.config import load_config, load_scenario, scenario_path
+from mobets.core.config import load_config
+from mobets.core.scenario import load_scenario, scenario_path
 from mobets.firmware_mock.emulator import Emulator, EmulatorOptions
 from mobets.hardware import RobotHardware
 from mobets.lab.bench import time_cycles

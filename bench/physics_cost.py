@@ -24,7 +24,8 @@ from mobets.firmware_mock.physics_process import PhysicsProcess, PhysicsSpec
 from mobets.core.plant import ExternalTorque, Friction, N, Plant
 from mobets.firmware_mock.realtime import REALTIME_FRAME_S
 
-from mobets.core.config import load_config, load_scenario, scenario_path
+from mobets.core.config import load_config
+from mobets.core.scenario import load_scenario, scenario_path
 from mobets.core.model import nominal_robot, true_robot
 from mobets.core.model.dynamics import ReducedDynamics
 

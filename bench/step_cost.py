@@ -16,7 +16,8 @@ import numpy as np
 import pinocchio as pin
 from mobets.core.plant import Plant
 
-from mobets.core.config import load_config, load_scenario, scenario_path
+from mobets.core.config import load_config
+from mobets.core.scenario import load_scenario, scenario_path
 from mobets.core.control.eso import EsoParams, eso_step
 from mobets.core.control.law import make_controller
 from mobets.core.model import nominal_robot

@@ -26,7 +26,8 @@ from mobets.firmware_mock.robot import EmulatedRobot
 from mobets.firmware_mock.truth import TruthFile
 from mobets.firmware_mock.wheels_process import WHEELS, WheelsProcess, WheelsSpec
 
-from mobets.core.config import ConfigError, MobetsConfig, ScenarioConfig
+from mobets.core.config import ConfigError, MobetsConfig
+from mobets.core.scenario import ScenarioConfig
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,8 @@ from mobets.firmware_mock.command_log import CommandLog
 from mobets.core.plant import FRAME_SIZE, N, Plant
 from mobets.firmware_mock.truth import RawTruth, append_raw_rows
 
-from mobets.core.config import MobetsConfig, ScenarioConfig
+from mobets.core.config import MobetsConfig
+from mobets.core.scenario import ScenarioConfig
 from mobets.core.process_exit import skip_final_collection
 
 STATE_SIZE = FRAME_SIZE  # the state block holds one frame: t, y = [theta, theta_dot, pose], f, tau

@@ -26,7 +26,8 @@ from typing import Protocol
 
 import numpy as np
 
-from mobets.core.config import MobetsConfig, ScenarioConfig
+from mobets.core.config import MobetsConfig
+from mobets.core.scenario import ScenarioConfig
 from mobets.core.plant import N, Plant
 from mobets.firmware_mock.actuators import Mount, Mx64Actuator
 from mobets.firmware_mock.dynamixel import DynamixelBus, Mx64

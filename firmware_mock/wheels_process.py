@@ -44,7 +44,8 @@ from mobets.firmware_mock.pty_link import PtyLink
 from mobets.firmware_mock.realtime import RealtimeClock
 from mobets.firmware_mock.robot import EmulatedRobot
 
-from mobets.core.config import MobetsConfig, ScenarioConfig
+from mobets.core.config import MobetsConfig
+from mobets.core.scenario import ScenarioConfig
 from mobets.core.process_exit import skip_final_collection
 
 STOP = 0  # the flag's slot

@@ -8,7 +8,8 @@ import sys
 from pathlib import Path
 
 from mobets import log
-from mobets.core.config import MobetsConfig, ScenarioConfig
+from mobets.core.config import MobetsConfig
+from mobets.core.scenario import ScenarioConfig
 from mobets.emulation import EmulationRequest
 from mobets.emulator_registry import RunningEmulator, register, unregister
 from mobets.emulator_watch import StandaloneWatch

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import tomli_w
 
-from mobets.core.config import MobetsConfig, ScenarioConfig
+from mobets.core.config import MobetsConfig
+from mobets.core.scenario import ScenarioConfig
 
 CONFIG_FILE, SCENARIO_FILE, RUN_FILE = "config.toml", "scenario.toml", "run.json"
 

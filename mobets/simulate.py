@@ -13,7 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mobets.core.config import MobetsConfig, ScenarioConfig
+from mobets.core.config import MobetsConfig
+from mobets.core.scenario import ScenarioConfig
 from mobets.core.control.law import make_controller
 from mobets.core.plant import Plant, offset_start
 from mobets.core.sensors import SensorModel

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mobets.core.config import MobetsConfig, ScenarioConfig
+from mobets.core.config import MobetsConfig
+from mobets.core.scenario import ScenarioConfig
 from mobets.metrics import run_metrics
 from mobets import log
 from mobets.outputs import default_out_dir, prepare_out_dir, write_metrics, write_run

@@ -22,7 +22,8 @@ if "MOBETS_CACHE_DIR" not in os.environ:
     os.environ["MOBETS_CACHE_DIR"] = tempfile.mkdtemp(prefix="mobets-cache-")
     atexit.register(shutil.rmtree, os.environ["MOBETS_CACHE_DIR"], True)
 
-from mobets.core.config import load_config, load_scenario, scenario_path
+from mobets.core.config import load_config
+from mobets.core.scenario import load_scenario, scenario_path
 from mobets.core.model import nominal_robot, true_robot
 from mobets.core.model.dynamics import ReducedDynamics
 from mobets.core.model.kinematics import Kinematics

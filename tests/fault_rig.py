@@ -11,7 +11,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from mobets.core.config import MobetsConfig, load_config, load_scenario, scenario_path
+from mobets.core.config import MobetsConfig, load_config
+from mobets.core.scenario import load_scenario, scenario_path
 from mobets.core.model import nominal_robot
 from mobets.core.model.kinematics import Kinematics
 from mobets.drivers.transport.null_modem import NullModem

@@ -23,7 +23,8 @@ import numpy as np
 from mobets.core.plant import Plant
 from mobets.core.sensors import SensorModel
 
-from mobets.core.config import MobetsConfig, ScenarioConfig
+from mobets.core.config import MobetsConfig
+from mobets.core.scenario import ScenarioConfig
 from mobets.loop.hardware import Measurement
 from mobets.telemetry.ring import TelemetryRing
 

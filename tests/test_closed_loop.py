@@ -13,13 +13,8 @@ from mobets.core.plant import ExternalTorque, Friction, Plant
 from mobets.core.sensors import SensorModel
 
 from mobets import metrics
-from mobets.core.config import (
-    DEFAULT_CONFIG,
-    SineDisturbance,
-    StepDisturbance,
-    load_scenario,
-    parse_scenario,
-)
+from mobets.core.config import DEFAULT_CONFIG
+from mobets.core.scenario import SineDisturbance, StepDisturbance, load_scenario, parse_scenario
 from mobets.core.model.dynamics import ReducedDynamics
 from mobets.simulate import Simulation
 

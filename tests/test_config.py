@@ -8,18 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from mobets.core.config import (
-    DEFAULT_CONFIG,
-    N_JOINTS,
-    ConfigError,
-    MobetsConfig,
-    load_config,
-    load_scenario,
-    parse_config,
-    parse_scenario,
-    per_joint,
-    scenario_path,
-)
+from mobets.core.config import DEFAULT_CONFIG, ConfigError, MobetsConfig, load_config, parse_config
+from mobets.core.schema import N_JOINTS, per_joint
+from mobets.core.scenario import load_scenario, parse_scenario, scenario_path
 from mobets.core.overrides import apply_overrides, parse_value
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"

@@ -236,7 +236,8 @@ def test_a_report_of_a_one_tick_run_draws_without_warnings(tmp_path):
 _EXIT_WITHOUT_CLOSE = """
 import sys, time
 from pathlib import Path
-from mobets.core.config import load_config, load_scenario, scenario_path
+from mobets.core.config import load_config
+from mobets.core.scenario import load_scenario, scenario_path
 from mobets.simulate import Simulation
 from mobets.telemetry import rerun_sink
 from mobets.telemetry.viewer import ViewerSpec

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from mobets.core.config import load_config, load_scenario, scenario_path
+from mobets.core.config import load_config
+from mobets.core.scenario import load_scenario, scenario_path
 from mobets.drivers.transport.null_modem import NullModem
 from mobets.firmware_mock.lockstep import lockstep
 from mobets.firmware_mock.robot import EmulatedRobot

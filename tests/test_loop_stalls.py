@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mobets.core.config import load_config, load_scenario, scenario_path
+from mobets.core.config import load_config
+from mobets.core.scenario import load_scenario, scenario_path
 from mobets.loop.rows import columns
 from mobets.run.deadlines import hold_summary
 from virtual_host import VirtualClock, preemptions, run_virtual

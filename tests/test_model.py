@@ -12,7 +12,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from mobets.core.config import MobetsConfig, ScenarioConfig
+from mobets.core.config import MobetsConfig
+from mobets.core.scenario import ScenarioConfig
 from mobets.core.model.description import ARM_JOINTS, WHEEL_JOINTS, describe_robot
 from mobets.core.model.dynamics import ReducedDynamics
 from mobets.core.model.kinematics import Kinematics

@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from mobets.core.config import ConfigError, load_config, load_scenario, scenario_path
+from mobets.core.config import ConfigError, load_config
+from mobets.core.scenario import load_scenario, scenario_path
 from mobets.core.control.law import make_controller
 from mobets.core.control.position import PositionEstimate, blend_position
 from mobets.core.model import nominal_robot

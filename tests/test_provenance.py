@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from mobets.core.config import load_config, load_scenario, scenario_path
+from mobets.core.config import load_config
+from mobets.core.scenario import load_scenario, scenario_path
 
 MOBETS = Path(sys.executable).parent / "mobets"
 ARGS = ("--duration", "0.3", "--rate", "250", "--viewer", "none")

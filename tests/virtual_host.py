@@ -24,7 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mobets.core.config import MobetsConfig, ScenarioConfig
+from mobets.core.config import MobetsConfig
+from mobets.core.scenario import ScenarioConfig
 from mobets.core.model import nominal_robot
 from mobets.core.model.kinematics import Kinematics
 from mobets.core.plant import Plant

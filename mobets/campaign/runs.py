@@ -15,7 +15,8 @@ import time
 from pathlib import Path
 
 from mobets.campaign.spec import RunSpec
-from mobets.core.config import ConfigError, load_config, load_scenario
+from mobets.core.config import ConfigError, load_config
+from mobets.core.scenario import load_scenario
 from mobets.outputs import METRICS_FILE
 
 CAMPAIGN_RUN_FILE = "campaign_run.json"  # the spec a run folder was made for

@@ -18,7 +18,8 @@ from mobets.cli.options import (
     set_option,
     viewer_option,
 )
-from mobets.core.config import DEFAULT_CONFIG, ConfigError, load_config, load_scenario, scenario_path
+from mobets.core.config import DEFAULT_CONFIG, ConfigError, load_config
+from mobets.core.scenario import load_scenario, scenario_path
 from mobets.signals import sigterm_as_interrupt, terminate_with_parent
 
 

@@ -8,64 +8,18 @@ value given in the wrong unit (millimetres for metres, degrees for radians).
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import (
-    AfterValidator,
-    BaseModel,
-    BeforeValidator,
-    ConfigDict,
-    Field,
-    ValidationError,
-    field_validator,
-    model_validator,
-)
+from pydantic import AfterValidator, BeforeValidator, Field, field_validator, model_validator
 
-from mobets.core.config_messages import describe_errors
 from mobets.core.errors import (
     ConfigError as ConfigError,  # defined there (overrides need it too), re-exported
 )
 from mobets.core.overrides import apply_overrides, override_sources
-
-N_JOINTS = 5  # theta = [theta_R, theta_L, theta_1, theta_2, theta_3]
-N_ARM = 3
-
-
-class Frozen(BaseModel):
-    # Strict: TOML has its own types, and `true` or "500" is not a rate. Lists arrive as
-    # tuples (see _as_tuples), so strictness costs nothing there.
-    model_config = ConfigDict(frozen=True, extra="forbid", strict=True)
-
-
-def _vector(n: int):
-    def check(v: tuple[float, ...]) -> tuple[float, ...]:
-        if len(v) != n:
-            raise ValueError(f"needs exactly {n} numbers, got {len(v)}")
-        if not all(math.isfinite(x) for x in v):
-            raise ValueError("must be finite numbers")
-        return v
-
-    return AfterValidator(check)
-
-
-Vec3 = Annotated[tuple[float, ...], _vector(3)]
-Vec4 = Annotated[tuple[float, ...], _vector(4)]
-Vec5 = Annotated[tuple[float, ...], _vector(5)]
-Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
-NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
-Length = Annotated[float, Field(gt=0, le=5.0, allow_inf_nan=False)]  # metres; 5 m catches mm
-Offset = Annotated[float, Field(ge=-5.0, le=5.0, allow_inf_nan=False)]
-Mass = Annotated[float, Field(gt=0, le=500.0, allow_inf_nan=False)]
-Angle = Annotated[float, Field(ge=-2 * math.pi, le=2 * math.pi, allow_inf_nan=False)]
-
-
-def per_joint(value: float | tuple[float, ...], n: int = N_JOINTS) -> tuple[float, ...]:
-    """A gain given once applies to every joint (the paper's diag(k, ..., k))."""
-    if isinstance(value, (int, float)):
-        return (float(value),) * n
-    return tuple(float(x) for x in value)
+from mobets.core.schema import (
+    N_JOINTS, Frozen, Length, Mass, NonNegative, Offset, Positive, Vec3, Vec4, Vec5, per_joint, read_toml, validate,
+)
 
 
 def _angles(v: tuple[float, ...]) -> tuple[float, ...]:
@@ -365,98 +319,12 @@ class MobetsConfig(Frozen):
         return (w, w, a, a, a)
 
 
-# --- the uncertainty scenario of the "true robot" -------------------------------------------
-
-
-class ParameterErrors(Frozen):
-    """Multiplicative errors of the true robot against the nominal model (1.0 = exact)."""
-
-    platform_mass_scale: Positive = 1.0
-    platform_inertia_scale: Positive = 1.0
-    link_mass_scale: Vec3 = (1.0, 1.0, 1.0)
-    link_inertia_scale: Vec3 = (1.0, 1.0, 1.0)
-    armature_scale: Vec5 = (1.0,) * 5
-
-
-class PayloadConfig(Frozen):
-    """A point mass held at the end effector, unknown to the controller."""
-
-    mass_kg: NonNegative = 0.0
-
-
-class FrictionConfig(Frozen):
-    """tau_f = coulomb * tanh(theta_dot / velocity_scale) + viscous * theta_dot, per joint."""
-
-    coulomb_nm: Vec5 = (0.0,) * 5
-    viscous_nms_per_rad: Vec5 = (0.0,) * 5
-    velocity_scale_rad_s: Positive = 0.01
-
-
-class StepDisturbance(Frozen):
-    kind: Literal["step"]
-    amplitude_nm: Vec5
-    start_s: NonNegative = 0.0
-    stop_s: float = math.inf
-
-
-class SineDisturbance(Frozen):
-    kind: Literal["sine"]
-    amplitude_nm: Vec5
-    frequency_hz: Positive
-    phase_rad: float = 0.0
-    start_s: NonNegative = 0.0
-    stop_s: float = math.inf
-
-
-Disturbance = Annotated[StepDisturbance | SineDisturbance, Field(discriminator="kind")]
-
-
-class ScenarioConfig(Frozen):
-    name: str
-    description: str = ""
-    parameter_errors: ParameterErrors = ParameterErrors()
-    payload: PayloadConfig = PayloadConfig()
-    friction: FrictionConfig = FrictionConfig()
-    disturbance: tuple[Disturbance, ...] = ()
-
-
 # --- loading -----------------------------------------------------------------------------
-
-
-def _read_toml(path: Path, what: str = "configuration file", option: str = "--config") -> dict:
-    try:
-        with path.open("rb") as f:
-            return tomllib.load(f)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such {what} (pass {option} PATH)") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{path}: is a directory, not a {what} (pass {option} PATH)") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
-
-
-def _as_tuples(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: _as_tuples(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return tuple(_as_tuples(v) for v in x)
-    return x
-
-
-def _validate(model: type[Frozen], data: dict, source: str, overrides: dict[str, str] | None = None):
-    try:
-        return model.model_validate(_as_tuples(data))
-    except ValidationError as e:
-        raise ConfigError(describe_errors(e, data, source, model, overrides)) from None
 
 
 def parse_config(data: dict, source: str = "config", overrides: dict[str, str] | None = None) -> MobetsConfig:
     """overrides: key -> the `--set KEY=VALUE` that put it in data, for the messages."""
-    return _validate(MobetsConfig, data, source, overrides)
-
-
-def parse_scenario(data: dict, source: str = "scenario") -> ScenarioConfig:
-    return _validate(ScenarioConfig, data, source)
+    return validate(MobetsConfig, data, source, overrides)
 
 
 def _configs_folder() -> Path:
@@ -474,15 +342,5 @@ def load_config(path: str | Path | None = None, overrides: tuple[str, ...] = ())
     """The configuration at path (the shipped one by default), with `--set` overrides."""
 
     path = Path(path) if path is not None else DEFAULT_CONFIG
-    data = apply_overrides(_read_toml(path), overrides)
+    data = apply_overrides(read_toml(path), overrides)
     return parse_config(data, str(path), override_sources(overrides))
-
-
-def scenario_path(cfg: MobetsConfig, config_path: str | Path | None = None) -> Path:
-    base = Path(config_path).parent if config_path is not None else DEFAULT_CONFIG.parent
-    return (base / cfg.simulation.scenario).resolve()
-
-
-def load_scenario(path: str | Path) -> ScenarioConfig:
-    path = Path(path)
-    return parse_scenario(_read_toml(path, "scenario file", "--scenario"), str(path))

@@ -19,7 +19,8 @@ import math
 import numpy as np
 from mobets.core import integrator
 
-from mobets.core.config import MobetsConfig, ScenarioConfig, SineDisturbance, StepDisturbance
+from mobets.core.config import MobetsConfig
+from mobets.core.scenario import ScenarioConfig, SineDisturbance, StepDisturbance
 from mobets.core.model import nominal_robot, true_robot
 from mobets.core.model.compiled import kernel_model
 from mobets.core.model.multibody import MobileManipulator, integrate_platform

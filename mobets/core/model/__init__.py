@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from mobets.core.config import MobetsConfig, ScenarioConfig
+from mobets.core.config import MobetsConfig
+from mobets.core.scenario import ScenarioConfig
 from mobets.core.model.description import describe_robot
 from mobets.core.model.multibody import MobileManipulator
 

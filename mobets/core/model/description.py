@@ -10,7 +10,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from mobets.core.config import ActuatorsConfig, ParameterErrors, RobotConfig
+from mobets.core.config import ActuatorsConfig, RobotConfig
+from mobets.core.scenario import ParameterErrors
 
 WHEEL_JOINTS = ("right_wheel_joint", "left_wheel_joint")
 ARM_JOINTS = ("arm_joint_1", "arm_joint_2", "arm_joint_3")
