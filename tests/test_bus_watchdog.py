@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from mobets.drivers.protocol import dxl2
 from mobets.firmware_mock.dynamixel import DynamixelBus, Mx64
-from mobets.firmware_mock.dynamixel.device import InstructionFault
+from mobets.firmware_mock.dynamixel.errors import InstructionFault
 
 GOAL_CURRENT, BUS_WATCHDOG, TORQUE_ENABLE = 102, 98, 64
 

@@ -13,12 +13,8 @@ from mobets.firmware_mock.dynamixel.control_table import (
            Item,
            OperatingMode,
 )
-from mobets.firmware_mock.dynamixel.device import (
-           HardwareError,
-           InstructionFault,
-           Mx64,
-           Present,
-)
+from mobets.firmware_mock.dynamixel.device import Mx64, Present
+from mobets.firmware_mock.dynamixel.errors import HardwareError, InstructionFault
 
 __all__ = ["DynamixelBus", "reply_schedule", "MX64_P1", "MX64_P2", "ControlTable", "Item", "OperatingMode",
            "InstructionFault", "HardwareError", "Mx64", "Present"]

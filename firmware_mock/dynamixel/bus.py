@@ -41,7 +41,8 @@ from typing import Callable
 
 from mobets.drivers.protocol import dxl1, dxl2
 from mobets.firmware_mock.dynamixel.control_table import baud_matches
-from mobets.firmware_mock.dynamixel.device import InstructionFault, Mx64
+from mobets.firmware_mock.dynamixel.device import Mx64
+from mobets.firmware_mock.dynamixel.errors import InstructionFault
 
 BITS_PER_BYTE = 10  # start + 8 data + stop
 P2_BYTE_GAP_S = 1.5e-3

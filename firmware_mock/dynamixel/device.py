@@ -4,7 +4,7 @@ It keeps every byte of its control table and applies the firmware's checks on a 
 so what a host writes is what a later read returns, and a bad write changes nothing.
 Physics reads the commands (`torque_enabled`, `operating_mode`, `goal_current_raw`, ...),
 writes the sensed state with `set_present` and raises faults with `inject_hardware_error`.
-Errors stay protocol-neutral (`InstructionFault`) until `status_error` builds the status byte.
+Errors stay protocol-neutral (`InstructionFault`, errors.py) until `status_error` builds the status byte.
 
 Shutdown differs by firmware, as the e-manual says:
 - P2: a Hardware Error Status bit that is also in Shutdown(63) clears Torque Enable and
@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from enum import Enum, IntFlag
 
 from mobets.firmware_mock.dynamixel.control_table import (
     Access,
@@ -34,6 +33,7 @@ from mobets.firmware_mock.dynamixel.control_table import (
     p1_operating_mode,
     table_for,
 )
+from mobets.firmware_mock.dynamixel.errors import P1_HARDWARE_BITS, HardwareError, InstructionFault, status_error
 
 RDT_UNIT_S = 2e-6
 BUS_WATCHDOG_UNIT_S = 0.020
@@ -45,38 +45,6 @@ SETPOINTS = GOAL_VALUES | {"Goal Torque", "Moving Speed"}
 TICK_MODULO = 32768  # Realtime Tick counts milliseconds, 0..32767
 
 
-class InstructionFault(Enum):
-    """Why a device refused an instruction: the status packet's error, before the protocol
-    encodes it (P2's error number, P1's error bits)."""
-
-    RESULT_FAIL = "result fail"
-    INSTRUCTION = "instruction"
-    CRC = "crc"
-    RANGE = "data range"
-    LENGTH = "data length"
-    LIMIT = "data limit"
-    ANGLE_LIMIT = "angle limit"
-    ACCESS = "access"
-
-
-class HardwareError(IntFlag):
-    """Hardware Error Status(70) bits. P1's error bits for the same three conditions
-    (voltage, overheating, overload) sit at the same positions."""
-
-    INPUT_VOLTAGE = 0x01
-    OVERHEATING = 0x04
-    MOTOR_ENCODER = 0x08
-    ELECTRICAL_SHOCK = 0x10
-    OVERLOAD = 0x20
-
-
-P1_HARDWARE_BITS = HardwareError.INPUT_VOLTAGE | HardwareError.OVERHEATING | HardwareError.OVERLOAD
-P2_ALERT = 0x80
-_P2_ERROR = {None: 0, InstructionFault.RESULT_FAIL: 1, InstructionFault.INSTRUCTION: 2, InstructionFault.CRC: 3, InstructionFault.RANGE: 4,
-             InstructionFault.LENGTH: 5, InstructionFault.LIMIT: 6, InstructionFault.ANGLE_LIMIT: 6, InstructionFault.ACCESS: 7}
-# P1 has no access/length/limit errors of its own: "out of the range for use" is the Range bit.
-_P1_ERROR = {None: 0, InstructionFault.RESULT_FAIL: 0x08, InstructionFault.INSTRUCTION: 0x40, InstructionFault.CRC: 0x10, InstructionFault.RANGE: 0x08,
-             InstructionFault.LENGTH: 0x08, InstructionFault.LIMIT: 0x08, InstructionFault.ANGLE_LIMIT: 0x02, InstructionFault.ACCESS: 0x08}
 CLEAR_MULTI_TURN = b"\x01\x44\x58\x4c\x22"  # Clear's option 0x01 and its fixed key "DXL\""
 # The writable items that _encode_present reads or writes, per firmware: only a write that
 # touches one of them can change what the present registers say (P1's Current is both).
@@ -406,9 +374,7 @@ class Mx64:
 
     def status_error(self, fault: InstructionFault | None) -> int:
         """The ERR byte of a status packet reporting fault (None: success)."""
-        if self.protocol == 2:
-            return _P2_ERROR[fault] | (P2_ALERT if self.hardware_error else 0)
-        return _P1_ERROR[fault] | (self.hardware_error & P1_HARDWARE_BITS)
+        return status_error(self.protocol, fault, self.hardware_error)
 
     # -- internals -----------------------------------------------------------------------
     def _boot(self) -> None:
