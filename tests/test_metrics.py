@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mobets import metrics
-from mobets.timeseries import FIELDS, Timeseries, read_csv
+from mobets.timeseries import FIELDS, LOOP, Timeseries, read_csv
 
 THRESHOLD = 1.0  # mm
 
@@ -234,15 +234,20 @@ def _drop_column(path, name: str) -> None:
     path.write_text("\n".join(",".join(c for i, c in enumerate(line.split(",")) if i != at) for line in lines) + "\n")
 
 
-def test_csv_of_a_run_from_before_the_skipped_column_reads_it_as_unknown(tmp_path):
+@pytest.mark.parametrize("added", [("loop_skipped", "loop_hold"), ("loop_hold",)])
+def test_csv_of_a_run_from_before_the_later_loop_columns_reads_them_as_unknown(tmp_path, added):
+    """Runs written before `loop_skipped` (and `loop_hold`) read back with those NaN, the rest as written."""
     ts = synthetic([0.3, 0.4, 0.5])
-    ts.columns["loop"][:3] = [[1e-4, 1, 0], [2e-4, 1, 2], [3e-4, 0, 0]]
+    ts.columns["loop"][:3] = [[1e-4, 1, 0, 1.0], [2e-4, 1, 2, 3.2], [3e-4, 0, 0, 0.8]]
     path = tmp_path / "old.csv"
     ts.write_csv(path)
-    _drop_column(path, "loop_skipped")
+    for name in added:
+        _drop_column(path, name)
     back = read_csv(path)
-    assert np.isnan(back["loop"][:, 2]).all()
-    np.testing.assert_allclose(back["loop"][:, :2], ts["loop"][:, :2], rtol=1e-8)
+    lost = [LOOP.index(name.removeprefix("loop_")) for name in added]
+    kept = [i for i in range(len(LOOP)) if i not in lost]
+    assert np.isnan(back["loop"][:, lost]).all()
+    np.testing.assert_allclose(back["loop"][:, kept], ts["loop"][:, kept], rtol=1e-8)
 
 
 def test_csv_without_a_column_every_run_has_is_refused(tmp_path):
