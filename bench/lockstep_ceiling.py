@@ -76,7 +76,7 @@ def whole_run(rate_hz: float, seconds: float) -> dict[str, float]:
     """`mobets run --emulate --lockstep`: cycles per second, and its loop's CPU per cycle (ms)."""
     with tempfile.TemporaryDirectory() as out:
         wall_s(["run", "--emulate", "--lockstep", "--rate", repr(rate_hz), "--duration", repr(seconds),
-                "--viewer", "none"], Path(out))
+                "--viewer", "none", "--no-figures"], Path(out))
         loop = json.loads((Path(out) / "metrics.json").read_text())["loop"]
     rate = float(loop["achieved_rate_hz"])
     return {"cycles_s": rate, "loop_cpu": float(loop["cpu_percent"]) / 100.0 / rate * 1e3}

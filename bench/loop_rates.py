@@ -33,7 +33,7 @@ def one(rate: float, duration: float | None, lockstep: bool, wire_time: bool, co
     exe = Path(sys.executable).parent / "mobets"
     # A campaign runs dozens of these: each run's folder goes once its metrics are read.
     with tempfile.TemporaryDirectory(prefix="mobets-bench-") as out:
-        args = [str(exe), "run", "--emulate", "--viewer", "none", "--rate", str(rate), "--out", out,
+        args = [str(exe), "run", "--emulate", "--viewer", "none", "--no-figures", "--rate", str(rate), "--out", out,
                 "--controller", controller, "--link", link]
         args += ["--duration", str(duration)] if duration else []
         args += ["--scenario", scenario] if scenario else []

@@ -67,7 +67,8 @@ def sample(pid: int) -> tuple[int, int] | None:
 def soak(minutes: float, rate: float, drop: float, every: float, overrides: list[str]) -> int:
     out = Path(tempfile.mkdtemp(prefix="mobets-soak-"))
     exe = Path(sys.executable).parent / "mobets"
-    args = [str(exe), "run", "--emulate", "--viewer", "none", "--rate", str(rate), "--duration", str(60 * minutes),
+    args = [str(exe), "run", "--emulate", "--viewer", "none", "--no-figures", "--rate", str(rate),
+            "--duration", str(60 * minutes),
             "--fault", f"drop:bus=dynamixel,p={drop}", "--fault", f"drop:bus=can,p={drop}", "--out", str(out)]
     for o in overrides:
         args += ["--set", o]

@@ -23,10 +23,11 @@ import time
 from pathlib import Path
 
 MOBETS = str(Path(sys.executable).parent / "mobets")
+# Start-up to the run's files: the figures drawn after them (a few seconds) are not start-up.
 COMMANDS = {  # name -> (arguments after `mobets`, the target in s)
-    "simulate --duration 0.1": (["simulate", "--duration", "0.1", "--viewer", "none"], 1.5),
+    "simulate --duration 0.1": (["simulate", "--duration", "0.1", "--viewer", "none", "--no-figures"], 1.5),
     "run --emulate --lockstep --duration 0.1": (["run", "--emulate", "--lockstep", "--duration", "0.1",
-                                                 "--viewer", "none"], 3.0),
+                                                 "--viewer", "none", "--no-figures"], 3.0),
 }
 CYCLES_TARGET = 2500.0
 
@@ -42,7 +43,7 @@ def wall_s(args: list[str], out: Path) -> float:
 
 def cycles_per_s(rate_hz: float, seconds: float, out: Path) -> float:
     wall_s(["run", "--emulate", "--lockstep", "--rate", repr(rate_hz), "--duration", repr(seconds),
-            "--viewer", "none"], out)
+            "--viewer", "none", "--no-figures"], out)
     return float(json.loads((out / "metrics.json").read_text())["loop"]["achieved_rate_hz"])
 
 

@@ -10,6 +10,7 @@ from mobets.metrics import run_metrics
 from mobets import log
 from mobets.outputs import default_out_dir, prepare_out_dir, write_metrics, write_run
 from mobets.provenance import write_provenance
+from mobets.report.run_figures import draw_run_figures
 from mobets.simulate import RunResult, Simulation
 from mobets.summary import summary_table
 from mobets.telemetry.live import close_into, hold_serving, open_telemetry
@@ -71,7 +72,7 @@ def record_into(out_dir: Path, cfg: MobetsConfig, controller: str, rate_hz: floa
 
 def run_simulate(cfg: MobetsConfig, scenario: ScenarioConfig, controller: str, duration_s: float | None,
                  rate_hz: float | None, out_dir: Path | None, config_path: Path,
-                 viewer: ViewerSpec = ViewerSpec("none")) -> int:
+                 viewer: ViewerSpec = ViewerSpec("none"), figures: bool = True) -> int:
     duration_s = duration_s if duration_s is not None else cfg.trajectory.duration_s
     rate_hz = rate_hz if rate_hz is not None else cfg.loop.rate_hz
     out_dir = out_dir or default_out_dir("simulate", controller)
@@ -81,5 +82,7 @@ def run_simulate(cfg: MobetsConfig, scenario: ScenarioConfig, controller: str, d
         return 130
     metrics, result = done
     print(summary_table(metrics, out_dir))
+    if figures and result.exit == "completed":  # a person who stopped it wants out: `mobets report` draws them later
+        draw_run_figures(out_dir)
     record_into(out_dir, cfg, controller, rate_hz, metrics, result, viewer)
     return 0 if result.exit == "completed" else 130

@@ -14,6 +14,9 @@ import pytest
 # tests start inherits this environment.
 os.environ.setdefault("CI", "1")
 os.environ.pop("FORCE_RERUN_ANALYTICS", None)
+# A run's figures take seconds to draw, and the suite makes about fifty runs: the tests of
+# the figures ask for them (--figures, which the variable does not override).
+os.environ.setdefault("MOBETS_FIGURES", "0")
 # The references the runs build are kept for this session's processes alone: a test never
 # reads one that another checkout or an earlier session left (mobets.reference_cache).
 # The session that makes the folder removes it when it ends (a machine that runs the suite

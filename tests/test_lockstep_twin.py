@@ -15,6 +15,7 @@ from mobets.cli.options import emulation_request
 from mobets.core.config import LoopConfig
 from mobets.emulation import EmulationRequest
 from mobets.exits import Exit, exit_for
+from mobets.report.figures import figure_order
 from mobets.run.lockstep_twin import against_line, compare, off_reason, playable, twin_argv, twin_request, unplayable
 from mobets.run.request import RunRequest
 from run_rig import _assert_no_traceback, _metrics, _realtime_run, _run
@@ -57,6 +58,7 @@ def test_the_twins_command_line_asks_for_the_twin_whole():
     assert params["emulate"] and params["lockstep"] and not params["against_lockstep"]
     assert params["controller"] == "nftsm" and params["duration"] == 3.0
     assert params["out_dir"] == Path("/tmp/rt/lockstep") and params["viewer"].mode == "none"
+    assert not params["figures"]  # the real-time run's figures overlay the twin
     assert emulation_request(params, params["rate"]) == twin_request(req.emulation, (0.0, 1.84, 0.13))
 
 
@@ -118,7 +120,7 @@ def test_a_worse_real_time_never_mends_the_verdict(rms, more, twin_rms, budget):
 
 CASES = {  # the budget (wide: a loaded host's tracking is no finding of this test), the exit, the outcome
     "within": (["--set", "loop.max_rms_over_lockstep=1000"], 0, "completed"),
-    "off": (["--set", "loop.max_rms_over_lockstep=0.01"], 9, "off_lockstep"),
+    "off": (["--set", "loop.max_rms_over_lockstep=0.01", "--figures"], 9, "off_lockstep"),
 }
 
 
@@ -148,6 +150,11 @@ def test_a_real_time_run_is_judged_by_its_lockstep_twin(tmp_path, case):
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("mobets: off lock-step: ")]
     assert lines == ([f"mobets: off lock-step: {m['exit_reason']}"] if case == "off" else []), r.stderr
     assert m["emulator"]["torque_on_at_exit"] == []
+    if case == "off":  # a run that ended off its twin is drawn too, with the twin overlaid
+        report = (out / "figures" / "report.md").read_text()
+        assert "**ESO-NFTSM (emulate)**" in report and "**ESO-NFTSM (emulate, lock-step)**" in report, report[:600]
+        assert sorted(p.stem for p in (out / "figures").glob("*.png")) == sorted(stem for stem, _ in figure_order())
+        assert not (out / "lockstep" / "figures").exists()  # the twin draws none of its own
 
 
 def test_against_lockstep_needs_a_real_time_emulated_run(tmp_path):

@@ -30,7 +30,8 @@ def run_dirs(tmp_path_factory, cfg, scenario) -> dict[str, Path]:
     dirs = {}
     for controller in ("nftsm", "eso-nftsm"):
         dirs[controller] = root / controller
-        assert run_simulate(cfg, scenario, controller, 0.5, None, dirs[controller], Path("mobets.toml")) == 0
+        assert run_simulate(cfg, scenario, controller, 0.5, None, dirs[controller], Path("mobets.toml"),
+                            figures=False) == 0
     return dirs
 
 

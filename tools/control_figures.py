@@ -36,7 +36,8 @@ def lockstep(rate: float, *args: str) -> tuple[np.ndarray, np.ndarray]:
     """(t, |P_e - P_d| in mm) of one lock-step run."""
     exe = Path(sys.executable).parent / "mobets"
     with tempfile.TemporaryDirectory(prefix="mobets-figure-") as out:
-        subprocess.run([str(exe), "run", "--emulate", "--lockstep", "--viewer", "none", "--rate", str(rate),
+        subprocess.run([str(exe), "run", "--emulate", "--lockstep", "--viewer", "none", "--no-figures",
+                        "--rate", str(rate),
                         "--out", out, *args], check=True, capture_output=True)
         ts = read_csv(Path(out) / "timeseries.csv")
     return ts.time, 1e3 * np.linalg.norm(ts["P_e"][:, :3] - ts["P_d"][:, :3], axis=1)

@@ -75,7 +75,9 @@ def _simulate(spec: RunSpec, folder: Path) -> dict:
 
 def lockstep_argv(spec: RunSpec, folder: Path) -> list[str]:
     """The `mobets run` command line of a lock-step run, as a user would type it."""
-    argv = ["run", "--emulate", "--lockstep", "--viewer", "none", "--config", spec.config, "--scenario", spec.scenario,
+    # no figures per run: `mobets report` draws the campaign's
+    argv = ["run", "--emulate", "--lockstep", "--viewer", "none", "--no-figures", "--config", spec.config,
+            "--scenario", spec.scenario,
             "--controller", spec.controller, "--rate", repr(spec.rate_hz), "--duration", repr(spec.duration_s),
             "--link", spec.link, "--out", str(folder)]
     argv += [a for f in spec.faults for a in ("--fault", f)]

@@ -13,6 +13,7 @@ from mobets.cli.options import (
     controller_option,
     emulation_options,
     emulation_request,
+    figures_option,
     run_options,
     scenario_option,
     set_option,
@@ -29,15 +30,17 @@ from mobets.signals import sigterm_as_interrupt, terminate_with_parent
 @controller_option
 @run_options("simulate", "loop.rate_hz", "runs/<time>-simulate-<controller>")
 @viewer_option
+@figures_option
 @set_option
-def simulate(config_path, scenario_file, controller, duration, rate, out_dir, viewer, overrides) -> None:
+def simulate(config_path, scenario_file, controller, duration, rate, out_dir, viewer, figures, overrides) -> None:
     """Run the closed loop in one process, against the simulated true robot."""
     from mobets.simulate_command import run_simulate
 
     cfg = load_config(config_path, overrides)
     scenario = load_scenario(scenario_file or scenario_path(cfg, config_path))
     with sigterm_as_interrupt():  # stop, write what there is, exit 130
-        code = run_simulate(cfg, scenario, controller, duration, rate, out_dir, config_path or DEFAULT_CONFIG, viewer)
+        code = run_simulate(cfg, scenario, controller, duration, rate, out_dir, config_path or DEFAULT_CONFIG, viewer,
+                            figures)
     sys.exit(code)
 
 
@@ -56,9 +59,10 @@ def simulate(config_path, scenario_file, controller, duration, rate, out_dir, vi
               help="With --emulate in real time: run it once more in lock-step, with the delays this run measured, "
                    "and judge this run's tracking by it (exit 9 past loop.max_rms_over_lockstep).")
 @viewer_option
+@figures_option
 @set_option
 def run(config_path, emulate, port, can_spec, scenario_file, controller, duration, rate, out_dir, lockstep, faults,
-        servos, protocol, link, no_wire_time, latency_ms, against_lockstep, viewer, overrides):
+        servos, protocol, link, no_wire_time, latency_ms, against_lockstep, viewer, figures, overrides):
     """Run the hard-timed control loop on the emulator (--emulate) or on the robot (--port)."""
     from mobets.outputs import default_out_dir
     from mobets.run.request import RunRequest, default_rate
@@ -85,7 +89,7 @@ def run(config_path, emulate, port, can_spec, scenario_file, controller, duratio
     req = RunRequest(controller=controller, duration_s=duration or cfg.trajectory.duration_s, rate_hz=rate,
                      out_dir=out_dir or default_out_dir(mode, controller), port=port, can=can_spec, emulation=emulation,
                      scenario_name=scenario.name if scenario is not None else None, viewer=viewer, scenario=scenario,
-                     against_lockstep=against_lockstep)
+                     against_lockstep=against_lockstep, figures=figures)
     sys.exit(run_loop(cfg, req))
 
 

@@ -108,6 +108,13 @@ def emulation_request(params: dict, rate_hz: float | None):
                             servos=tuple(params["servos"]))
 
 
+figures_option = click.option(
+    "--figures/--no-figures", default=True, show_default=True, envvar="MOBETS_FIGURES", show_envvar=True,
+    help="Draw the run's figures (the paper's, as PNG) and report.md into DIR/figures/ once its files are written "
+         "(a few seconds; MOBETS_FIGURES=0 skips them where many runs are made); `mobets report DIR` draws them "
+         "later too.")
+
+
 def run_options(verb: str, rate_default: str, out_default: str):
     """--duration, --rate and --out, as `simulate` and `run` both take them."""
     def decorate(f):

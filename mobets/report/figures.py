@@ -8,6 +8,9 @@ global backend or figure state is changed in the calling process.
 from __future__ import annotations
 
 import math
+import multiprocessing
+import os
+import signal
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +21,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure as MplFigure
 
-from mobets.report.runs import Run
+from mobets.report.runs import ReportError, Run
 from mobets.telemetry import layout
 
 NO_DATA = "no data in these runs"
@@ -277,14 +280,78 @@ def figure_order() -> list[tuple[str, str]]:
     return order[:at] + [layout.PATH_FIGURE] + order[at:]
 
 
-def write_figures(runs: Sequence[Run], out: Path, style: FigureStyle = FigureStyle()) -> list[Path]:
-    """One PNG per figure in out, in figure_order(); returns their paths."""
+def write_figures(runs: Sequence[Run], out: Path, style: FigureStyle = FigureStyle(),
+                  processes: int | None = None) -> list[Path]:
+    """One PNG per figure in out, in figure_order(); returns their paths.
+
+    Each figure is matplotlib's Python from start to end (0.3-2 s of it here, most in the
+    layout and the text) and shares nothing with the others, so where this process may use
+    two CPUs a second process draws every other figure (spawned: it imports matplotlib
+    while this one draws). `processes` 1 draws them all here."""
     data = run_data(runs, style)
+    stems = [stem for stem, _ in figure_order()]
+    if (processes or drawing_processes()) < 2:
+        _draw_into(data, stems, out, style)
+    else:
+        _draw_beside(data, stems[0::2], stems[1::2], out, style)
+    return [out / f"{stem}.png" for stem in stems]
+
+
+def drawing_processes() -> int:
+    """The CPUs this process may run on, at most two: the processes that draw a report."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(2, cpus))
+
+
+def _draw_into(data: Sequence[RunData], stems: Sequence[str], out: Path, style: FigureStyle) -> None:
     specs = {f.name: f for f in layout.FIGURES}
-    written = []
-    for stem, _ in figure_order():
+    for stem in stems:
         fig = path_figure(data, style) if stem == layout.PATH_FIGURE[0] else time_figure(specs[stem], data, style)
-        path = out / f"{stem}.png"
-        fig.savefig(path, dpi=style.dpi)
-        written.append(path)
-    return written
+        # savefig lays a constrained figure out twice (in a draw that renders nothing, then
+        # in the real one): once is enough, and each is a third of a figure's time
+        fig.draw_without_rendering()
+        fig.set_layout_engine("none")
+        fig.savefig(out / f"{stem}.png", dpi=style.dpi)
+
+
+def _draw_beside(data: Sequence[RunData], mine: Sequence[str], theirs: Sequence[str], out: Path,
+                 style: FigureStyle) -> None:
+    """`mine` drawn here, `theirs` by a second process meanwhile; its failure raised here."""
+    ctx = multiprocessing.get_context("spawn")
+    receive, send = ctx.Pipe(duplex=False)
+    child = ctx.Process(target=_draw_child, args=(data, theirs, out, style, send), daemon=True)
+    child.start()
+    send.close()
+    try:
+        _draw_into(data, mine, out, style)
+        failure = _outcome(child, receive)
+    finally:
+        if child.is_alive() and child.exitcode is None:
+            child.terminate()  # only when this one did not finish: an interrupt, an error
+        child.join()
+        receive.close()
+    if failure is not None:
+        raise ReportError(f"{out}: drawing the figures failed: {failure}")
+
+
+def _outcome(child, receive) -> str | None:
+    """What the second process says once it is done: None, or why it failed (also when it
+    died without a word: a spawn's pipe gives no EOF to wait for)."""
+    while not receive.poll(0.05):
+        if not child.is_alive():
+            if receive.poll(0):
+                break
+            return f"the second drawing process ended without its figures (exit {child.exitcode})"
+    try:
+        return receive.recv()
+    except EOFError:
+        return f"the second drawing process ended without its figures (exit {child.exitcode})"
+
+
+def _draw_child(data: Sequence[RunData], stems: Sequence[str], out: Path, style: FigureStyle, conn) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the parent's to act on: it ends this process
+    try:
+        _draw_into(data, stems, out, style)
+        conn.send(None)
+    except Exception as e:  # noqa: BLE001 - told to the parent, which raises it as the report's
+        conn.send(f"{type(e).__name__}: {e}")

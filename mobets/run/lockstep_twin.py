@@ -52,10 +52,11 @@ def twin_request(emulation: EmulationRequest, latency_ms: tuple[float, float, fl
 
 def twin_argv(req: RunRequest, latency_ms: tuple[float, float, float]) -> list[str]:
     """`mobets run` arguments of the twin: the same configuration, scenario, overrides,
-    controller, rate and duration, in lock-step, into `<out>/lockstep/`, no viewer."""
+    controller, rate and duration, in lock-step, into `<out>/lockstep/`, no viewer, and
+    no figures of its own (the run's figures overlay it)."""
     assert req.emulation is not None
     return ["run", "--emulate", "--controller", req.controller, "--duration", repr(req.duration_s),
-            "--out", str(req.out_dir / TWIN_DIR), "--viewer", "none",
+            "--out", str(req.out_dir / TWIN_DIR), "--viewer", "none", "--no-figures",
             *twin_request(req.emulation, latency_ms).argv()]
 
 

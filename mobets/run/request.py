@@ -33,6 +33,7 @@ class RunRequest:
     viewer: ViewerSpec = ViewerSpec("none")
     scenario: ScenarioConfig | None = None  # --emulate: the emulated robot's, for the run folder
     against_lockstep: bool = False  # real time: judged against its lock-step twin (run/lockstep_twin.py)
+    figures: bool = True  # the run's figures into out_dir/figures/ (report/run_figures.py)
 
     @property
     def emulate(self) -> bool:

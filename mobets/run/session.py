@@ -29,10 +29,11 @@ from mobets.loop.rows import WIDTH, columns
 from mobets import log
 from mobets.outputs import prepare_out_dir, write_metrics, write_run
 from mobets.provenance import add_devices, write_provenance
+from mobets.report.run_figures import draw_run_figures
 from mobets.run.deadlines import hold_summary, judge_deadlines, worst_window
 from mobets.run.drain import Drain
 from mobets.run.emulator_process import EmulatorProcess, links, truth_of
-from mobets.run.lockstep_twin import against_line, compare, off_reason, playable, run_twin, unplayable
+from mobets.run.lockstep_twin import TWIN_DIR, against_line, compare, off_reason, playable, run_twin, unplayable
 from mobets.run.partial import PartialRun
 from mobets.run.request import RunRequest
 from mobets.run.results import delays_line, emulator_line, header, loop_line, metrics, timeseries
@@ -241,6 +242,7 @@ class RunSession:
         try:
             if self.req.against_lockstep and result["exit"] == "completed" and "tracking" in m:
                 result = self._against_lockstep(m, result)
+            self._figures(m, result, drawn=ts is not None)
         finally:  # whatever the twin did, the recording is closed
             self._close_recording(m, ts if truth is not None else None, hold=result["exit"] != "interrupted")
         code = exit_for(result["exit"])
@@ -276,6 +278,15 @@ class RunSession:
         m.update(exit=result["exit"], exit_reason=result["exit_reason"], exit_code=int(exit_for(result["exit"])))
         write_metrics(self.req.out_dir, m)
         return result
+
+    def _figures(self, m: dict, result: dict, drawn: bool) -> None:
+        """The run's figures, its lock-step twin's overlaid when there is one; none for a run
+        a person interrupted (they want out: `mobets report` draws them from the files)."""
+        if not (self.req.figures and drawn) or result["exit"] == "interrupted":
+            return
+        twin = m.get("against_lockstep") or {}
+        draw_run_figures(self.req.out_dir, [self.req.out_dir / TWIN_DIR] if twin.get("verdict") in ("within", "off")
+                         else [])
 
     def _report(self, m: dict, result: dict) -> None:
         if "tracking" in m:

@@ -1,0 +1,33 @@
+"""Every run's own figures: the paper's figures (PNG) and report.md in DIR/figures/, drawn
+once the run's files are written, by the same code as `mobets report`.
+
+A real-time run judged against its lock-step twin is drawn with the twin overlaid, so
+the figures show what the machine's timing cost. Drawing never changes a run's outcome:
+a run whose figures could not be drawn keeps its files and its exit code, and says how
+to draw them later.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from mobets import log
+
+FIGURES_DIR = "figures"
+
+
+def draw_run_figures(run_dir: Path, beside: Sequence[Path] = ()) -> Path | None:
+    """The run's figures (with the runs `beside` it overlaid) into run_dir/figures/: the
+    folder, or None when they could not be drawn (the warning says why, and how later)."""
+    from mobets.report.command import REPORT_FILE, run_report  # matplotlib: only once a run is over
+    from mobets.report.runs import ReportError
+
+    out = Path(run_dir) / FIGURES_DIR
+    try:
+        run_report([Path(run_dir), *beside], out)
+    except (ReportError, OSError, ValueError) as e:  # a run's figures are a view of its files, never its outcome
+        log.get().warning(f"figures: {e}; `mobets report {run_dir} --out {out}` draws them from the run's files")
+        return None
+    log.get().info(f"figures in {out}/ ({REPORT_FILE} lists them with the metrics)")
+    return out
