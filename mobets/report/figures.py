@@ -8,9 +8,6 @@ global backend or figure state is changed in the calling process.
 from __future__ import annotations
 
 import math
-import multiprocessing
-import os
-import signal
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +18,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure as MplFigure
 
+from mobets.report.beside import BesideError, run_beside, spare_cpus
 from mobets.report.runs import ReportError, Run
 from mobets.telemetry import layout
 
@@ -290,17 +288,14 @@ def write_figures(runs: Sequence[Run], out: Path, style: FigureStyle = FigureSty
     while this one draws). `processes` 1 draws them all here."""
     data = run_data(runs, style)
     stems = [stem for stem, _ in figure_order()]
-    if (processes or drawing_processes()) < 2:
+    if (processes or spare_cpus()) < 2:
         _draw_into(data, stems, out, style)
     else:
-        _draw_beside(data, stems[0::2], stems[1::2], out, style)
+        try:
+            run_beside(_draw_into, (data, stems[1::2], out, style), lambda: _draw_into(data, stems[0::2], out, style))
+        except BesideError as e:
+            raise ReportError(f"{out}: drawing the figures failed: {e}") from None
     return [out / f"{stem}.png" for stem in stems]
-
-
-def drawing_processes() -> int:
-    """The CPUs this process may run on, at most two: the processes that draw a report."""
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, min(2, cpus))
 
 
 def _draw_into(data: Sequence[RunData], stems: Sequence[str], out: Path, style: FigureStyle) -> None:
@@ -312,46 +307,3 @@ def _draw_into(data: Sequence[RunData], stems: Sequence[str], out: Path, style: 
         fig.draw_without_rendering()
         fig.set_layout_engine("none")
         fig.savefig(out / f"{stem}.png", dpi=style.dpi)
-
-
-def _draw_beside(data: Sequence[RunData], mine: Sequence[str], theirs: Sequence[str], out: Path,
-                 style: FigureStyle) -> None:
-    """`mine` drawn here, `theirs` by a second process meanwhile; its failure raised here."""
-    ctx = multiprocessing.get_context("spawn")
-    receive, send = ctx.Pipe(duplex=False)
-    child = ctx.Process(target=_draw_child, args=(data, theirs, out, style, send), daemon=True)
-    child.start()
-    send.close()
-    try:
-        _draw_into(data, mine, out, style)
-        failure = _outcome(child, receive)
-    finally:
-        if child.is_alive() and child.exitcode is None:
-            child.terminate()  # only when this one did not finish: an interrupt, an error
-        child.join()
-        receive.close()
-    if failure is not None:
-        raise ReportError(f"{out}: drawing the figures failed: {failure}")
-
-
-def _outcome(child, receive) -> str | None:
-    """What the second process says once it is done: None, or why it failed (also when it
-    died without a word: a spawn's pipe gives no EOF to wait for)."""
-    while not receive.poll(0.05):
-        if not child.is_alive():
-            if receive.poll(0):
-                break
-            return f"the second drawing process ended without its figures (exit {child.exitcode})"
-    try:
-        return receive.recv()
-    except EOFError:
-        return f"the second drawing process ended without its figures (exit {child.exitcode})"
-
-
-def _draw_child(data: Sequence[RunData], stems: Sequence[str], out: Path, style: FigureStyle, conn) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C is the parent's to act on: it ends this process
-    try:
-        _draw_into(data, stems, out, style)
-        conn.send(None)
-    except Exception as e:  # noqa: BLE001 - told to the parent, which raises it as the report's
-        conn.send(f"{type(e).__name__}: {e}")

@@ -3,8 +3,8 @@ once the run's files are written, by the same code as `mobets report`.
 
 A real-time run judged against its lock-step twin is drawn with the twin overlaid, so
 the figures show what the machine's timing cost. Drawing never changes a run's outcome:
-a run whose figures could not be drawn keeps its files and its exit code, and says how
-to draw them later.
+a run whose figures could not be drawn (or whose drawing a Ctrl-C or SIGTERM cut short)
+keeps its files and its exit code, and says how to draw them later.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from mobets import log
+from mobets.signals import sigterm_as_interrupt
 
 FIGURES_DIR = "figures"
 
@@ -24,10 +25,16 @@ def draw_run_figures(run_dir: Path, beside: Sequence[Path] = ()) -> Path | None:
     from mobets.report.runs import ReportError
 
     out = Path(run_dir) / FIGURES_DIR
+    later = f"`mobets report {run_dir} --out {out}` draws them from the run's files"
+    log.get().info("drawing the run's figures (Ctrl-C skips them; --no-figures does next time)")
     try:
-        run_report([Path(run_dir), *beside], out)
+        with sigterm_as_interrupt():  # a SIGTERM meanwhile ends the drawing, not the run's close
+            run_report([Path(run_dir), *beside], out)
+    except KeyboardInterrupt:  # the run's files are written: a person who wants out need not wait for pictures
+        log.get().warning(f"figures: interrupted; {later}")
+        return None
     except (ReportError, OSError, ValueError) as e:  # a run's figures are a view of its files, never its outcome
-        log.get().warning(f"figures: {e}; `mobets report {run_dir} --out {out}` draws them from the run's files")
+        log.get().warning(f"figures: {e}; {later}")
         return None
     log.get().info(f"figures in {out}/ ({REPORT_FILE} lists them with the metrics)")
     return out

@@ -1,0 +1,83 @@
+"""Work split with one spawned process: the caller does its part while a second process
+does the other, for CPU-bound Python that shares nothing (a report's figures).
+
+The second process is spawned, not forked (the caller may have threads: a Rerun sink, a
+drain), and starts with SIGINT ignored, inherited through its exec before its first
+import: a terminal's Ctrl-C reaches the whole process group, and it is the caller's to act
+on. The caller ends the second process if its own part is cut short.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import signal
+import threading
+from collections.abc import Callable, Sequence
+
+
+class BesideError(Exception):
+    """The second process's part failed (or it died without a word); the message says how."""
+
+
+def spare_cpus() -> int:
+    """The CPUs this process may run on, at most two: how many processes a split can use."""
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(2, cpus))
+
+
+def run_beside(target: Callable[..., None], args: Sequence, here: Callable[[], None]) -> None:
+    """target(*args) in a spawned process while here() runs in this one; both done on return.
+    Raises what here() raises, or BesideError for the other's failure."""
+    ctx = multiprocessing.get_context("spawn")
+    receive, send = ctx.Pipe(duplex=False)
+    child = ctx.Process(target=_child, args=(target, tuple(args), send), daemon=True)
+    with _sigint_ignored():
+        child.start()
+    send.close()
+    try:
+        here()
+        failure = _outcome(child, receive)
+    finally:
+        if child.is_alive() and child.exitcode is None:
+            child.terminate()  # only when this side did not finish: an interrupt, an error
+        child.join()
+        receive.close()
+    if failure is not None:
+        raise BesideError(failure)
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored while inside (on the main thread, where handlers live)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _outcome(child, receive) -> str | None:
+    """What the second process says once it is done: None, or why it failed (also when it
+    died without a word: a spawn's pipe gives no EOF to wait for)."""
+    died = "the second process ended without finishing its part (exit {})"
+    while not receive.poll(0.05):
+        if not child.is_alive() and not receive.poll(0):
+            return died.format(child.exitcode)
+    try:
+        return receive.recv()
+    except EOFError:  # its end closed as it died: reaped, it has an exit code to tell
+        child.join(timeout=5.0)
+        return died.format(child.exitcode)
+
+
+def _child(target: Callable[..., None], args: tuple, conn) -> None:
+    try:
+        target(*args)
+        conn.send(None)
+    except Exception as e:  # noqa: BLE001 - told to the caller, which raises it as its own
+        conn.send(f"{type(e).__name__}: {e}")
