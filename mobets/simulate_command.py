@@ -82,7 +82,8 @@ def run_simulate(cfg: MobetsConfig, scenario: ScenarioConfig, controller: str, d
         return 130
     metrics, result = done
     print(summary_table(metrics, out_dir))
-    if figures and result.exit == "completed":  # a person who stopped it wants out: `mobets report` draws them later
-        draw_run_figures(out_dir)
+    # none for a run a person stopped, nor a viewer held open after a drawing they cut short
+    if figures and result.exit == "completed" and draw_run_figures(out_dir).interrupted:
+        viewer = ViewerSpec("none")
     record_into(out_dir, cfg, controller, rate_hz, metrics, result, viewer)
     return 0 if result.exit == "completed" else 130

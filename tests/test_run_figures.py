@@ -18,7 +18,7 @@ import pytest
 from mobets import log
 from mobets.report.beside import BesideError, run_beside
 from mobets.report.figures import figure_order, write_figures
-from mobets.report.run_figures import draw_run_figures
+from mobets.report.run_figures import Figures, draw_run_figures
 from mobets.report.runs import load_runs
 from run_rig import MOBETS, _assert_no_traceback, _run
 
@@ -47,11 +47,12 @@ def test_figures_that_cannot_be_drawn_leave_the_run_and_say_how_to_draw_them_lat
     log.configure()
     (tmp_path / "metrics.json").write_text(json.dumps({"controller": "nftsm", "exit": "safe_stop",
                                                        "exit_reason": "no valid state at activation"}))
-    assert draw_run_figures(tmp_path) is None
-    err = capsys.readouterr().err.strip()
-    assert err.startswith(f"mobets: warning: figures: {tmp_path}: no timeseries.csv"), err
-    assert err.endswith(f"`mobets report {tmp_path} --out {tmp_path / 'figures'}` draws them from the run's files")
-    assert "\n" not in err and (tmp_path / "metrics.json").is_file()
+    assert draw_run_figures(tmp_path) == Figures(None)
+    said = capsys.readouterr().err.strip().splitlines()
+    assert said[0] == "mobets: drawing the run's figures (Ctrl-C skips them; --no-figures does next time)"
+    assert len(said) == 2 and said[1].startswith(f"mobets: warning: figures: {tmp_path}: no timeseries.csv"), said
+    assert said[1].endswith(f"`mobets report {tmp_path} --out {tmp_path / 'figures'}` draws them from the run's files")
+    assert (tmp_path / "metrics.json").is_file()
 
 
 def test_two_processes_draw_the_same_figures_as_one(tmp_path):

@@ -4,7 +4,8 @@ does the other, for CPU-bound Python that shares nothing (a report's figures).
 The second process is spawned, not forked (the caller may have threads: a Rerun sink, a
 drain), and starts with SIGINT ignored, inherited through its exec before its first
 import: a terminal's Ctrl-C reaches the whole process group, and it is the caller's to act
-on. The caller ends the second process if its own part is cut short.
+on. The caller ends the second process if its own part is cut short, and the caller's
+death (a SIGKILL too) ends it.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import os
 import signal
 import threading
 from collections.abc import Callable, Sequence
+
+from mobets.signals import terminate_with_parent
 
 
 class BesideError(Exception):
@@ -32,16 +35,16 @@ def run_beside(target: Callable[..., None], args: Sequence, here: Callable[[], N
     Raises what here() raises, or BesideError for the other's failure."""
     ctx = multiprocessing.get_context("spawn")
     receive, send = ctx.Pipe(duplex=False)
-    child = ctx.Process(target=_child, args=(target, tuple(args), send), daemon=True)
-    with _sigint_ignored():
-        child.start()
-    send.close()
+    child = ctx.Process(target=_child, args=(target, tuple(args), send, os.getpid()), daemon=True)
     try:
+        with _sigint_ignored():
+            child.start()
+        send.close()
         here()
         failure = _outcome(child, receive)
     finally:
-        if child.is_alive() and child.exitcode is None:
-            child.terminate()  # only when this side did not finish: an interrupt, an error
+        if child.is_alive():
+            child.terminate()  # cut short here (an interrupt, an error), or done and on its way out
         child.join()
         receive.close()
     if failure is not None:
@@ -75,9 +78,12 @@ def _outcome(child, receive) -> str | None:
         return died.format(child.exitcode)
 
 
-def _child(target: Callable[..., None], args: tuple, conn) -> None:
+def _child(target: Callable[..., None], args: tuple, conn, parent_pid: int) -> None:
+    terminate_with_parent(parent_pid)  # a caller killed outright (SIGKILL) takes this one with it
     try:
         target(*args)
-        conn.send(None)
+        said = None
     except Exception as e:  # noqa: BLE001 - told to the caller, which raises it as its own
-        conn.send(f"{type(e).__name__}: {e}")
+        said = f"{type(e).__name__}: {e}"
+    with contextlib.suppress(OSError):  # a caller that has gone hears nothing, and says nothing of it
+        conn.send(said)

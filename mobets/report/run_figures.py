@@ -10,6 +10,7 @@ keeps its files and its exit code, and says how to draw them later.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from mobets import log
@@ -18,9 +19,15 @@ from mobets.signals import sigterm_as_interrupt
 FIGURES_DIR = "figures"
 
 
-def draw_run_figures(run_dir: Path, beside: Sequence[Path] = ()) -> Path | None:
-    """The run's figures (with the runs `beside` it overlaid) into run_dir/figures/: the
-    folder, or None when they could not be drawn (the warning says why, and how later)."""
+@dataclass(frozen=True)
+class Figures:
+    folder: Path | None  # where they are; None when they could not be drawn
+    interrupted: bool = False  # a person cut the drawing short: they want out, not a viewer held open
+
+
+def draw_run_figures(run_dir: Path, beside: Sequence[Path] = ()) -> Figures:
+    """The run's figures (with the runs `beside` it overlaid) into run_dir/figures/; a
+    failure or an interrupt is a warning that says how to draw them later, never raised."""
     from mobets.report.command import REPORT_FILE, run_report  # matplotlib: only once a run is over
     from mobets.report.runs import ReportError
 
@@ -32,9 +39,10 @@ def draw_run_figures(run_dir: Path, beside: Sequence[Path] = ()) -> Path | None:
             run_report([Path(run_dir), *beside], out)
     except KeyboardInterrupt:  # the run's files are written: a person who wants out need not wait for pictures
         log.get().warning(f"figures: interrupted; {later}")
-        return None
-    except (ReportError, OSError, ValueError) as e:  # a run's figures are a view of its files, never its outcome
-        log.get().warning(f"figures: {e}; {later}")
-        return None
+        return Figures(None, interrupted=True)
+    except Exception as e:  # noqa: BLE001 - a run's figures are a view of its files, never its outcome
+        said = str(e) if isinstance(e, ReportError) else f"{type(e).__name__}: {e}"  # a ReportError is one line already
+        log.get().warning(f"figures: {said}; {later}")
+        return Figures(None)
     log.get().info(f"figures in {out}/ ({REPORT_FILE} lists them with the metrics)")
-    return out
+    return Figures(out)

@@ -29,7 +29,7 @@ from mobets.loop.rows import WIDTH, columns
 from mobets import log
 from mobets.outputs import prepare_out_dir, write_metrics, write_run
 from mobets.provenance import add_devices, write_provenance
-from mobets.report.run_figures import draw_run_figures
+from mobets.report.run_figures import Figures, draw_run_figures
 from mobets.run.deadlines import hold_summary, judge_deadlines, worst_window
 from mobets.run.drain import Drain
 from mobets.run.emulator_process import EmulatorProcess, links, truth_of
@@ -239,12 +239,14 @@ class RunSession:
             write_metrics(req.out_dir, m)
         add_devices(req.out_dir, m.get("robot"))
         self._report(m, result)
+        figures = None
         try:
             if self.req.against_lockstep and result["exit"] == "completed" and "tracking" in m:
                 result = self._against_lockstep(m, result)
-            self._figures(m, result, drawn=ts is not None)
+            figures = self._figures(m, result, drawn=ts is not None)
         finally:  # whatever the twin did, the recording is closed
-            self._close_recording(m, ts if truth is not None else None, hold=result["exit"] != "interrupted")
+            self._close_recording(m, ts if truth is not None else None,
+                                  hold=result["exit"] != "interrupted" and not (figures and figures.interrupted))
         code = exit_for(result["exit"])
         if (kind := ERROR_LABELS.get(code)) is not None:
             log.get().error(result["exit_reason"], extra={"label": kind})
@@ -279,14 +281,14 @@ class RunSession:
         write_metrics(self.req.out_dir, m)
         return result
 
-    def _figures(self, m: dict, result: dict, drawn: bool) -> None:
+    def _figures(self, m: dict, result: dict, drawn: bool) -> Figures | None:
         """The run's figures, its lock-step twin's overlaid when there is one; none for a run
         a person interrupted (they want out: `mobets report` draws them from the files)."""
         if not (self.req.figures and drawn) or result["exit"] == "interrupted":
-            return
+            return None
         twin = m.get("against_lockstep") or {}
-        draw_run_figures(self.req.out_dir, [self.req.out_dir / TWIN_DIR] if twin.get("verdict") in ("within", "off")
-                         else [])
+        return draw_run_figures(self.req.out_dir, [self.req.out_dir / TWIN_DIR]
+                                if twin.get("verdict") in ("within", "off") else [])
 
     def _report(self, m: dict, result: dict) -> None:
         if "tracking" in m:
