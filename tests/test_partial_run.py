@@ -55,3 +55,20 @@ def test_columns_of_another_version_are_refused(tmp_path, cfg):
     (tmp_path / PARTIAL_HEADER).write_text(json.dumps({**header, "columns": ["t", "x", "y"]}))
     with pytest.raises(ValueError, match="columns"):
         read_partial(tmp_path)
+
+
+def test_ticks_of_a_run_from_before_the_hold_column_read_back_with_it_unknown(tmp_path, cfg):
+    """A run written before `hold` existed left 55 columns a row: each lands under its own
+    name, and the hold is NaN ("not known"), as in its timeseries.csv."""
+    partial = PartialRun(tmp_path, {"controller": "nftsm"}, cfg)
+    partial.close(done=False)
+    header = json.loads((tmp_path / PARTIAL_HEADER).read_text())
+    columns = header["columns"]
+    older = [c for c in columns if c != "hold"]
+    (tmp_path / PARTIAL_HEADER).write_text(json.dumps({**header, "columns": older}))
+    sent = _rows(4)
+    (tmp_path / PARTIAL_ROWS).write_bytes(np.delete(sent, columns.index("hold"), axis=1).tobytes())
+    _, rows = read_partial(tmp_path)
+    hold = columns.index("hold")
+    assert np.isnan(rows[:, hold]).all()
+    np.testing.assert_array_equal(np.delete(rows, hold, axis=1), np.delete(sent, hold, axis=1))

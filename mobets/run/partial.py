@@ -21,6 +21,8 @@ from mobets.core.config import MobetsConfig
 from mobets.loop.rows import FIELDS, WIDTH
 
 PARTIAL_ROWS = "ticks.partial.f64"
+# Row columns that a run written before them lacks: read back as NaN ("not known").
+ADDED_LATER = frozenset({"hold"})
 PARTIAL_HEADER = "run.partial.json"
 FLUSH_S = 0.5
 
@@ -63,8 +65,12 @@ def read_partial(directory: Path) -> tuple[dict, np.ndarray] | None:
     if not (header_path.is_file() and rows_path.is_file()):
         return None
     header = json.loads(header_path.read_text())
-    if header.pop("columns", None) != column_names():
+    written = header.pop("columns", None)
+    now = column_names()
+    if not isinstance(written, list) or not set(written) <= set(now) or not set(now) - set(written) <= ADDED_LATER:
         raise ValueError(f"{rows_path}: its columns are not this version's")
     values = np.fromfile(rows_path, dtype=np.float64)
-    n = len(values) // WIDTH  # a row the kill cut short is left out
-    return header, values[:n * WIDTH].reshape(n, WIDTH)
+    n = len(values) // len(written)  # a row the kill cut short is left out
+    rows = np.full((n, WIDTH), np.nan)
+    rows[:, [now.index(c) for c in written]] = values[:n * len(written)].reshape(n, len(written))
+    return header, rows
