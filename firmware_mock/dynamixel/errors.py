@@ -37,12 +37,12 @@ class HardwareError(IntFlag):
 
 P1_HARDWARE_BITS = HardwareError.INPUT_VOLTAGE | HardwareError.OVERHEATING | HardwareError.OVERLOAD
 P2_ALERT = 0x80
-F = InstructionFault
-_P2_ERROR = {None: 0, F.RESULT_FAIL: 1, F.INSTRUCTION: 2, F.CRC: 3, F.RANGE: 4, F.LENGTH: 5, F.LIMIT: 6,
-             F.ANGLE_LIMIT: 6, F.ACCESS: 7}
+_F = InstructionFault  # the tables' shorthand
+_P2_ERROR = {None: 0, _F.RESULT_FAIL: 1, _F.INSTRUCTION: 2, _F.CRC: 3, _F.RANGE: 4, _F.LENGTH: 5, _F.LIMIT: 6,
+             _F.ANGLE_LIMIT: 6, _F.ACCESS: 7}
 # P1 has no access/length/limit errors of its own: "out of the range for use" is the Range bit.
-_P1_ERROR = {None: 0, F.RESULT_FAIL: 0x08, F.INSTRUCTION: 0x40, F.CRC: 0x10, F.RANGE: 0x08, F.LENGTH: 0x08,
-             F.LIMIT: 0x08, F.ANGLE_LIMIT: 0x02, F.ACCESS: 0x08}
+_P1_ERROR = {None: 0, _F.RESULT_FAIL: 0x08, _F.INSTRUCTION: 0x40, _F.CRC: 0x10, _F.RANGE: 0x08, _F.LENGTH: 0x08,
+             _F.LIMIT: 0x08, _F.ANGLE_LIMIT: 0x02, _F.ACCESS: 0x08}
 
 
 def status_error(protocol: int, fault: InstructionFault | None, hardware_error: int) -> int:

@@ -143,7 +143,7 @@ def advance(true_km, nominal_km, ws, dense, stages, small, matrices, params, ext
 
 
 def external_terms(terms) -> np.ndarray:
-    """The scenario's disturbance terms (config.StepDisturbance, SineDisturbance) as records."""
+    """The scenario's disturbance terms (scenario.StepDisturbance, SineDisturbance) as records."""
     table = np.zeros(len(terms), dtype=EXTERNAL)
     for rec, term in zip(table, terms):
         rec["amplitude"], rec["start"], rec["stop"] = term.amplitude_nm, term.start_s, term.stop_s

@@ -287,8 +287,9 @@ class ControlLoop:
 
     def _held_periods(self, held: _Held, written_at: float, by_deadlines: float) -> float:
         """How long the torque before this tick's was in force, in periods: from its write to
-        this one's (NaN before the first). In lock-step the plant steps a period per setpoint,
-        so each torque is held over its deadlines exactly."""
+        this one's (NaN before the first in real time). In lock-step the plant steps a period
+        per setpoint, so each torque is held over its deadlines exactly (the first too: the
+        activation's zero torque)."""
         last, held.last_write = held.last_write, written_at
         if self.lockstep:
             return by_deadlines / self.dt

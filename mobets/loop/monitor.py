@@ -88,7 +88,7 @@ class LoopMonitor:
                          f"keep up with {self.rate_hz:g} Hz; try a lower --rate")
         if self._pending_long:
             parts.append(f"{self._pending_long} torque(s) held past {LONG_HOLD:g} periods without a missed deadline "
-                         f"(the host stalled inside a tick)")
+                         f"(the host stalled inside a tick, or woke late)")
         if self._pending_held:
             parts.append(f"{self._pending_held} read(s) failed and the last good state was held")
         line = (f"mobets: warning: t = {self._window_from:.2f} to {self.t:.2f} s: " + "; ".join(parts))
