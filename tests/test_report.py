@@ -365,3 +365,27 @@ def test_error_panels_zoom_in_after_the_transient_and_tracking_panels_do_not(plo
     assert all(not ax.child_axes for ax in tracking.axes)
     short = time_figure(spec("fig05_cartesian_errors"), data, FigureStyle(steady_after_s=1.0))
     assert all(not ax.child_axes for ax in short.axes)  # too short a run to have a steady part
+
+
+def test_every_time_figure_keeps_its_labels_inside_and_apart(plotted):
+    """The fixed grid (report/figures.py MARGIN_IN) leaves each panel room for its title,
+    its tick labels and its unit: every panel's extent lies within the figure, no two
+    panels' extents overlap, and the legend is clear of them all."""
+    from mobets.report.figures import time_figure
+
+    _, data = plotted
+    for figure in FIGURES:
+        fig = time_figure(figure, data)
+        renderer = fig.canvas.get_renderer()
+        page = fig.bbox
+        panels = [ax.get_tightbbox(renderer) for ax in fig.axes]
+        for box in panels:
+            assert page.x0 <= box.x0 and box.x1 <= page.x1 and page.y0 <= box.y0 and box.y1 <= page.y1, figure.name
+        for i, a in enumerate(panels):
+            for b in panels[i + 1:]:
+                assert not a.overlaps(b), figure.name
+        for legend in fig.legends:
+            box = legend.get_window_extent(renderer)
+            assert page.y0 <= box.y0 and not any(box.overlaps(p) for p in panels), figure.name
+        title = fig._suptitle.get_window_extent(renderer)
+        assert title.y1 <= page.y1 and not any(title.overlaps(p) for p in panels), figure.name

@@ -104,10 +104,27 @@ def _pretty_unit(unit: str) -> str:
     return "µs" if unit == "us" else unit.replace("^2", "²")
 
 
-def _new_figure(width_in: float, height_in: float, style: FigureStyle) -> MplFigure:
-    fig = MplFigure(figsize=(width_in, height_in), dpi=style.dpi, layout="constrained")
+def _new_figure(width_in: float, height_in: float, style: FigureStyle, constrained: bool = True) -> MplFigure:
+    fig = MplFigure(figsize=(width_in, height_in), dpi=style.dpi, layout="constrained" if constrained else None)
     FigureCanvasAgg(fig)
     return fig
+
+
+# The time figures' grid in inches, fixed: their panels are all alike (a title, time along
+# the bottom, a unit up the side), so the space each needs is known without measuring
+# every label, which is what the constrained layout spent half of a figure's time on.
+MARGIN_IN = {"left": 0.85, "right": 0.2, "top": 0.62, "bottom": 0.55, "row_gap": 0.85, "column_gap": 0.95,
+             "legend_row": 0.24}
+
+
+def _fixed_grid(fig: MplFigure, nrows: int, ncols: int, legend_rows: int) -> None:
+    width, height = fig.get_figwidth(), fig.get_figheight()
+    m = MARGIN_IN
+    bottom = m["bottom"] + legend_rows * m["legend_row"]
+    axes_w = (width - m["left"] - m["right"] - (ncols - 1) * m["column_gap"]) / ncols
+    axes_h = (height - m["top"] - bottom - (nrows - 1) * m["row_gap"]) / nrows
+    fig.subplots_adjust(left=m["left"] / width, right=1 - m["right"] / width, top=1 - m["top"] / height,
+                        bottom=bottom / height, wspace=m["column_gap"] / axes_w, hspace=m["row_gap"] / axes_h)
 
 
 def _no_data(ax) -> None:
@@ -164,15 +181,18 @@ def _steady_inset(ax, panel: layout.Panel, data: Sequence[RunData], style: Figur
     inset.grid(True, lw=0.3, alpha=0.5)
 
 
-def _legend(fig: MplFigure, entries: dict[str, object], style: FigureStyle) -> None:
+def _legend(fig: MplFigure, entries: dict[str, object], style: FigureStyle, fixed: bool = False) -> int:
     """One legend under the panels (above them it would collide with the suptitle), as many
-    entries a row as the figure's width holds."""
+    entries a row as the figure's width holds; the rows it takes. fixed: at the figure's
+    bottom edge, for a grid that leaves it room (_fixed_grid)."""
     if not entries:
-        return
+        return 0
     char_in = 0.52 * style.font_size / 72  # DejaVu Sans' mean advance
     entry_in = max(len(k) for k in entries) * char_in + 0.75  # text, plus the line sample and the gaps
     ncols = max(1, min(len(entries), int(fig.get_figwidth() / entry_in)))
-    fig.legend(list(entries.values()), list(entries.keys()), loc="outside lower center", ncols=ncols, frameon=False)
+    where = {"loc": "lower center", "bbox_to_anchor": (0.5, 0.0)} if fixed else {"loc": "outside lower center"}
+    fig.legend(list(entries.values()), list(entries.keys()), ncols=ncols, frameon=False, **where)
+    return math.ceil(len(entries) / ncols)
 
 
 def time_figure(spec: layout.Figure, data: Sequence[RunData], style: FigureStyle = FigureStyle()) -> MplFigure:
@@ -180,7 +200,8 @@ def time_figure(spec: layout.Figure, data: Sequence[RunData], style: FigureStyle
     ncols = max(1, min(spec.columns, len(spec.panels)))
     nrows = math.ceil(len(spec.panels) / ncols)
     with _rc(style):
-        fig = _new_figure(ncols * style.panel_width_in, nrows * style.panel_height_in + style.header_in, style)
+        fig = _new_figure(ncols * style.panel_width_in, nrows * style.panel_height_in + style.header_in, style,
+                          constrained=False)
         axes = fig.subplots(nrows, ncols, squeeze=False).ravel()
         for ax in axes[len(spec.panels):]:
             ax.remove()
@@ -194,8 +215,9 @@ def time_figure(spec: layout.Figure, data: Sequence[RunData], style: FigureStyle
             lo, hi = (min(a for a, _ in spans), max(b for _, b in spans)) if spans else (0.0, 0.0)
             if ax.lines and hi > lo:  # a run of one tick has no span to set
                 ax.set_xlim(lo, hi)
-        fig.suptitle(spec.title, fontsize=style.font_size + 3, fontweight="bold")
-        _legend(fig, entries, style)
+        fig.suptitle(spec.title, fontsize=style.font_size + 3, fontweight="bold", y=1 - 0.08 / fig.get_figheight(),
+                     va="top")
+        _fixed_grid(fig, nrows, ncols, _legend(fig, entries, style, fixed=True))
     return fig
 
 
@@ -302,8 +324,9 @@ def _draw_into(data: Sequence[RunData], stems: Sequence[str], out: Path, style: 
     specs = {f.name: f for f in layout.FIGURES}
     for stem in stems:
         fig = path_figure(data, style) if stem == layout.PATH_FIGURE[0] else time_figure(specs[stem], data, style)
-        # savefig lays a constrained figure out twice (in a draw that renders nothing, then
-        # in the real one): once is enough, and each is a third of a figure's time
-        fig.draw_without_rendering()
-        fig.set_layout_engine("none")
+        if fig.get_layout_engine() is not None:
+            # savefig lays a constrained figure out twice (in a draw that renders nothing,
+            # then in the real one): once is enough
+            fig.draw_without_rendering()
+            fig.set_layout_engine("none")
         fig.savefig(out / f"{stem}.png", dpi=style.dpi)
