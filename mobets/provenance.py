@@ -8,7 +8,6 @@ again: the configuration names its scenario beside it.
 from __future__ import annotations
 
 import json
-import os
 import platform
 import subprocess
 import sys
@@ -20,6 +19,7 @@ import tomli_w
 
 from mobets.core.config import MobetsConfig
 from mobets.core.scenario import ScenarioConfig
+from mobets.loop.cpu import usable_cpus
 
 CONFIG_FILE, SCENARIO_FILE, RUN_FILE = "config.toml", "scenario.toml", "run.json"
 
@@ -64,7 +64,7 @@ def write_provenance(out_dir: Path, cfg: MobetsConfig, scenario: ScenarioConfig 
     run = {"mobets_version": version, "git_commit": git_commit(), "command": sys.argv,
            "started_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
            "host": {"name": platform.node(), "system": platform.platform(), "python": platform.python_version(),
-                    "cpus": _cpus()},
+                    "cpus": usable_cpus()},
            "ports": ports or {}, "devices": None}
     (out_dir / RUN_FILE).write_text(json.dumps(run, indent=2) + "\n")
 
@@ -77,7 +77,3 @@ def add_devices(out_dir: Path, devices: dict | None) -> None:
     run = json.loads(path.read_text())
     run["devices"] = devices
     path.write_text(json.dumps(run, indent=2) + "\n")
-
-
-def _cpus() -> int | None:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()

@@ -13,6 +13,11 @@ import time
 _TICKS = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
 
 
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity; every CPU where that is not known)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
 def cpu_seconds(pid: int) -> float | None:
     """User plus system time of process `pid` (all its threads), or None if it is gone."""
     try:

@@ -17,6 +17,7 @@ import signal
 import threading
 from collections.abc import Callable, Sequence
 
+from mobets.loop.cpu import usable_cpus
 from mobets.signals import terminate_with_parent
 
 
@@ -26,8 +27,7 @@ class BesideError(Exception):
 
 def spare_cpus() -> int:
     """The CPUs this process may run on, at most two: how many processes a split can use."""
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return max(1, min(2, cpus))
+    return min(2, usable_cpus())
 
 
 def run_beside(target: Callable[..., None], args: Sequence, here: Callable[[], None]) -> None:
